@@ -1,0 +1,1 @@
+"""The application layer: CLI, progressive session, controller, GL viewer, benchmark."""

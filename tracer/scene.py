@@ -1,0 +1,175 @@
+"""In-memory scene: structure-of-arrays geometry, the material table, emitters, views.
+
+Loaders (``tracer.scene_file``) build a :class:`Scene`; everything here is plain
+numpy so kernels can take the arrays directly.  ``Scene.finalize()`` derives
+what the kernels need (geometric normals, areas, emitter CDF, lobes present,
+ray epsilon) and validates the arrays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import lobes as L
+from .errors import SceneError
+
+
+@dataclass
+class View:
+    """A named pinhole camera. ``fov_deg`` is the vertical field of view."""
+
+    name: str
+    eye: np.ndarray  # (3,) float64
+    look_at: np.ndarray  # (3,) float64
+    up: np.ndarray  # (3,) float64
+    fov_deg: float
+    width: int
+    height: int
+
+    def with_resolution(self, width: int, height: int) -> "View":
+        return View(self.name, self.eye, self.look_at, self.up, self.fov_deg, int(width), int(height))
+
+
+@dataclass
+class Textures:
+    """All diffuse colour textures packed in one array, sRGB-decoded to linear RGB.
+
+    Texture k occupies rows ``offset[k] : offset[k] + width[k] * height[k]`` of
+    ``data``, row-major with row 0 at the top of the image (v = 1).
+    """
+
+    data: np.ndarray = field(default_factory=lambda: np.zeros((1, 3)))  # (n_texels, 3) float64
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+    width: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+    height: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (K,)
+
+    @property
+    def count(self) -> int:
+        return int(self.offset.shape[0])
+
+
+@dataclass
+class Scene:
+    """A renderable scene.
+
+    Attributes (T triangles, M materials):
+      tri_vertices : (T, 3, 3) float64, world-space corners in winding order
+      tri_normals  : (T, 3, 3) float64, per-corner shading normals (unit)
+      tri_uvs      : (T, 3, 2) float64, per-corner texture coordinates (zeros if none)
+      tri_material : (T,) int32, row of ``materials``
+      materials    : (M, lobes.N_COLS) float64, see ``tracer.lobes``
+      environment  : (3,) float64 constant radiance of rays that leave the scene
+    """
+
+    name: str
+    tri_vertices: np.ndarray
+    tri_normals: np.ndarray
+    tri_uvs: np.ndarray
+    tri_material: np.ndarray
+    materials: np.ndarray
+    material_names: list[str]
+    views: dict[str, View]
+    environment: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    textures: Textures = field(default_factory=Textures)
+    metric_params: str = "office"
+    path: Path | None = None
+    # Derived by finalize():
+    tri_geo_normal: np.ndarray | None = None  # (T, 3) unit geometric normal (winding order)
+    tri_area: np.ndarray | None = None  # (T,)
+    emitter_tri: np.ndarray | None = None  # (E,) int32 emissive triangles
+    emitter_cdf: np.ndarray | None = None  # (E,) float64 CDF by power (area * luminance of emission * sides)
+    emitter_power: float = 0.0
+    epsilon: float = 1e-4
+    extent: float = 1.0
+    _bvh: object = None
+
+    # ------------------------------------------------------------------ derived
+    def finalize(self) -> "Scene":
+        where = str(self.path) if self.path else self.name
+        v = np.ascontiguousarray(self.tri_vertices, dtype=np.float64)
+        if v.ndim != 3 or v.shape[1:] != (3, 3) or v.shape[0] == 0:
+            raise SceneError(f"{where}: geometry: no triangles")
+        if not np.all(np.isfinite(v)):
+            raise SceneError(f"{where}: geometry: non-finite vertex coordinates")
+        self.tri_vertices = v
+        self.tri_normals = np.ascontiguousarray(self.tri_normals, dtype=np.float64)
+        self.tri_uvs = np.ascontiguousarray(self.tri_uvs, dtype=np.float64)
+        self.tri_material = np.ascontiguousarray(self.tri_material, dtype=np.int32)
+        self.materials = np.ascontiguousarray(self.materials, dtype=np.float64)
+        self.environment = np.asarray(self.environment, dtype=np.float64).reshape(3)
+        if self.materials.ndim != 2 or self.materials.shape[1] != L.N_COLS:
+            raise SceneError(f"{where}: materials: table has wrong shape {self.materials.shape}")
+        if self.tri_material.min() < 0 or self.tri_material.max() >= self.materials.shape[0]:
+            raise SceneError(f"{where}: geometry: triangle refers to a missing material")
+        cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        length = np.linalg.norm(cross, axis=1)
+        lo, hi = v.reshape(-1, 3).min(0), v.reshape(-1, 3).max(0)
+        self.extent = float(np.max(hi - lo)) or 1.0
+        # Degenerate triangles would give NaN normals: loaders drop them; refuse any left.
+        if np.any(length <= 1e-12 * self.extent**2):
+            raise SceneError(f"{where}: geometry: degenerate (zero-area) triangles remain")
+        self.tri_geo_normal = cross / length[:, None]
+        self.tri_area = 0.5 * length
+        n = self.tri_normals
+        nl = np.linalg.norm(n, axis=2)
+        bad = ~np.isfinite(nl) | (nl < 1e-8)
+        if np.any(bad):  # fall back to the geometric normal where a shading normal is unusable
+            n = np.where(bad[..., None], self.tri_geo_normal[:, None, :], n)
+            nl = np.linalg.norm(n, axis=2)
+        self.tri_normals = np.ascontiguousarray(n / nl[..., None])
+        # Float32 BVH: offset ray origins by a scene-scaled epsilon (STACK-NOTES).
+        centre_scale = float(np.max(np.abs(np.concatenate([lo, hi])))) or 1.0
+        self.epsilon = 2e-5 * max(self.extent, centre_scale)
+        self._build_emitters()
+        return self
+
+    def _build_emitters(self) -> None:
+        emit = self.materials[self.tri_material, L.EMIT:L.EMIT + 3]
+        lum = emit @ np.array([0.2126, 0.7152, 0.0722])
+        sides = np.where(self.materials[self.tri_material, L.TWO_SIDED_EMIT] > 0.5, 2.0, 1.0)
+        power = lum * self.tri_area * sides
+        idx = np.nonzero(power > 0)[0].astype(np.int32)
+        self.emitter_tri = idx
+        if idx.size:
+            cdf = np.cumsum(power[idx])
+            self.emitter_power = float(cdf[-1])
+            self.emitter_cdf = cdf / cdf[-1]
+        else:
+            self.emitter_power = 0.0
+            self.emitter_cdf = np.zeros(0)
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def triangle_count(self) -> int:
+        return int(self.tri_vertices.shape[0])
+
+    def lobes_present(self) -> int:
+        """Bit mask of the lobes any material in the scene has (``tracer.lobes.Lobe``)."""
+        m = self.materials[np.unique(self.tri_material)]
+        mask = 0
+        if np.any(m[:, L.RHO_D:L.RHO_D + 3] > 0):
+            mask |= L.DIFFUSE
+        if np.any((m[:, L.GLOSSY_MODEL] > 0) & np.any(m[:, L.RHO_G:L.RHO_G + 3] > 0, axis=1)):
+            mask |= L.GLOSSY
+        if np.any((m[:, L.SPECULAR_MODEL] > 0) & np.any(m[:, L.RHO_S:L.RHO_S + 3] > 0, axis=1)):
+            mask |= L.SPECULAR
+        return mask
+
+    def view(self, name: str | None) -> View:
+        if name is None:
+            name = next(iter(self.views))
+        if name not in self.views:
+            known = ", ".join(self.views) or "none"
+            raise SceneError(f"{self.path or self.name}: views: no view named {name!r} (known: {known})")
+        return self.views[name]
+
+    @property
+    def bvh(self):
+        """The embree BVH, built on first use (see ``tracer.bvh``)."""
+        if self._bvh is None:
+            from .bvh import Bvh
+
+            self._bvh = Bvh(self.tri_vertices)
+        return self._bvh
