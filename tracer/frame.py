@@ -1,0 +1,69 @@
+"""Orthonormal shading frames and small 3-vector helpers for numba kernels.
+
+Vectors are ``UniTuple(float64, 3)`` tuples ``(x, y, z)``.  The local shading
+frame has the normal along +z, the tangent ``t`` along +x and the bitangent
+``b`` along +y (anisotropic lobes put ``alpha_x`` along ``t``).
+"""
+import math
+
+from numba import njit
+
+
+@njit(cache=True)
+def dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True)
+def normalize(v):
+    """Unit vector along ``v``; the zero vector maps to +z so callers never see NaN."""
+    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if length == 0.0:
+        return (0.0, 0.0, 1.0)
+    inv = 1.0 / length
+    return (v[0] * inv, v[1] * inv, v[2] * inv)
+
+
+@njit(cache=True)
+def reflect_z(w):
+    """Mirror direction of ``w`` about the local normal +z."""
+    return (-w[0], -w[1], w[2])
+
+
+@njit(cache=True)
+def make_frame(n):
+    """Tangent and bitangent ``(t, b)`` completing the unit normal ``n`` to a right-handed basis.
+
+    Branchless construction of Duff et al. 2017, "Building an Orthonormal
+    Basis, Revisited" (JCGT 6(1)); it is continuous except on the plane
+    n.z = 0's sign flip and stays orthonormal near n = -z, where Frisvad's
+    original loses precision.
+    """
+    sign = math.copysign(1.0, n[2])
+    a = -1.0 / (sign + n[2])
+    b = n[0] * n[1] * a
+    t = (1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
+    bt = (b, sign + n[1] * n[1] * a, -n[1])
+    return t, bt
+
+
+@njit(cache=True)
+def to_local(t, b, n, v):
+    """Coordinates of world vector ``v`` in the frame (t, b, n)."""
+    return (dot(v, t), dot(v, b), dot(v, n))
+
+
+@njit(cache=True)
+def to_world(t, b, n, v_local):
+    """World vector of local coordinates ``v_local`` in the frame (t, b, n)."""
+    x, y, z = v_local
+    return (
+        x * t[0] + y * b[0] + z * n[0],
+        x * t[1] + y * b[1] + z * n[1],
+        x * t[2] + y * b[2] + z * n[2],
+    )
