@@ -11,6 +11,8 @@ is routed by the flag of the lobe actually sampled, never by material type.
 """
 from enum import IntEnum
 
+import numpy as np
+
 
 class Lobe(IntEnum):
     """pbrt-style BxDF flags; bit masks so a set of lobes is an int."""
@@ -65,3 +67,12 @@ N_COLS = 20
 # Paper 5.4: high gloss = Ward alpha <= 0.05 or Phong n >= 320 (GGX: alpha <= 0.05).
 HIGH_GLOSS_MAX_ALPHA = 0.05
 HIGH_GLOSS_MIN_PHONG_N = 320.0
+
+
+def material_lobes(materials: np.ndarray) -> np.ndarray:
+    """(M,) int32 bit mask of the lobes each material row has (a lobe needs a model and rho > 0)."""
+    m = np.asarray(materials)
+    diffuse = np.any(m[:, RHO_D:RHO_D + 3] > 0, axis=1)
+    glossy = (m[:, GLOSSY_MODEL] > 0) & np.any(m[:, RHO_G:RHO_G + 3] > 0, axis=1)
+    specular = (m[:, SPECULAR_MODEL] > 0) & np.any(m[:, RHO_S:RHO_S + 3] > 0, axis=1)
+    return (diffuse * DIFFUSE + glossy * GLOSSY + specular * SPECULAR).astype(np.int32)

@@ -147,15 +147,8 @@ class Scene:
 
     def lobes_present(self) -> int:
         """Bit mask of the lobes any material in the scene has (``tracer.lobes.Lobe``)."""
-        m = self.materials[np.unique(self.tri_material)]
-        mask = 0
-        if np.any(m[:, L.RHO_D:L.RHO_D + 3] > 0):
-            mask |= L.DIFFUSE
-        if np.any((m[:, L.GLOSSY_MODEL] > 0) & np.any(m[:, L.RHO_G:L.RHO_G + 3] > 0, axis=1)):
-            mask |= L.GLOSSY
-        if np.any((m[:, L.SPECULAR_MODEL] > 0) & np.any(m[:, L.RHO_S:L.RHO_S + 3] > 0, axis=1)):
-            mask |= L.SPECULAR
-        return mask
+        used = np.unique(self.tri_material)
+        return int(np.bitwise_or.reduce(L.material_lobes(self.materials[used]))) if used.size else 0
 
     def view(self, name: str | None) -> View:
         if name is None:

@@ -1,0 +1,100 @@
+"""Embree BVH with ray queries split over a thread pool.
+
+One ``run()`` is a single-threaded nogil loop inside embreex, so a batch is
+cut into one slice per worker and the slices run concurrently (STACK-NOTES:
+throughput doubles on two cores).  Inputs are C-contiguous float32 (n, 3);
+outputs are written into caller-owned arrays, so a wavefront loop allocates
+nothing per bounce.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from embreex import mesh_construction, rtcore_scene
+
+# Below this many rays the thread hand-off costs more than it saves.
+_MIN_RAYS_PER_THREAD = 4096
+
+
+def worker_count() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class Bvh:
+    """Closest-hit and occlusion queries over a triangle soup.
+
+    vertices : (T, 3, 3) float64 world-space triangle corners; the BVH holds a
+    float32 copy, primitive ids are triangle indices.
+    """
+
+    def __init__(self, tri_vertices: np.ndarray, threads: int | None = None):
+        self._scene = rtcore_scene.EmbreeScene()
+        self._verts32 = np.ascontiguousarray(tri_vertices, dtype=np.float32)
+        self._mesh = mesh_construction.TriangleMesh(self._scene, self._verts32)
+        self.threads = threads or worker_count()
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        # The first run() commits the scene; two threads must not race on it.
+        o = np.zeros((1, 3), np.float32)
+        d = np.array([[0.0, 0.0, 1.0]], np.float32)
+        self._scene.run(o, d, output=1)
+        self.rays_traced = 0  # closest-hit rays
+        self.shadow_rays_traced = 0
+
+    def _slices(self, n: int) -> list[slice]:
+        k = min(self.threads, max(1, n // _MIN_RAYS_PER_THREAD))
+        edges = np.linspace(0, n, k + 1).astype(np.int64)
+        return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+    def intersect(self, origins: np.ndarray, dirs: np.ndarray, out_t: np.ndarray,
+                  out_prim: np.ndarray, out_u: np.ndarray, out_v: np.ndarray) -> None:
+        """Closest hits of rays ``origins[i] + t dirs[i]``, t in (0, inf).
+
+        origins, dirs : (n, 3) float32 C-contiguous
+        out_t : (n,) float32, out_prim : (n,) int32 (-1 = miss), out_u, out_v : (n,) float32
+        barycentrics: hit = (1 - u - v) p0 + u p1 + v p2.
+        """
+        n = origins.shape[0]
+        self.rays_traced += n
+        if n == 0:
+            return
+
+        def job(s: slice) -> None:
+            r = self._scene.run(origins[s], dirs[s], output=1)
+            out_t[s] = r["tfar"]
+            out_prim[s] = r["primID"]
+            out_u[s] = r["u"]
+            out_v[s] = r["v"]
+
+        self._map(job, n)
+
+    def occluded(self, origins: np.ndarray, dirs: np.ndarray, tmax: np.ndarray,
+                 out_blocked: np.ndarray) -> None:
+        """Shadow rays: ``out_blocked[i]`` = True when anything lies on (0, tmax[i]).
+
+        tmax : (n,) float32 (copied: embree writes into the array it is given).
+        """
+        n = origins.shape[0]
+        self.shadow_rays_traced += n
+        if n == 0:
+            return
+
+        def job(s: slice) -> None:
+            dist = np.array(tmax[s], dtype=np.float32, copy=True)
+            r = self._scene.run(origins[s], dirs[s], query="OCCLUDED", dists=dist)
+            out_blocked[s] = r != -1
+
+        self._map(job, n)
+
+    def _map(self, job, n: int) -> None:
+        slices = self._slices(n)
+        if self._pool is None or len(slices) == 1:
+            for s in slices:
+                job(s)
+            return
+        for f in [self._pool.submit(job, s) for s in slices]:
+            f.result()

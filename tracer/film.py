@@ -1,0 +1,64 @@
+"""Progressive per-component accumulation in float64: sum, sum of squares, sample count."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Film:
+    """Accumulators for the classes one estimator records.
+
+    names : component names, one per slot (e.g. ("D",) or ("D", "ID", "IG", "H"))
+    sum, sumsq : (slots, H*W, 3) float64;  count : (slots, H*W) int64 samples per pixel
+    """
+
+    names: tuple[str, ...]
+    width: int
+    height: int
+    sum: np.ndarray
+    sumsq: np.ndarray
+    count: np.ndarray
+    discarded: int = 0  # samples dropped because a value was NaN or Inf
+
+    @classmethod
+    def empty(cls, names, width: int, height: int) -> "Film":
+        s = len(names)
+        p = width * height
+        return cls(tuple(names), width, height, np.zeros((s, p, 3)), np.zeros((s, p, 3)),
+                   np.zeros((s, p), np.int64))
+
+    def slot(self, name: str) -> int:
+        return self.names.index(name)
+
+    def reset(self) -> None:
+        self.sum[:] = 0.0
+        self.sumsq[:] = 0.0
+        self.count[:] = 0
+        self.discarded = 0
+
+    def mean(self, name: str) -> np.ndarray:
+        """(H, W, 3) per-pixel mean; exactly 0 where a pixel has no samples."""
+        s = self.slot(name)
+        n = self.count[s][:, None]
+        m = np.divide(self.sum[s], n, out=np.zeros_like(self.sum[s]), where=n > 0)
+        return m.reshape(self.height, self.width, 3)
+
+    def variance(self, name: str) -> np.ndarray:
+        """(H, W, 3) unbiased per-sample variance (0 with fewer than 2 samples)."""
+        s = self.slot(name)
+        n = self.count[s][:, None].astype(np.float64)
+        mean = np.divide(self.sum[s], n, out=np.zeros_like(self.sum[s]), where=n > 0)
+        var = np.divide(self.sumsq[s] - n * mean * mean, n - 1.0,
+                        out=np.zeros_like(self.sum[s]), where=n > 1)
+        return np.maximum(var, 0.0).reshape(self.height, self.width, 3)
+
+    def mean_variance(self, name: str) -> np.ndarray:
+        """(H, W, 3) variance of the per-pixel mean (variance / samples)."""
+        s = self.slot(name)
+        n = self.count[s].reshape(self.height, self.width)[..., None].astype(np.float64)
+        return np.divide(self.variance(name), n, out=np.zeros((self.height, self.width, 3)), where=n > 0)
+
+    def samples(self, name: str) -> np.ndarray:
+        return self.count[self.slot(name)].reshape(self.height, self.width)

@@ -1,0 +1,123 @@
+"""The G-buffer of the visible surfaces: per-pixel lobe reflectances for the metric.
+
+One camera ray through each pixel centre.  rho_hg / rho_lg hold the glossy
+lobe's reflectance in the high- or low-gloss array by the paper's 5.4 split.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from . import lobes as L
+from .bsdf import glossy_is_high
+from .camera import CameraBasis, generate_camera_rays
+from .texture_kernels import sample_texture
+
+
+@dataclass
+class GBuffer:
+    """Per-pixel data at the visible point; row 0 is the top of the image.
+
+    rho_d, rho_hg, rho_lg, rho_s : (H, W, 3) float64 linear RGB lobe reflectances
+    material_id : (H, W) int32, -1 where the ray leaves the scene
+    depth : (H, W) float64 distance along the camera ray, inf where nothing is hit
+    normal : (H, W, 3) float64 unit shading normal facing the camera (0 where nothing is hit)
+    """
+
+    rho_d: np.ndarray
+    rho_hg: np.ndarray
+    rho_lg: np.ndarray
+    rho_s: np.ndarray
+    material_id: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+
+    def lobe_mask(self, material_lobes: np.ndarray) -> np.ndarray:
+        """(H, W) int32 lobes of the visible material, or 0 where nothing is hit."""
+        ids = self.material_id
+        out = np.zeros(ids.shape, np.int32)
+        hit = ids >= 0
+        out[hit] = material_lobes[ids[hit]]
+        return out
+
+
+@njit(cache=True, parallel=True)
+def _fill(tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_data, tex_offset,
+          tex_width, tex_height, d64, hit_t, hit_prim, hit_u, hit_v,
+          rho_d, rho_hg, rho_lg, rho_s, material_id, depth, normal):
+    for i in prange(hit_prim.shape[0]):
+        prim = hit_prim[i]
+        for c in range(3):
+            rho_d[i, c] = 0.0
+            rho_hg[i, c] = 0.0
+            rho_lg[i, c] = 0.0
+            rho_s[i, c] = 0.0
+            normal[i, c] = 0.0
+        if prim < 0:
+            material_id[i] = -1
+            depth[i] = np.inf
+            continue
+        m = tri_material[prim]
+        material_id[i] = m
+        depth[i] = hit_t[i]
+        bu = np.float64(hit_u[i])
+        bv = np.float64(hit_v[i])
+        bw = 1.0 - bu - bv
+        n0 = bw * tri_normals[prim, 0, 0] + bu * tri_normals[prim, 1, 0] + bv * tri_normals[prim, 2, 0]
+        n1 = bw * tri_normals[prim, 0, 1] + bu * tri_normals[prim, 1, 1] + bv * tri_normals[prim, 2, 1]
+        n2 = bw * tri_normals[prim, 0, 2] + bu * tri_normals[prim, 1, 2] + bv * tri_normals[prim, 2, 2]
+        nl = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if nl < 1e-12:
+            n0, n1, n2, nl = tri_geo_normal[prim, 0], tri_geo_normal[prim, 1], tri_geo_normal[prim, 2], 1.0
+        if n0 * d64[i, 0] + n1 * d64[i, 1] + n2 * d64[i, 2] > 0.0:
+            nl = -nl
+        normal[i, 0] = n0 / nl
+        normal[i, 1] = n1 / nl
+        normal[i, 2] = n2 / nl
+        cr, cg, cb = 1.0, 1.0, 1.0
+        tex = int(materials[m, L.TEX_D])
+        if tex >= 0:
+            tu = bw * tri_uvs[prim, 0, 0] + bu * tri_uvs[prim, 1, 0] + bv * tri_uvs[prim, 2, 0]
+            tv = bw * tri_uvs[prim, 0, 1] + bu * tri_uvs[prim, 1, 1] + bv * tri_uvs[prim, 2, 1]
+            cr, cg, cb = sample_texture(tex_data, tex_offset, tex_width, tex_height, tex, tu, tv)
+        rho_d[i, 0] = materials[m, L.RHO_D] * cr
+        rho_d[i, 1] = materials[m, L.RHO_D + 1] * cg
+        rho_d[i, 2] = materials[m, L.RHO_D + 2] * cb
+        if materials[m, L.GLOSSY_MODEL] > 0:
+            high = glossy_is_high(materials, m)
+            for c in range(3):
+                if high:
+                    rho_hg[i, c] = materials[m, L.RHO_G + c]
+                else:
+                    rho_lg[i, c] = materials[m, L.RHO_G + c]
+        if materials[m, L.SPECULAR_MODEL] > 0:
+            for c in range(3):
+                rho_s[i, c] = materials[m, L.RHO_S + c]
+
+
+def render_gbuffer_with(scene, camera: CameraBasis) -> GBuffer:
+    w, h = camera.width, camera.height
+    n = w * h
+    pixel = np.arange(n, dtype=np.int64)
+    key = np.zeros(n, np.uint64)
+    o32 = np.zeros((n, 3), np.float32)
+    d32 = np.zeros((n, 3), np.float32)
+    d64 = np.zeros((n, 3))
+    generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, w, h, pixel,
+                         np.zeros(n, np.int64), 0, 0, False, key, o32, d32, d64)
+    t = np.zeros(n, np.float32)
+    prim = np.zeros(n, np.int32)
+    u = np.zeros(n, np.float32)
+    v = np.zeros(n, np.float32)
+    scene.bvh.intersect(o32, d32, t, prim, u, v)
+    rho = [np.zeros((n, 3)) for _ in range(4)]
+    mat = np.zeros(n, np.int32)
+    depth = np.zeros(n)
+    normal = np.zeros((n, 3))
+    tx = scene.textures
+    _fill(scene.tri_normals, scene.tri_uvs, scene.tri_geo_normal, scene.tri_material, scene.materials,
+          tx.data, tx.offset, tx.width, tx.height, d64, t, prim, u, v, *rho, mat, depth, normal)
+    return GBuffer(*(r.reshape(h, w, 3) for r in rho), mat.reshape(h, w), depth.reshape(h, w),
+                   normal.reshape(h, w, 3))

@@ -1,0 +1,164 @@
+"""The wavefront loop: runs one estimator over a list of (pixel, sample) paths.
+
+Buffers are allocated once per batch size and reused, so a progressive
+session can call :meth:`Integrator.trace` every frame without allocating.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import lobes as L
+from .camera import CameraBasis, generate_camera_rays
+from .estimators import Estimator
+from .film import Film
+from .path_kernels import N_CLASSES, compact_rays, compact_shadows, flush_paths, resolve_shadows, shade
+from .scene import Scene
+
+DEFAULT_BATCH = 1 << 17
+
+
+@dataclass
+class TraceStats:
+    paths: int = 0
+    rays: int = 0  # closest-hit rays, camera rays included
+    shadow_rays: int = 0
+    discarded: int = 0  # path samples dropped for a non-finite value
+
+    def add(self, other: "TraceStats") -> None:
+        self.paths += other.paths
+        self.rays += other.rays
+        self.shadow_rays += other.shadow_rays
+        self.discarded += other.discarded
+
+
+class Integrator:
+    """Wavefront path tracer over one scene.
+
+    max_bounces : indirect bounces (Cycles' convention: at most 1 + max_bounces
+    scattering vertices; Mitsuba's max_depth = max_bounces + 2).
+    classification : "pure" (the paper's) or "first-lobe" (Cycles/LuxCore passes).
+    """
+
+    def __init__(self, scene: Scene, *, max_bounces: int = 4, classification: str = "pure",
+                 batch_size: int = DEFAULT_BATCH, rr_start: int = 4):
+        if max_bounces < 0:
+            raise ValueError("max_bounces must be >= 0")
+        self.scene = scene
+        self.max_vertex = 1 + int(max_bounces)
+        self.first_lobe = classification == "first-lobe"
+        self.rr_start = int(rr_start)
+        self.bvh = scene.bvh
+        self.batch = int(batch_size)
+        t = scene.triangle_count
+        light_pdf = np.zeros(t)
+        if scene.emitter_tri.size:
+            light_pdf[scene.emitter_tri] = np.diff(np.concatenate([[0.0], scene.emitter_cdf]))
+        self.tri_light_pdf = light_pdf
+        self._alloc(self.batch)
+
+    def _alloc(self, b: int) -> None:
+        f32, f64 = np.float32, np.float64
+        self.key = np.zeros(b, np.uint64)
+        self.throughput = np.zeros((b, 3), f64)
+        self.label = np.zeros(b, np.int32)
+        self.emit_class = np.zeros(b, np.int32)
+        self.prev_pdf = np.zeros(b, f64)
+        self.prev_delta = np.zeros(b, np.bool_)
+        self.vertex = np.zeros(b, np.int32)
+        self.acc = np.zeros((b, N_CLASSES, 3), f64)
+        self.active = np.zeros(b, np.int32)
+        self.active2 = np.zeros(b, np.int32)
+        self.ray_o64 = np.zeros((b, 3), f64)
+        self.ray_d64 = np.zeros((b, 3), f64)
+        self.ray_o32 = np.zeros((b, 3), f32)
+        self.ray_d32 = np.zeros((b, 3), f32)
+        self.hit_t = np.zeros(b, f32)
+        self.hit_prim = np.zeros(b, np.int32)
+        self.hit_u = np.zeros(b, f32)
+        self.hit_v = np.zeros(b, f32)
+        self.next_o64 = np.zeros((b, 3), f64)
+        self.next_d64 = np.zeros((b, 3), f64)
+        self.next_o32 = np.zeros((b, 3), f32)
+        self.next_d32 = np.zeros((b, 3), f32)
+        self.next_alive = np.zeros(b, np.bool_)
+        self.sh_o32 = np.zeros((b, 3), f32)
+        self.sh_d32 = np.zeros((b, 3), f32)
+        self.sh_t = np.zeros(b, f32)
+        self.sh_has = np.zeros(b, np.bool_)
+        self.nee_val = np.zeros((b, 3), f64)
+        self.nee_class = np.zeros(b, np.int32)
+        self.sh_slot = np.zeros(b, np.int32)
+        self.shc_o32 = np.zeros((b, 3), f32)
+        self.shc_d32 = np.zeros((b, 3), f32)
+        self.shc_t = np.zeros(b, f32)
+        self.sh_blocked = np.zeros(b, np.bool_)
+
+    def trace(self, estimator: Estimator, camera: CameraBasis, pixel: np.ndarray, sample: np.ndarray,
+              film: Film, *, seed: int = 0, progress=None) -> TraceStats:
+        """Trace one path per (pixel[i], sample[i]) with ``estimator``; add them to ``film``.
+
+        pixel, sample : (n,) int64.  ``film`` must have a slot per recorded class.
+        ``progress`` is called with the number of paths finished after each batch.
+        """
+        pixel = np.ascontiguousarray(pixel, np.int64)
+        sample = np.ascontiguousarray(sample, np.int64)
+        slots = np.full(N_CLASSES, -1, np.int32)
+        for c, s in zip(estimator.records, range(len(estimator.records))):
+            slots[list(("D", "ID", "IG", "IS", "H")).index(c)] = film.slot(c)
+        stats = TraceStats()
+        sc = self.scene
+        for start in range(0, pixel.shape[0], self.batch):
+            pix = pixel[start:start + self.batch]
+            smp = sample[start:start + self.batch]
+            m = pix.shape[0]
+            rays0, sh0 = self.bvh.rays_traced, self.bvh.shadow_rays_traced
+            generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
+                                 camera.height, pix, smp, int(seed), int(estimator.stream), True,
+                                 self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
+            self.ray_o64[:m] = camera.eye
+            self.throughput[:m] = 1.0
+            self.label[:m] = 0
+            self.emit_class[:m] = 0
+            self.prev_pdf[:m] = 0.0
+            self.prev_delta[:m] = True
+            self.vertex[:m] = 1
+            self.acc[:m] = 0.0
+            active = self.active
+            spare = self.active2
+            active[:m] = np.arange(m, dtype=np.int32)
+            k = m
+            while k > 0:
+                self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
+                                   self.hit_u[:k], self.hit_v[:k])
+                shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
+                      sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
+                      sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
+                      sc.environment, sc.epsilon,
+                      estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
+                      self.rr_start,
+                      self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
+                      self.prev_delta, self.vertex, self.acc,
+                      active[:k], self.ray_o64[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
+                      self.hit_u[:k], self.hit_v[:k],
+                      self.next_o64[:k], self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],
+                      self.next_alive[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
+                      self.sh_has[:k], self.nee_val[:k], self.nee_class[:k])
+                ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
+                                     self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
+                if ns:
+                    self.bvh.occluded(self.shc_o32[:ns], self.shc_d32[:ns], self.shc_t[:ns],
+                                      self.sh_blocked[:ns])
+                    resolve_shadows(self.sh_slot[:ns], self.sh_blocked[:ns], active[:k], self.nee_val[:k],
+                                    self.nee_class[:k], self.acc)
+                k = compact_rays(active[:k], self.next_alive[:k], self.next_o64[:k], self.next_d64[:k],
+                                 self.next_o32[:k], self.next_d32[:k], spare, self.ray_o64, self.ray_d64,
+                                 self.ray_o32, self.ray_d32)
+                active, spare = spare, active
+            d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)
+            film.discarded += d
+            stats.add(TraceStats(m, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))
+            if progress is not None:
+                progress(m)
+        return stats

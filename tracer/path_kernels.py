@@ -1,0 +1,373 @@
+"""Wavefront path-tracing stages as numba kernels (DESIGN.md section 3).
+
+The Python loop in ``tracer.integrator`` reads like pbrt's wavefront
+integrator: generate camera rays -> intersect -> shade (emission, next-event
+estimation, BSDF sampling, roulette) -> trace shadow rays -> resolve shadows ->
+compact -> repeat; finally flush per-path class sums into the film.
+
+Path classes (the light-transport components) are indices 0..4:
+D (direct, including emission seen directly), ID, IG, IS, H (hybrid).  A path
+carries ``label``, the class of contributions made at its current vertex,
+i.e. the class of its eye-side lobes: 0 (none yet, so D) at the visible point,
+then the class of the first sampled lobe, becoming H in ``pure`` mode as soon
+as a different lobe is sampled (in ``first-lobe`` mode it never changes).
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from . import lobes as L
+from .bsdf import bsdf_eval, bsdf_sample
+from .frame import make_frame, to_local, to_world
+from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
+                  DIM_ROULETTE, uniform, vertex_dim)
+from .texture_kernels import sample_texture
+from .warp import square_to_uniform_triangle
+
+CLASS_D = 0
+CLASS_ID = 1
+CLASS_IG = 2
+CLASS_IS = 3
+CLASS_H = 4
+N_CLASSES = 5
+CLASS_NAMES = ("D", "ID", "IG", "IS", "H")
+
+
+@njit(cache=True, inline="always")
+def lobe_class(lobe):
+    if lobe == L.DIFFUSE:
+        return CLASS_ID
+    if lobe == L.GLOSSY:
+        return CLASS_IG
+    return CLASS_IS
+
+
+@njit(cache=True, inline="always")
+def next_label(label, lobe, first_lobe_mode):
+    """Class of the contributions one vertex further down the path after sampling ``lobe``."""
+    c = lobe_class(lobe)
+    if label == CLASS_D:
+        return c
+    if first_lobe_mode or label == c:
+        return label
+    return CLASS_H
+
+
+@njit(cache=True, inline="always")
+def recorded(cls, record_mask):
+    return (record_mask >> cls) & 1
+
+
+@njit(cache=True, inline="always")
+def reachable(label, record_mask, first_lobe_mode):
+    """Can a path whose current label is ``label`` still add to a recorded class?"""
+    if label == CLASS_D:
+        return True
+    if recorded(label, record_mask):
+        return True
+    return (not first_lobe_mode) and label != CLASS_H and recorded(CLASS_H, record_mask) == 1
+
+
+@njit(cache=True, inline="always")
+def _dot(a0, a1, a2, b0, b1, b2):
+    return a0 * b0 + a1 * b1 + a2 * b2
+
+
+@njit(cache=True, inline="always")
+def _pick_emitter(cdf, u):
+    """Index into the emitter list with P(i) = cdf[i] - cdf[i-1] (binary search)."""
+    lo = 0
+    hi = cdf.shape[0] - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if cdf[mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, parallel=True)
+def shade(
+    # scene
+    tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+    materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf, environment,
+    eps,
+    # estimator parameters
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start,
+    # per-path state (indexed by path id)
+    key, throughput, label, emit_class, prev_pdf, prev_delta, vertex, acc,
+    # current rays and their hits (indexed by active slot k)
+    active, ray_o64, ray_d64, hit_t, hit_prim, hit_u, hit_v,
+    # outputs (indexed by k)
+    next_o64, next_d64, next_o32, next_d32, next_alive,
+    sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
+):
+    """Stage: shade every active hit; write the continuation ray and at most one shadow ray."""
+    n_active = active.shape[0]
+    n_emit = emitter_tri.shape[0]
+    env_on = environment[0] > 0.0 or environment[1] > 0.0 or environment[2] > 0.0
+    for k in prange(n_active):
+        pid = active[k]
+        next_alive[k] = False
+        sh_has[k] = False
+        v_idx = vertex[pid]
+        ecls = emit_class[pid]
+        prim = hit_prim[k]
+        tr = throughput[pid, 0]
+        tg = throughput[pid, 1]
+        tb = throughput[pid, 2]
+        dx = ray_d64[k, 0]
+        dy = ray_d64[k, 1]
+        dz = ray_d64[k, 2]
+        if prim < 0:  # escaped: the constant environment
+            if env_on and recorded(ecls, record_mask):
+                acc[pid, ecls, 0] += tr * environment[0]
+                acc[pid, ecls, 1] += tg * environment[1]
+                acc[pid, ecls, 2] += tb * environment[2]
+            continue
+        m = tri_material[prim]
+        bu = np.float64(hit_u[k])
+        bv = np.float64(hit_v[k])
+        bw = 1.0 - bu - bv
+        px = bw * tri_vertices[prim, 0, 0] + bu * tri_vertices[prim, 1, 0] + bv * tri_vertices[prim, 2, 0]
+        py = bw * tri_vertices[prim, 0, 1] + bu * tri_vertices[prim, 1, 1] + bv * tri_vertices[prim, 2, 1]
+        pz = bw * tri_vertices[prim, 0, 2] + bu * tri_vertices[prim, 1, 2] + bv * tri_vertices[prim, 2, 2]
+        gx = tri_geo_normal[prim, 0]
+        gy = tri_geo_normal[prim, 1]
+        gz = tri_geo_normal[prim, 2]
+        wox = -dx
+        woy = -dy
+        woz = -dz
+        cos_go = _dot(gx, gy, gz, wox, woy, woz)
+
+        # Emission reaching the previous vertex (or the camera).
+        er = materials[m, L.EMIT]
+        eg = materials[m, L.EMIT + 1]
+        eb = materials[m, L.EMIT + 2]
+        if (er > 0.0 or eg > 0.0 or eb > 0.0) and recorded(ecls, record_mask):
+            if cos_go > 0.0 or materials[m, L.TWO_SIDED_EMIT] > 0.5:
+                w = 1.0
+                if v_idx > 1 and not prev_delta[pid]:
+                    dist = hit_t[k]
+                    p_light = tri_light_pdf[prim] / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
+                    pb = prev_pdf[pid]
+                    w = pb * pb / (pb * pb + p_light * p_light)
+                acc[pid, ecls, 0] += tr * er * w
+                acc[pid, ecls, 1] += tg * eg * w
+                acc[pid, ecls, 2] += tb * eb * w
+
+        lab = label[pid]
+        if v_idx > max_vertex or not reachable(lab, record_mask, first_lobe_mode):
+            continue
+
+        # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
+        dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC
+        nx = bw * tri_normals[prim, 0, 0] + bu * tri_normals[prim, 1, 0] + bv * tri_normals[prim, 2, 0]
+        ny = bw * tri_normals[prim, 0, 1] + bu * tri_normals[prim, 1, 1] + bv * tri_normals[prim, 2, 1]
+        nz = bw * tri_normals[prim, 0, 2] + bu * tri_normals[prim, 1, 2] + bv * tri_normals[prim, 2, 2]
+        nl = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nl > 1e-12:
+            nx /= nl
+            ny /= nl
+            nz /= nl
+        else:
+            nx, ny, nz = gx, gy, gz
+        if _dot(nx, ny, nz, gx, gy, gz) < 0.0:  # shading normal must share the geometric side
+            nx, ny, nz = -nx, -ny, -nz
+        if not dielectric and cos_go < 0.0:
+            gx, gy, gz = -gx, -gy, -gz
+            nx, ny, nz = -nx, -ny, -nz
+        if not dielectric and _dot(nx, ny, nz, wox, woy, woz) <= 0.0:
+            nx, ny, nz = gx, gy, gz  # wo below the shading hemisphere: fall back to flat shading
+        n = (nx, ny, nz)
+        t_ax, b_ax = make_frame(n)
+        wo_l = to_local(t_ax, b_ax, n, (wox, woy, woz))
+
+        rdr = materials[m, L.RHO_D]
+        rdg = materials[m, L.RHO_D + 1]
+        rdb = materials[m, L.RHO_D + 2]
+        tex = int(materials[m, L.TEX_D])
+        if tex >= 0:
+            tu = bw * tri_uvs[prim, 0, 0] + bu * tri_uvs[prim, 1, 0] + bv * tri_uvs[prim, 2, 0]
+            tv = bw * tri_uvs[prim, 0, 1] + bu * tri_uvs[prim, 1, 1] + bv * tri_uvs[prim, 2, 1]
+            cr, cg, cb = sample_texture(tex_data, tex_offset, tex_width, tex_height, tex, tu, tv)
+            rdr *= cr
+            rdg *= cg
+            rdb *= cb
+        rho_d = (rdr, rdg, rdb)
+        pkey = key[pid]
+
+        # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted.
+        if n_emit > 0 and recorded(lab, record_mask):
+            j = _pick_emitter(emitter_cdf, uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK)))
+            lt = emitter_tri[j]
+            b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
+                                                uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
+            b2 = 1.0 - b0 - b1
+            qx = b0 * tri_vertices[lt, 0, 0] + b1 * tri_vertices[lt, 1, 0] + b2 * tri_vertices[lt, 2, 0]
+            qy = b0 * tri_vertices[lt, 0, 1] + b1 * tri_vertices[lt, 1, 1] + b2 * tri_vertices[lt, 2, 1]
+            qz = b0 * tri_vertices[lt, 0, 2] + b1 * tri_vertices[lt, 1, 2] + b2 * tri_vertices[lt, 2, 2]
+            lx = qx - px
+            ly = qy - py
+            lz = qz - pz
+            d2 = lx * lx + ly * ly + lz * lz
+            if d2 > 0.0:
+                dist = math.sqrt(d2)
+                lx /= dist
+                ly /= dist
+                lz /= dist
+                lm = tri_material[lt]
+                cos_l = -_dot(tri_geo_normal[lt, 0], tri_geo_normal[lt, 1], tri_geo_normal[lt, 2], lx, ly, lz)
+                if materials[lm, L.TWO_SIDED_EMIT] > 0.5:
+                    cos_l = abs(cos_l)
+                cos_g = _dot(gx, gy, gz, lx, ly, lz)
+                if cos_l > 1e-9 and (dielectric or cos_g > 0.0):
+                    wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
+                    fr, fg, fb, pdf_b = bsdf_eval(materials, m, rho_d, wo_l, wi_l, L.ALL_LOBES)
+                    if fr > 0.0 or fg > 0.0 or fb > 0.0:
+                        p_light = tri_light_pdf[lt] / tri_area[lt] * d2 / cos_l
+                        w = p_light * p_light / (p_light * p_light + pdf_b * pdf_b)
+                        c = abs(wi_l[2]) * w / p_light
+                        nee_val[k, 0] = tr * fr * materials[lm, L.EMIT] * c
+                        nee_val[k, 1] = tg * fg * materials[lm, L.EMIT + 1] * c
+                        nee_val[k, 2] = tb * fb * materials[lm, L.EMIT + 2] * c
+                        nee_class[k] = lab
+                        side = 1.0 if cos_g > 0.0 else -1.0
+                        sh_o32[k, 0] = px + side * eps * gx
+                        sh_o32[k, 1] = py + side * eps * gy
+                        sh_o32[k, 2] = pz + side * eps * gz
+                        sh_d32[k, 0] = lx
+                        sh_d32[k, 1] = ly
+                        sh_d32[k, 2] = lz
+                        sh_t[k] = dist - 4.0 * eps
+                        sh_has[k] = sh_t[k] > 0.0
+
+        # Russian roulette on the throughput, after a minimum depth; unbiased (divide by survival).
+        if v_idx >= rr_start:
+            q = min(0.95, max(tr, max(tg, tb)))
+            if q <= 0.0 or uniform(pkey, vertex_dim(v_idx, DIM_ROULETTE)) >= q:
+                continue
+            tr /= q
+            tg /= q
+            tb /= q
+
+        # BSDF sampling: only the first lobe is restricted (dedicated estimators).
+        mask = first_mask if v_idx == 1 else L.ALL_LOBES
+        wi_l, wr, wg, wb, pdf_s, lobe, delta = bsdf_sample(
+            materials, m, rho_d, wo_l, mask,
+            uniform(pkey, vertex_dim(v_idx, DIM_LOBE)),
+            uniform(pkey, vertex_dim(v_idx, DIM_DIR_U)),
+            uniform(pkey, vertex_dim(v_idx, DIM_DIR_V)))
+        if lobe == 0 or not (wr > 0.0 or wg > 0.0 or wb > 0.0):
+            continue
+        wix, wiy, wiz = to_world(t_ax, b_ax, n, wi_l)
+        cos_gi = _dot(gx, gy, gz, wix, wiy, wiz)
+        if not dielectric and cos_gi <= 0.0:
+            continue  # shading-normal sample that would pass through the surface
+        new_label = next_label(lab, lobe, first_lobe_mode)
+        if not (recorded(lab, record_mask) or reachable(new_label, record_mask, first_lobe_mode)):
+            continue
+        throughput[pid, 0] = tr * wr
+        throughput[pid, 1] = tg * wg
+        throughput[pid, 2] = tb * wb
+        emit_class[pid] = lab
+        label[pid] = new_label
+        prev_pdf[pid] = pdf_s
+        prev_delta[pid] = delta
+        vertex[pid] = v_idx + 1
+        side = 1.0 if cos_gi > 0.0 else -1.0
+        ox = px + side * eps * gx
+        oy = py + side * eps * gy
+        oz = pz + side * eps * gz
+        next_o64[k, 0] = ox
+        next_o64[k, 1] = oy
+        next_o64[k, 2] = oz
+        next_d64[k, 0] = wix
+        next_d64[k, 1] = wiy
+        next_d64[k, 2] = wiz
+        next_o32[k, 0] = ox
+        next_o32[k, 1] = oy
+        next_o32[k, 2] = oz
+        next_d32[k, 0] = wix
+        next_d32[k, 1] = wiy
+        next_d32[k, 2] = wiz
+        next_alive[k] = True
+
+
+@njit(cache=True)
+def compact_rays(active, next_alive, next_o64, next_d64, next_o32, next_d32,
+                 out_active, ray_o64, ray_d64, ray_o32, ray_d32):
+    """Stage: keep the surviving paths, contiguous for embree. Returns their count."""
+    n = 0
+    for k in range(active.shape[0]):
+        if next_alive[k]:
+            out_active[n] = active[k]
+            for c in range(3):
+                ray_o64[n, c] = next_o64[k, c]
+                ray_d64[n, c] = next_d64[k, c]
+                ray_o32[n, c] = next_o32[k, c]
+                ray_d32[n, c] = next_d32[k, c]
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def compact_shadows(sh_has, sh_o32, sh_d32, sh_t, out_slot, out_o32, out_d32, out_t):
+    """Stage: gather the pending shadow rays. Returns their count."""
+    n = 0
+    for k in range(sh_has.shape[0]):
+        if sh_has[k]:
+            out_slot[n] = k
+            for c in range(3):
+                out_o32[n, c] = sh_o32[k, c]
+                out_d32[n, c] = sh_d32[k, c]
+            out_t[n] = sh_t[k]
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def resolve_shadows(slot, blocked, active, nee_val, nee_class, acc):
+    """Stage: add the next-event contributions whose shadow ray reached the light."""
+    for i in range(slot.shape[0]):
+        if not blocked[i]:
+            k = slot[i]
+            pid = active[k]
+            c = nee_class[k]
+            acc[pid, c, 0] += nee_val[k, 0]
+            acc[pid, c, 1] += nee_val[k, 1]
+            acc[pid, c, 2] += nee_val[k, 2]
+
+
+@njit(cache=True)
+def flush_paths(pixel, acc, class_slot, film_sum, film_sumsq, film_count):
+    """Stage: add each finished path sample to its pixel, per class (float64).
+
+    class_slot : (5,) int32, film slot of each class or -1 when not recorded.
+    A sample with any non-finite value is discarded whole (counted as a zero
+    sample, so the estimate stays consistent) and reported.  Returns the number discarded.
+    """
+    discarded = 0
+    for i in range(pixel.shape[0]):
+        finite = True
+        for c in range(N_CLASSES):
+            if class_slot[c] >= 0:
+                for ch in range(3):
+                    if not math.isfinite(acc[i, c, ch]):
+                        finite = False
+        if not finite:
+            discarded += 1
+        p = pixel[i]
+        for c in range(N_CLASSES):
+            s = class_slot[c]
+            if s < 0:
+                continue
+            film_count[s, p] += 1
+            if finite:
+                for ch in range(3):
+                    x = acc[i, c, ch]
+                    film_sum[s, p, ch] += x
+                    film_sumsq[s, p, ch] += x * x
+    return discarded
