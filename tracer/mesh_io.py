@@ -1,0 +1,512 @@
+"""Mesh files: Wavefront OBJ + MTL (own parser) and glTF 2.0 (.gltf/.glb through trimesh).
+
+Both loaders return a :class:`MeshData`: a triangle soup with per-corner
+normals and uvs, a local material index per triangle and a list of
+:class:`MaterialSpec` (the lobe parameters of ``tracer.lobes``).  The mapping
+from each file format's material model to our lobes is documented in
+``assets/README.md``; in short:
+
+* MTL: Kd -> rho_d, Ks + Ns -> Phong glossy, illum 3/5/8 -> mirror (rho_s = Ks),
+  illum 4/6/7/9 -> smooth dielectric (ior = Ni, tint = Tf), Ke -> emission,
+  map_Kd -> diffuse texture (multiplied by Kd when given).
+* glTF metallic-roughness -> Lambert + GGX, alpha = roughness^2.
+
+Files from the wild often break energy conservation; :func:`conserve_energy`
+scales their lobes down to a per-channel sum of 1 and logs a warning.
+UVs use one convention: (0, 0) is the bottom-left of the image.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import lobes as L
+from .errors import SceneError
+
+log = logging.getLogger("tracer.scene")
+
+# Fresnel reflectance at normal incidence that glTF assumes for dielectrics.
+GLTF_DIELECTRIC_F0 = 0.04
+# GGX with alpha = 0 is a delta lobe the glossy sampler cannot represent.
+GLTF_MIN_ALPHA = 1e-3
+
+
+def _zeros3() -> np.ndarray:
+    return np.zeros(3)
+
+
+@dataclass
+class MaterialSpec:
+    """Lobe parameters of one material before it becomes a row of the material table."""
+
+    name: str
+    rho_d: np.ndarray = field(default_factory=_zeros3)  # multiplier of the texture when there is one
+    rho_g: np.ndarray = field(default_factory=_zeros3)
+    glossy_model: int = L.GlossyModel.NONE
+    alpha_x: float = 0.1
+    alpha_y: float = 0.1
+    phong_n: float = 1.0
+    rho_s: np.ndarray = field(default_factory=_zeros3)
+    specular_model: int = L.SpecularModel.NONE
+    ior: float = 1.5
+    emission: np.ndarray = field(default_factory=_zeros3)
+    two_sided: bool = False
+    texture_path: Path | None = None  # an image file ...
+    texture_image: np.ndarray | None = None  # ... or decoded linear texels (embedded in glTF)
+    texture_where: str = ""  # file and field that named the texture, for errors
+
+    @property
+    def has_texture(self) -> bool:
+        return self.texture_path is not None or self.texture_image is not None
+
+    def row(self, texture_index: int) -> np.ndarray:
+        """This material as one row of the (M, lobes.N_COLS) material table."""
+        r = np.zeros(L.N_COLS)
+        r[L.RHO_D:L.RHO_D + 3] = self.rho_d
+        has_glossy = self.glossy_model != L.GlossyModel.NONE and np.any(self.rho_g > 0)
+        has_specular = self.specular_model != L.SpecularModel.NONE and np.any(self.rho_s > 0)
+        if has_glossy:
+            r[L.RHO_G:L.RHO_G + 3] = self.rho_g
+        if has_specular:
+            r[L.RHO_S:L.RHO_S + 3] = self.rho_s
+        r[L.EMIT:L.EMIT + 3] = self.emission
+        r[L.GLOSSY_MODEL] = float(self.glossy_model) if has_glossy else 0.0
+        r[L.ALPHA_X] = self.alpha_x
+        r[L.ALPHA_Y] = self.alpha_y
+        r[L.PHONG_N] = self.phong_n
+        r[L.SPECULAR_MODEL] = float(self.specular_model) if has_specular else 0.0
+        r[L.IOR] = self.ior
+        r[L.TWO_SIDED_EMIT] = 1.0 if self.two_sided else 0.0
+        r[L.TEX_D] = float(texture_index)
+        return r
+
+
+@dataclass
+class MeshData:
+    """A triangle soup (T triangles) with local materials."""
+
+    vertices: np.ndarray  # (T, 3, 3) float64
+    normals: np.ndarray  # (T, 3, 3) float64 per-corner shading normals
+    uvs: np.ndarray  # (T, 3, 2) float64, (0, 0) = bottom-left of the image
+    material: np.ndarray  # (T,) int64 index into ``materials``
+    materials: list[MaterialSpec]
+
+
+def face_normals(vertices: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) per-corner copies of each triangle's winding-order unit normal (zero if degenerate)."""
+    cross = np.cross(vertices[:, 1] - vertices[:, 0], vertices[:, 2] - vertices[:, 0])
+    length = np.linalg.norm(cross, axis=1, keepdims=True)
+    unit = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+    return np.repeat(unit[:, None, :], 3, axis=1)
+
+
+def conserve_energy(spec: MaterialSpec, where: str) -> MaterialSpec:
+    """Scale rho_d, rho_g and rho_s down per channel so that their sum is at most 1, with a warning.
+
+    For files from the wild (MTL, glTF) only; scene files must be right to begin with.
+    """
+    total = spec.rho_d + spec.rho_g + spec.rho_s
+    if np.all(total <= 1.0):
+        return spec
+    scale = np.where(total > 1.0, 1.0 / np.where(total > 0, total, 1.0), 1.0)
+    log.warning("%s: material %s: rho_d + rho_g + rho_s = %s exceeds 1; lobes scaled down to sum 1",
+                where, spec.name, np.array2string(total, precision=4))
+    spec.rho_d = spec.rho_d * scale
+    spec.rho_g = spec.rho_g * scale
+    spec.rho_s = spec.rho_s * scale
+    return spec
+
+
+def default_material(name: str = "default") -> MaterialSpec:
+    """Grey Lambertian used where a mesh names no (known) material."""
+    return MaterialSpec(name=name, rho_d=np.full(3, 0.5))
+
+
+# ---------------------------------------------------------------------- OBJ / MTL
+def _floats(tokens: list[str], count: int, where: str, default: float | None = None) -> list[float]:
+    values = []
+    for i in range(count):
+        if i < len(tokens):
+            try:
+                values.append(float(tokens[i]))
+            except ValueError:
+                raise SceneError(f"{where}: not a number: {tokens[i]!r}") from None
+        elif default is not None:
+            values.append(default)
+        else:
+            raise SceneError(f"{where}: expected {count} numbers, got {len(tokens)}")
+    return values
+
+
+def _logical_lines(text: str):
+    """(line number, stripped line) pairs, joining backslash continuations and dropping comments."""
+    pending, start = "", 0
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].rstrip()
+        if not pending:
+            start = number
+        if line.endswith("\\"):
+            pending += line[:-1] + " "
+            continue
+        line = (pending + line).strip()
+        pending = ""
+        if line:
+            yield start, line
+
+
+def _read_text(path: Path, where: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
+
+
+def _map_filename(rest: str) -> str:
+    """File name of an MTL map statement, skipping options such as ``-s 1 1 1`` or ``-clamp on``."""
+    tokens = rest.split()
+    numeric_args = {"-bm": 1, "-boost": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1}
+    word_args = {"-blendu", "-blendv", "-cc", "-clamp", "-imfchan", "-type"}
+    i = 0
+    while i < len(tokens) - 1:
+        option = tokens[i].lower()
+        if option in word_args:
+            i += 2
+        elif option in numeric_args:
+            i += 1
+            taken = 0
+            # -o/-s/-t take one to three numbers; never swallow the file name itself.
+            while taken < numeric_args[option] and i < len(tokens) - 1 and _is_number(tokens[i]):
+                i += 1
+                taken += 1
+        else:
+            break
+    return " ".join(tokens[i:])
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def parse_mtl(path: Path) -> dict[str, dict[str, object]]:
+    """Raw statements of an MTL file: {material name: {lower-case key: value}}."""
+    where = str(path)
+    materials: dict[str, dict[str, object]] = {}
+    current: dict[str, object] | None = None
+    for number, line in _logical_lines(_read_text(path, where)):
+        key, _, rest = line.partition(" ")
+        key = key.lower()
+        rest = rest.strip()
+        at = f"{where}: line {number}: {key}"
+        if key == "newmtl":
+            current = materials.setdefault(rest, {"_line": number})
+        elif current is None:
+            continue  # statements before the first newmtl have no material to belong to
+        elif key in ("kd", "ks", "ke", "tf"):
+            tokens = rest.split()
+            if tokens and tokens[0] in ("spectral", "xyz"):
+                log.warning("%s: %s %s is not supported; ignored", where, key, tokens[0])
+                continue
+            if len(tokens) == 1:  # "Kd 0.5" means grey
+                tokens = tokens * 3
+            values = _floats(tokens, 3, at)
+            current[key] = np.array(values)
+        elif key in ("ns", "ni", "d", "tr"):
+            current[key] = _floats(rest.split(), 1, at)[0]
+        elif key == "illum":
+            current[key] = int(_floats(rest.split(), 1, at)[0])
+        elif key == "map_kd":
+            current[key] = _map_filename(rest)
+    return materials
+
+
+def _mtl_rgb(raw: dict[str, object], key: str, where: str) -> np.ndarray | None:
+    value = raw.get(key)
+    if value is None:
+        return None
+    rgb = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(rgb)):
+        raise SceneError(f"{where}.{key.capitalize()}: non-finite value {rgb.tolist()}")
+    if np.any(rgb < 0):
+        raise SceneError(f"{where}.{key.capitalize()}: negative value {rgb.min():g}")
+    return rgb
+
+
+def mtl_material(name: str, raw: dict[str, object], mtl_path: Path) -> MaterialSpec:
+    """Map one MTL material to lobes (see the module docstring and assets/README.md)."""
+    where = f"{mtl_path}: materials.{name}"
+    kd = _mtl_rgb(raw, "kd", where)
+    ks = _mtl_rgb(raw, "ks", where)
+    ke = _mtl_rgb(raw, "ke", where)
+    tf = _mtl_rgb(raw, "tf", where)
+    for key in ("ns", "ni"):
+        value = raw.get(key)
+        if value is not None and (not math.isfinite(value) or value < 0):
+            raise SceneError(f"{where}.{key.capitalize()}: invalid value {value}")
+    illum = int(raw.get("illum", 2))
+    spec = MaterialSpec(name=name)
+    texture = raw.get("map_kd")
+    if texture:
+        spec.texture_path = (mtl_path.parent / str(texture).replace("\\", "/"))
+        spec.texture_where = f"{where}.map_Kd"
+        if not spec.texture_path.is_file():
+            log.warning("%s.map_Kd: file not found: %s; using Kd without texture", where, texture)
+            spec.texture_path = None
+    if kd is not None:
+        spec.rho_d = kd
+    elif spec.has_texture:
+        spec.rho_d = np.ones(3)
+    else:
+        spec.rho_d = np.full(3, 0.8)  # the MTL default Kd
+    if ke is not None:
+        spec.emission = ke
+    ks = ks if ks is not None else np.zeros(3)
+    if illum in (3, 5, 8):
+        # 5 (Fresnel mirror) and 8 (no ray tracing) are treated as a plain mirror.
+        spec.specular_model = L.SpecularModel.MIRROR
+        spec.rho_s = ks
+    elif illum in (4, 6, 7, 9):
+        if np.any(spec.rho_d > 0) or spec.has_texture:
+            log.warning("%s: illum %d is glass: its diffuse Kd is dropped (glass has only the dielectric lobe)",
+                        where, illum)
+        spec.rho_d = np.zeros(3)
+        spec.texture_path = None
+        spec.specular_model = L.SpecularModel.DIELECTRIC
+        spec.rho_s = tf if tf is not None else np.ones(3)
+        spec.ior = float(raw.get("ni", 1.5)) or 1.5
+    elif illum >= 2 and np.any(ks > 0):
+        spec.glossy_model = L.GlossyModel.PHONG
+        spec.rho_g = ks
+        spec.phong_n = float(raw.get("ns", 1.0))
+    return conserve_energy(spec, str(mtl_path))
+
+
+def load_obj(path: Path) -> MeshData:
+    """Read a Wavefront OBJ (and the MTL files it names) as a triangle soup.
+
+    Polygons are fan-triangulated; corners without ``vn`` get the face normal,
+    corners without ``vt`` get uv (0, 0).  Non-finite vertex coordinates raise
+    :class:`SceneError` naming the file.
+    """
+    path = Path(path)
+    where = str(path)
+    positions: list[list[float]] = []
+    texcoords: list[list[float]] = []
+    normals: list[list[float]] = []
+    corners: list[tuple[int, int, int]] = []  # (v, vt, vn), 0-based, -1 = absent
+    tri_material: list[int] = []
+    material_names: list[str] = []
+    material_lookup: dict[str, int] = {}
+    mtl_raw: dict[str, tuple[dict[str, object], Path]] = {}
+    current = -1  # -1: no usemtl yet
+
+    def resolve(token: str, count: int, number: int, kind: str) -> int:
+        index = int(token)
+        index = index - 1 if index > 0 else count + index
+        if not 0 <= index < count:
+            raise SceneError(f"{where}: line {number}: face refers to missing {kind} {token}")
+        return index
+
+    for number, line in _logical_lines(_read_text(path, where)):
+        key, _, rest = line.partition(" ")
+        tokens = rest.split()
+        at = f"{where}: line {number}: {key}"
+        if key == "v":
+            positions.append(_floats(tokens, 3, at))
+        elif key == "vt":
+            texcoords.append(_floats(tokens, 2, at, default=0.0))
+        elif key == "vn":
+            normals.append(_floats(tokens, 3, at))
+        elif key == "f":
+            if len(tokens) < 3:
+                raise SceneError(f"{at}: a face needs at least 3 corners")
+            face = []
+            for token in tokens:
+                parts = token.split("/")
+                try:
+                    v = resolve(parts[0], len(positions), number, "vertex")
+                    vt = resolve(parts[1], len(texcoords), number, "texture coordinate") \
+                        if len(parts) > 1 and parts[1] else -1
+                    vn = resolve(parts[2], len(normals), number, "normal") if len(parts) > 2 and parts[2] else -1
+                except ValueError:
+                    raise SceneError(f"{at}: bad corner {token!r}") from None
+                face.append((v, vt, vn))
+            for k in range(1, len(face) - 1):
+                corners.extend((face[0], face[k], face[k + 1]))
+                tri_material.append(current)
+        elif key == "usemtl":
+            if rest not in material_lookup:
+                material_lookup[rest] = len(material_names)
+                material_names.append(rest)
+            current = material_lookup[rest]
+        elif key == "mtllib":
+            candidates = [rest] if (path.parent / rest).is_file() else tokens
+            for name in candidates:
+                mtl_path = path.parent / name
+                if not mtl_path.is_file():
+                    log.warning("%s: mtllib: file not found: %s; its materials become grey", where, name)
+                    continue
+                for mat_name, raw in parse_mtl(mtl_path).items():
+                    mtl_raw.setdefault(mat_name, (raw, mtl_path))
+
+    if not corners:
+        raise SceneError(f"{where}: geometry: no faces")
+    pos = np.array(positions, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(pos)):
+        bad = int(np.argmax(~np.all(np.isfinite(pos), axis=1)))
+        raise SceneError(f"{where}: vertices: non-finite coordinates in vertex {bad + 1}")
+    idx = np.array(corners, dtype=np.int64).reshape(-1, 3, 3)  # (T, corner, [v, vt, vn])
+    vertices = pos[idx[:, :, 0]]
+    tri_normals = face_normals(vertices)
+    if normals:
+        nrm = np.array(normals, dtype=np.float64).reshape(-1, 3)
+        has_vn = idx[:, :, 2] >= 0
+        tri_normals[has_vn] = nrm[idx[:, :, 2][has_vn]]
+    uvs = np.zeros(vertices.shape[:2] + (2,))
+    if texcoords:
+        tex = np.array(texcoords, dtype=np.float64).reshape(-1, 2)
+        has_vt = idx[:, :, 1] >= 0
+        uvs[has_vt] = tex[idx[:, :, 1][has_vt]]
+
+    specs: list[MaterialSpec] = []
+    for name in material_names:
+        if name in mtl_raw:
+            raw, mtl_path = mtl_raw[name]
+            specs.append(mtl_material(name, raw, mtl_path))
+        else:
+            log.warning("%s: usemtl %s: material not defined in any mtllib; using grey", where, name)
+            specs.append(default_material(name))
+    local = np.array(tri_material, dtype=np.int64)
+    if np.any(local < 0):  # faces before any usemtl
+        local = np.where(local < 0, len(specs), local)
+        specs.append(default_material())
+    return MeshData(vertices, tri_normals, uvs, local, specs)
+
+
+# ---------------------------------------------------------------------- glTF
+def _gltf_factor(value, count: int, default: float) -> np.ndarray:
+    """A trimesh PBR factor as float64; trimesh stores colours as uint8 0..255."""
+    if value is None:
+        return np.full(count, default)
+    arr = np.asarray(value).reshape(-1)
+    if arr.dtype == np.uint8:
+        return arr[:count].astype(np.float64) / 255.0
+    return arr[:count].astype(np.float64)
+
+
+def gltf_material(material, index: int, path: Path) -> MaterialSpec:
+    """Map a glTF metallic-roughness material to Lambert + GGX (assets/README.md, 'glTF')."""
+    from trimesh.visual.material import PBRMaterial
+
+    from .textures import image_to_linear
+
+    name = getattr(material, "name", None) or f"material{index}"
+    where = f"{path}: materials[{index}]"
+    spec = MaterialSpec(name=name)
+    if not isinstance(material, PBRMaterial):
+        material = material.to_pbr() if hasattr(material, "to_pbr") else None
+    if material is None:
+        return default_material(name)
+    base = _gltf_factor(material.baseColorFactor, 3, 1.0)
+    metallic = float(material.metallicFactor) if material.metallicFactor is not None else 1.0
+    roughness = float(material.roughnessFactor) if material.roughnessFactor is not None else 1.0
+    for label, value in (("metallicFactor", metallic), ("roughnessFactor", roughness)):
+        if not math.isfinite(value) or not 0.0 <= value <= 1.0:
+            raise SceneError(f"{where}.{label}: {value} outside [0, 1]")
+    if not np.all(np.isfinite(base)) or np.any(base < 0):
+        raise SceneError(f"{where}.baseColorFactor: invalid value {base.tolist()}")
+    base_mean = base
+    if material.baseColorTexture is not None:
+        texels = image_to_linear(material.baseColorTexture)
+        spec.texture_image = texels
+        spec.texture_where = f"{where}.baseColorTexture"
+        base_mean = base * texels.reshape(-1, 3).mean(axis=0)
+    # Fresnel-free lobe weights: the dielectric base reflects F0 glossily and the rest diffusely;
+    # metal reflects its base colour glossily.  rho_d + rho_g <= 1 whenever base <= 1.
+    spec.rho_d = base * (1.0 - metallic) * (1.0 - GLTF_DIELECTRIC_F0)
+    spec.rho_g = metallic * base_mean + (1.0 - metallic) * GLTF_DIELECTRIC_F0
+    spec.glossy_model = L.GlossyModel.GGX
+    spec.alpha_x = spec.alpha_y = max(roughness * roughness, GLTF_MIN_ALPHA)
+    emission = _gltf_factor(material.emissiveFactor, 3, 0.0)
+    if getattr(material, "emissiveTexture", None) is not None:
+        emission = emission * image_to_linear(material.emissiveTexture).reshape(-1, 3).mean(axis=0)
+    if not np.all(np.isfinite(emission)) or np.any(emission < 0):
+        raise SceneError(f"{where}.emissiveFactor: invalid value {emission.tolist()}")
+    spec.emission = emission
+    spec.two_sided = bool(getattr(material, "doubleSided", False))
+    return conserve_energy(spec, str(path))
+
+
+def load_gltf(path: Path) -> MeshData:
+    """Read a .gltf or .glb file (all scene nodes, transforms applied) as a triangle soup."""
+    import trimesh
+
+    path = Path(path)
+    where = str(path)
+    try:
+        loaded = trimesh.load(str(path), force="scene", process=False)
+    except Exception as exc:  # trimesh raises many types for broken files
+        raise SceneError(f"{where}: cannot read glTF: {exc}") from None
+    verts_parts, normal_parts, uv_parts, mat_parts = [], [], [], []
+    specs: list[MaterialSpec] = []
+    spec_of: dict[int, int] = {}
+    for node in loaded.graph.nodes_geometry:
+        transform, geom_name = loaded.graph[node]
+        geom = loaded.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            log.warning("%s: node %s holds no triangles; skipped", where, node)
+            continue
+        vertices = np.asarray(geom.vertices, dtype=np.float64)
+        faces = np.asarray(geom.faces, dtype=np.int64)
+        if not np.all(np.isfinite(vertices)):
+            raise SceneError(f"{where}: vertices: non-finite coordinates in mesh {geom_name}")
+        # Normals only when the file has them ("vertex_normals" cached at load); else face normals.
+        file_normals = np.asarray(geom.vertex_normals, dtype=np.float64) if "vertex_normals" in geom._cache else None
+        m = np.asarray(transform, dtype=np.float64)
+        world = vertices @ m[:3, :3].T + m[:3, 3]
+        tri = world[faces]
+        if file_normals is not None:
+            normal_matrix = np.linalg.inv(m[:3, :3]).T
+            tri_n = (file_normals @ normal_matrix.T)[faces]
+        else:
+            tri_n = face_normals(tri)
+        uv = getattr(geom.visual, "uv", None)
+        # trimesh already flips glTF's top-left uv origin to the bottom-left one the kernels use.
+        tri_uv = np.asarray(uv, dtype=np.float64)[faces] if uv is not None and len(uv) == len(vertices) \
+            else np.zeros(faces.shape + (2,))
+        if np.linalg.det(m[:3, :3]) < 0:  # a mirroring node flips the winding; restore it
+            tri, tri_n, tri_uv = tri[:, ::-1], tri_n[:, ::-1], tri_uv[:, ::-1]
+        material = getattr(geom.visual, "material", None)
+        key = id(material)
+        if key not in spec_of:
+            spec_of[key] = len(specs)
+            specs.append(gltf_material(material, len(specs), path) if material is not None
+                         else default_material())
+        verts_parts.append(tri)
+        normal_parts.append(tri_n)
+        uv_parts.append(tri_uv)
+        mat_parts.append(np.full(len(faces), spec_of[key], dtype=np.int64))
+    if not verts_parts:
+        raise SceneError(f"{where}: geometry: no triangles")
+    return MeshData(np.concatenate(verts_parts), np.concatenate(normal_parts), np.concatenate(uv_parts),
+                    np.concatenate(mat_parts), specs)
+
+
+def load_mesh(path: Path, where: str) -> MeshData:
+    """Load an .obj, .gltf or .glb file; ``where`` names the referring file and field for errors."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"{where}: file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        return load_obj(path)
+    if suffix in (".gltf", ".glb"):
+        return load_gltf(path)
+    raise SceneError(f"{where}: unsupported mesh format {path.suffix!r} (expected .obj, .gltf or .glb)")

@@ -1,0 +1,60 @@
+"""Texture lookup for the shading kernels.
+
+One convention everywhere: (u, v) = (0, 0) is the bottom-left corner of the
+image and texel (i, j) (column i, row j counted from the bottom) has its centre
+at ((i + 0.5) / w, (j + 0.5) / h).  Loaders convert other conventions (glTF's
+top-left origin) so kernels never have to.
+"""
+import math
+
+from numba import njit
+
+
+@njit(cache=True)
+def _texel(data, offset, width, height, k, i, j):
+    """Texel at column i, row j from the bottom, with wrap (repeat) addressing."""
+    w = width[k]
+    h = height[k]
+    i = i % w  # Python-style modulo: non-negative for negative i
+    j = j % h
+    row_from_top = h - 1 - j  # storage keeps row 0 at the top of the image
+    t = offset[k] + row_from_top * w + i
+    return data[t, 0], data[t, 1], data[t, 2]
+
+
+@njit(cache=True)
+def sample_texture(data, offset, width, height, k, u, v):
+    """Bilinearly interpolated linear RGB of texture ``k`` at (u, v), repeat addressing.
+
+    data : (n_texels, 3) float64; offset, width, height : (K,) int64 (``tracer.scene.Textures``).
+    Returns (r, g, b) floats.  Non-finite u or v reads texel (0, 0) rather than propagating NaN.
+    """
+    if not (math.isfinite(u) and math.isfinite(v)):
+        u = 0.0
+        v = 0.0
+    # Reduce to [0, 1) first (repeat addressing) so huge u, v cannot overflow the int cast.
+    u = u - math.floor(u)
+    v = v - math.floor(v)
+    w = width[k]
+    h = height[k]
+    # Continuous texel coordinates whose integer points are texel centres.
+    x = u * w - 0.5
+    y = v * h - 0.5
+    x0 = math.floor(x)
+    y0 = math.floor(y)
+    fx = x - x0
+    fy = y - y0
+    i0 = int(x0)
+    j0 = int(y0)
+    r00, g00, b00 = _texel(data, offset, width, height, k, i0, j0)
+    r10, g10, b10 = _texel(data, offset, width, height, k, i0 + 1, j0)
+    r01, g01, b01 = _texel(data, offset, width, height, k, i0, j0 + 1)
+    r11, g11, b11 = _texel(data, offset, width, height, k, i0 + 1, j0 + 1)
+    w00 = (1.0 - fx) * (1.0 - fy)
+    w10 = fx * (1.0 - fy)
+    w01 = (1.0 - fx) * fy
+    w11 = fx * fy
+    r = w00 * r00 + w10 * r10 + w01 * r01 + w11 * r11
+    g = w00 * g00 + w10 * g10 + w01 * g01 + w11 * g11
+    b = w00 * b00 + w10 * b10 + w01 * b01 + w11 * b11
+    return r, g, b
