@@ -1,0 +1,65 @@
+"""The perceptual metric of the paper (sections 4, 5, Appendices A and B) on plain arrays.
+
+Pure numpy/scipy: nothing here imports ``tracer``, ``app``, numba or GL.
+
+Typical use, from a G-buffer of per-pixel lobe reflectances::
+
+    from metric import load_params, image_reflectivities, evaluate
+    x = image_reflectivities(rho_d, rho_hg, rho_lg, rho_s, mask=material_id >= 0)
+    result = evaluate(x, load_params("office"))
+    result.importance          # (3,) ID, IG, IS after the stability clamps
+    result.quality([1, 0, 1])  # eq 14 for D + ID + IS
+"""
+from .errors import MetricInputError, MetricWarning
+from .indicators import (
+    Indicators,
+    gbuffer_indicators,
+    image_reflectivities,
+    indicators,
+    indicators_from_flag,
+    is_high_gloss,
+    lobe_counts,
+    luminance,
+    pixel_reflectivities,
+    split_gloss,
+)
+from .model import (
+    COMPONENTS,
+    COMPOSITES,
+    MetricResult,
+    estimate_r2,
+    evaluate,
+    importance_eq10,
+    importance_eq11,
+    importance_eq12,
+    quality,
+)
+from .params import MetricParams, load_params
+from .stability import IndicatorSmoother
+
+__all__ = [
+    "COMPONENTS",
+    "COMPOSITES",
+    "Indicators",
+    "IndicatorSmoother",
+    "MetricInputError",
+    "MetricParams",
+    "MetricResult",
+    "MetricWarning",
+    "estimate_r2",
+    "evaluate",
+    "gbuffer_indicators",
+    "image_reflectivities",
+    "indicators",
+    "indicators_from_flag",
+    "is_high_gloss",
+    "importance_eq10",
+    "importance_eq11",
+    "importance_eq12",
+    "load_params",
+    "lobe_counts",
+    "luminance",
+    "pixel_reflectivities",
+    "quality",
+    "split_gloss",
+]

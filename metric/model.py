@@ -1,0 +1,215 @@
+"""Importance, reliability and quality models (paper eqs 10-14) and their evaluation.
+
+Conventions: the free indicator vector is ``x = (x_d, x_hg, x_lg)``; eqs 11-13
+drop ``x_s = 1 - x_d - x_hg - x_lg``, so a derivative with respect to ``x_k``
+moves reflectance share between lobe k and the specular lobe.  Components are
+ordered ID, IG, IS everywhere.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import MetricInputError
+from .indicators import Indicators
+from .params import MetricParams, load_params
+
+COMPONENTS = ("ID", "IG", "IS")
+
+# The paper's stimuli per view (section 4.1): D plus every subset of the
+# indirect components, and gold (all paths).  Inclusion vectors over ID, IG, IS.
+COMPOSITES = {
+    "D": (0, 0, 0),
+    "D+ID": (1, 0, 0),
+    "D+IG": (0, 1, 0),
+    "D+IS": (0, 0, 1),
+    "D+ID+IG": (1, 1, 0),
+    "D+ID+IS": (1, 0, 1),
+    "D+IG+IS": (0, 1, 1),
+    "D+ID+IG+IS": (1, 1, 1),
+    "gold": (1, 1, 1),
+}
+
+# Values at most this far outside a fitted range still count as inside (rounding).
+_REGION_TOLERANCE = 1e-9
+
+
+def estimate_r2(x, c) -> np.ndarray:
+    """Eq. 13: ``r2_hat = c_1 + c_d x_d + c_hg x_hg + c_lg x_lg`` (unclamped).
+
+    x : (..., 3) free indicators; c : (4,).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    c = np.asarray(c, dtype=np.float64)
+    return c[0] + x @ c[1:]
+
+
+def importance_eq11(x, w) -> np.ndarray:
+    """Eq. 11: ``a_j = w_1j + w_dj x_d + w_hgj x_hg + w_lgj x_lg``; w (3, 5) with w_2 unused."""
+    x = np.asarray(x, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    return w[:, 0] + x @ w[:, 2:].T
+
+
+def importance_eq12(x, r2, w) -> np.ndarray:
+    """Eq. 12: ``a_j = w_1j + (1 - r2) w_2j + r2 (w_dj x_d + w_hgj x_hg + w_lgj x_lg)``.
+
+    x : (..., 3); r2 : (...) ; w : (3, 5).  Returns (..., 3).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    r2 = np.asarray(r2, dtype=np.float64)[..., None]
+    w = np.asarray(w, dtype=np.float64)
+    return w[:, 0] + (1.0 - r2) * w[:, 1] + r2 * (x @ w[:, 2:].T)
+
+
+def importance_eq10(x_d, x_g, x_s, w, response) -> np.ndarray:
+    """Eq. 10: ``a_j = w_1j + w_dj f(x_d) + w_gj f(x_g) + w_sj f(x_s)``.
+
+    w : (3, 4) columns w_1, w_d, w_g, w_s; ``response`` is a one-argument
+    callable (e.g. ``functools.partial(metric.response.f3, b=1)``);
+    ``x_g = x_hg + x_lg``.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    f = np.array([response(x_d), response(x_g), response(x_s)], dtype=np.float64)
+    return w[:, 0] + w[:, 1:] @ f
+
+
+def _gradient_eq12(x, r2, r2_slope, w) -> np.ndarray:
+    """d a_j / d x_k of eq 12 with eq 13 inside: ``c_k (L_j - w_2j) + r2 w_kj``.
+
+    ``r2_slope`` is d r2 / d x (the c_k, or zeros where r2 is clamped).
+    Returns (3 components, 3 indicators).
+    """
+    linear = w[:, 2:] @ x  # L_j
+    return np.outer(linear - w[:, 1], r2_slope) + r2 * w[:, 2:]
+
+
+def quality(importance, inclusion, a_i: float = 0.0) -> float:
+    """Eq. 14: ``Q = a_i + sum_j a_j c_j`` with inclusion ``c_j`` in [0, 1] per component.
+
+    ``c_j`` = 0 omitted, 1 converged; the paper's binary inclusion is the special
+    case.  ``a_i`` is the view's intercept (the direct-only image's scale
+    value); the metric does not predict it, so 0 gives quality relative to D.
+    """
+    c = np.asarray(inclusion, dtype=np.float64)
+    if c.shape != (3,):
+        raise MetricInputError(f"inclusion: expected 3 values for ID, IG, IS, got shape {c.shape}")
+    if not np.all(np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
+        raise MetricInputError(f"inclusion: values must lie in [0, 1], got {c.tolist()}")
+    return float(a_i + np.asarray(importance, dtype=np.float64) @ c)
+
+
+@dataclass
+class MetricResult:
+    """The metric evaluated for one view.
+
+    r2, importance : after the stability clamps (r2 in [0, 1], importance >= 0)
+    r2_raw : eq 13 before its clamp; importance_raw : eq 12 (with the clamped r2)
+        before the importance clamp
+    gradient : (3, 3) d importance_j / d (x_d, x_hg, x_lg) of the clamped model
+        (zero where a clamp is active); gradient_unclamped: same for the raw
+        eq 12 with the raw eq 13 inside.
+    flags : why the result may be unreliable: "empty_view", "r2_below_0",
+        "r2_above_1", "importance_clamped:<comp>", "outside_fitted:<name>".
+    """
+
+    params: str
+    indicators: Indicators
+    r2_raw: float
+    r2: float
+    importance_raw: np.ndarray
+    importance: np.ndarray
+    gradient: np.ndarray
+    gradient_unclamped: np.ndarray
+    flags: list[str] = field(default_factory=list)
+
+    @property
+    def extrapolated(self) -> bool:
+        """True when the parameters are used outside what they were fitted on."""
+        return any(f.startswith(("r2_", "outside_fitted")) for f in self.flags)
+
+    def quality(self, inclusion, a_i: float = 0.0) -> float:
+        """Eq. 14 with this view's (clamped) importances."""
+        return quality(self.importance, inclusion, a_i)
+
+    def composite_qualities(self, a_i: float = 0.0) -> dict[str, float]:
+        """Predicted quality of the eight composites and gold.
+
+        Gold adds the hybrid paths H, which the metric gives no importance (the
+        paper's t-test found none), so Q(gold) = Q(D+ID+IG+IS).
+        """
+        return {name: self.quality(inc, a_i) for name, inc in COMPOSITES.items()}
+
+    def as_dict(self, a_i: float = 0.0) -> dict:
+        def by_comp(values):
+            return {c: float(v) for c, v in zip(COMPONENTS, values)}
+
+        def grad(matrix):
+            return {c: {"d_x_d": float(g[0]), "d_x_hg": float(g[1]), "d_x_lg": float(g[2])}
+                    for c, g in zip(COMPONENTS, matrix)}
+
+        return {
+            "params": self.params,
+            "indicators": self.indicators.as_dict(),
+            "r2_raw": self.r2_raw,
+            "r2": self.r2,
+            "importance_raw": by_comp(self.importance_raw),
+            "importance": by_comp(self.importance),
+            "sensitivity": grad(self.gradient),
+            "sensitivity_unclamped": grad(self.gradient_unclamped),
+            "quality": self.composite_qualities(a_i),
+            "extrapolated": self.extrapolated,
+            "flags": list(self.flags),
+        }
+
+
+def _region_flags(x4: np.ndarray, r2_raw: float, region: dict) -> list[str]:
+    values = {"x_d": x4[0], "x_hg": x4[1], "x_lg": x4[2], "x_s": x4[3], "r2_hat": r2_raw}
+    flags = []
+    for name, (lo, hi) in region.items():
+        if not lo - _REGION_TOLERANCE <= values[name] <= hi + _REGION_TOLERANCE:
+            flags.append(f"outside_fitted:{name}")
+    return flags
+
+
+def evaluate(indicators: Indicators, params) -> MetricResult:
+    """Eqs 12-13 (or 11) for one view, with the stability rules of DESIGN.md section 5.
+
+    r2 is clamped to [0, 1] before it enters eq 12; importances are clamped
+    at >= 0.  A view with no reflectance (``indicators.empty``) gets zero
+    importance for every component: with nothing reflecting, no indirect light
+    reaches the eye.
+    """
+    params = load_params(params) if not isinstance(params, MetricParams) else params
+    x4 = indicators.as_array()
+    if not np.all(np.isfinite(x4)):
+        raise MetricInputError(f"indicators: not finite: {x4.tolist()}")
+    x = x4[:3]
+    c, w = params.c, params.w
+    flags: list[str] = []
+    r2_raw = float(estimate_r2(x, c))
+    r2 = min(max(r2_raw, 0.0), 1.0)
+    if params.model == "eq11":
+        raw = importance_eq11(x, w)
+        grad_raw = w[:, 2:].copy()
+        grad_r2_clamped = grad_raw
+    else:
+        if r2_raw < 0.0:
+            flags.append("r2_below_0")
+        elif r2_raw > 1.0:
+            flags.append("r2_above_1")
+        raw = importance_eq12(x, r2, w)
+        grad_raw = _gradient_eq12(x, r2_raw, c[1:], w)
+        slope = c[1:] if 0.0 < r2_raw < 1.0 else np.zeros(3)
+        grad_r2_clamped = _gradient_eq12(x, r2, slope, w)
+    flags += _region_flags(x4, r2_raw, params.fitted_region)
+    if indicators.empty:
+        flags.insert(0, "empty_view")
+        importance = np.zeros(3)
+        gradient = np.zeros((3, 3))
+    else:
+        importance = np.maximum(raw, 0.0)
+        gradient = np.where((raw > 0.0)[:, None], grad_r2_clamped, 0.0)
+        flags += [f"importance_clamped:{comp}" for comp, a in zip(COMPONENTS, raw) if a < 0.0]
+    return MetricResult(params.name, indicators, r2_raw, r2, raw, importance, gradient, grad_raw, flags)

@@ -1,0 +1,180 @@
+"""Metric parameter sets (paper Appendix B) as data files, and their loader/writer.
+
+A set holds the eq 13 coefficients ``c = (c_1, c_d, c_hg, c_lg)``, the eq 12
+weights ``w`` (rows ID, IG, IS; columns w_1, w_2, w_d, w_hg, w_lg), the
+indicator method the weights were fitted with, and the region of indicator
+space the fit is trusted on.  Shipped sets live in ``assets/metric/<name>.toml``;
+``pic calibrate`` writes new ones in the same format.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MetricInputError
+from .indicators import INDICATOR_NAMES, METHODS
+
+PARAMS_DIR = Path(__file__).resolve().parents[1] / "assets" / "metric"
+
+C_NAMES = ("c_1", "c_d", "c_hg", "c_lg")
+W_NAMES = ("w_1", "w_2", "w_d", "w_hg", "w_lg")
+COMPONENT_KEYS = ("ID", "IG", "IS")
+MODELS = ("eq12", "eq11")
+REGION_KEYS = INDICATOR_NAMES + ("r2_hat",)
+
+
+@dataclass
+class MetricParams:
+    """One parameter set.
+
+    c : (4,) float64, eq 13: c_1, c_d, c_hg, c_lg
+    w : (3, 5) float64, eq 12 (eq 11 ignores w_2): rows ID, IG, IS; columns w_1, w_2, w_d, w_hg, w_lg
+    fitted_region : name -> (lo, hi) for any of x_d, x_hg, x_lg, x_s and r2_hat
+        (the unclamped eq 13 estimate); indicators outside are flagged as extrapolation.
+    """
+
+    name: str
+    c: np.ndarray
+    w: np.ndarray
+    indicator: str = "image"
+    model: str = "eq12"
+    fitted_region: dict[str, tuple[float, float]] = field(default_factory=dict)
+    source: str = ""
+    path: Path | None = None
+
+
+def _where(path) -> str:
+    return str(path)
+
+
+def _number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MetricInputError(f"{where}: not a number: {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise MetricInputError(f"{where}: not finite: {value!r}")
+    return value
+
+
+def _table(data: dict, key: str, where: str) -> dict:
+    table = data.get(key)
+    if not isinstance(table, dict):
+        raise MetricInputError(f"{where}: {key}: missing table [{key}]")
+    return table
+
+
+def params_from_dict(data: dict, *, where: str = "params", path: Path | None = None) -> MetricParams:
+    """Validate a parsed parameter file; every error names ``where`` and the field."""
+    known = {"name", "source", "indicator", "model", "r2", "importance", "fitted_region"}
+    for key in data:
+        if key not in known:
+            raise MetricInputError(f"{where}: {key}: unknown field")
+    name = data.get("name", path.stem if path else "params")
+    if not isinstance(name, str) or not name:
+        raise MetricInputError(f"{where}: name: must be a non-empty string")
+    indicator = data.get("indicator", "image")
+    if indicator not in METHODS:
+        raise MetricInputError(f"{where}: indicator: {indicator!r} is not one of {', '.join(METHODS)}")
+    model = data.get("model", "eq12")
+    if model not in MODELS:
+        raise MetricInputError(f"{where}: model: {model!r} is not one of {', '.join(MODELS)}")
+    r2 = _table(data, "r2", where)
+    for key in r2:
+        if key not in C_NAMES:
+            raise MetricInputError(f"{where}: r2.{key}: unknown field (expected {', '.join(C_NAMES)})")
+    c = np.array([_number(r2.get(k, "missing"), f"{where}: r2.{k}") for k in C_NAMES])
+    importance = _table(data, "importance", where)
+    for key in importance:
+        if key not in COMPONENT_KEYS:
+            raise MetricInputError(f"{where}: importance.{key}: unknown component (expected ID, IG, IS)")
+    w = np.zeros((3, 5))
+    for row, comp in enumerate(COMPONENT_KEYS):
+        table = _table(importance, comp, f"{where}: importance")
+        for key in table:
+            if key not in W_NAMES:
+                raise MetricInputError(f"{where}: importance.{comp}.{key}: unknown field")
+        for col, k in enumerate(W_NAMES):
+            if model == "eq11" and k == "w_2" and k not in table:
+                continue
+            w[row, col] = _number(table.get(k, "missing"), f"{where}: importance.{comp}.{k}")
+    region_data = data.get("fitted_region", {})
+    if not isinstance(region_data, dict):
+        raise MetricInputError(f"{where}: fitted_region: must be a table")
+    region = {}
+    for key, value in region_data.items():
+        if key not in REGION_KEYS:
+            raise MetricInputError(f"{where}: fitted_region.{key}: unknown field")
+        if not isinstance(value, list) or len(value) != 2:
+            raise MetricInputError(f"{where}: fitted_region.{key}: must be [lo, hi]")
+        lo, hi = (_number(v, f"{where}: fitted_region.{key}") for v in value)
+        if lo > hi:
+            raise MetricInputError(f"{where}: fitted_region.{key}: lo {lo} > hi {hi}")
+        region[key] = (lo, hi)
+    source = data.get("source", "")
+    if not isinstance(source, str):
+        raise MetricInputError(f"{where}: source: must be a string")
+    return MetricParams(name, c, w, indicator, model, region, source, path)
+
+
+def load_params(name_or_path) -> MetricParams:
+    """Load a set by name ("office", "kitchen": ``assets/metric/<name>.toml``) or by file path."""
+    if isinstance(name_or_path, MetricParams):
+        return name_or_path
+    text = str(name_or_path)
+    candidate = Path(text)
+    if candidate.suffix != ".toml" and "/" not in text and "\\" not in text:
+        candidate = PARAMS_DIR / f"{text}.toml"
+        if not candidate.is_file():
+            known = ", ".join(sorted(p.stem for p in PARAMS_DIR.glob("*.toml"))) or "none"
+            raise MetricInputError(f"metric params: no parameter set named {text!r} (known: {known})")
+    if not candidate.is_file():
+        raise MetricInputError(f"{candidate}: no such parameter file")
+    try:
+        data = tomllib.loads(candidate.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise MetricInputError(f"{candidate}: not valid TOML: {str(exc).splitlines()[0]}") from None
+    return params_from_dict(data, where=_where(candidate), path=candidate)
+
+
+def _fmt(value: float) -> str:
+    return repr(float(value))
+
+
+def params_to_toml(params: MetricParams, *, comments: list[str] = ()) -> str:
+    """The TOML text of a set, in the format :func:`load_params` reads."""
+    lines = [f"# {c}" for c in comments]
+    lines += [
+        f"name = {_toml_string(params.name)}",
+        f"source = {_toml_string(params.source)}",
+        f'indicator = "{params.indicator}"',
+        f'model = "{params.model}"',
+        "",
+        "[r2]  # eq 13",
+    ]
+    lines += [f"{k} = {_fmt(v)}" for k, v in zip(C_NAMES, params.c)]
+    for row, comp in enumerate(COMPONENT_KEYS):
+        lines += ["", f"[importance.{comp}]  # eq 12"]
+        lines += [f"{k} = {_fmt(v)}" for k, v in zip(W_NAMES, params.w[row])]
+    if params.fitted_region:
+        lines += ["", "[fitted_region]"]
+        for key in REGION_KEYS:
+            if key in params.fitted_region:
+                lo, hi = params.fitted_region[key]
+                lines.append(f"{key} = [{_fmt(lo)}, {_fmt(hi)}]")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_string(text: str) -> str:
+    escaped = text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ")
+    return f'"{escaped}"'
+
+
+def save_params(params: MetricParams, path, *, comments: list[str] = ()) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(params_to_toml(params, comments=comments), encoding="utf-8")
+    return path
