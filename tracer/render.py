@@ -113,13 +113,16 @@ def dedicated_pixels(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) ->
 
 def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16, components=None,
            seed: int = 0, classification: str = "pure", max_bounces: int = 4, resolution=None,
-           progress: bool = False, integrator: Integrator | None = None) -> RenderResult:
+           progress: bool = False, integrator: Integrator | None = None,
+           routed: bool = False) -> RenderResult:
     """Render a view by components.
 
     spp : samples per pixel, one number for every estimator or a dict per component
     components : subset of ("D", "ID", "IG", "IS", "H"); default: all the scene has.
       Components the scene lacks get no film, no rays and no samples.
     classification : "pure" (paper; H = mixed eye-side lobes) or "first-lobe" (H empty)
+    routed : also run the full tracer when H is not wanted (its routed classes, for comparison);
+      it runs anyway whenever H is rendered.
     """
     v = _as_view(scene, view, resolution)
     cam = camera_basis(v)
@@ -141,8 +144,8 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16
             continue
         pixels = np.arange(n_pix) if c == "D" else dedicated_pixels(gb, mat_lobes, LOBE_OF_COMPONENT[c])
         jobs.append((c, pixels, int(spp_of.get(c, 0))))
-    if "H" in wanted:
-        jobs.append(("full", np.arange(n_pix), int(spp_of.get("H", 0))))
+    if "H" in wanted or routed:
+        jobs.append(("full", np.arange(n_pix), int(spp_of.get("H", max(spp_of.values())))))
 
     total = sum(p.size * s for _, p, s in jobs)
     bar = None
