@@ -49,7 +49,8 @@ def make_scene(tris, mats, tri_mat, views, name="test", environment=(0, 0, 0)):
     e1 = v[:, 1] - v[:, 0]
     e2 = v[:, 2] - v[:, 0]
     ng = np.cross(e1, e2)
-    ng /= np.linalg.norm(ng, axis=1)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):  # degenerate input is the scene's to refuse
+        ng /= np.linalg.norm(ng, axis=1)[:, None]
     normals = np.repeat(ng[:, None, :], 3, axis=1)
     return Scene(name=name, tri_vertices=v, tri_normals=normals, tri_uvs=np.zeros((len(v), 3, 2)),
                  tri_material=np.asarray(tri_mat, np.int32), materials=np.asarray(mats, float),

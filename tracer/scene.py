@@ -103,6 +103,7 @@ class Scene:
             raise SceneError(f"{where}: materials: table has wrong shape {self.materials.shape}")
         if self.tri_material.min() < 0 or self.tri_material.max() >= self.materials.shape[0]:
             raise SceneError(f"{where}: geometry: triangle refers to a missing material")
+        self._check_materials(where)
         cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
         length = np.linalg.norm(cross, axis=1)
         lo, hi = v.reshape(-1, 3).min(0), v.reshape(-1, 3).max(0)
@@ -124,6 +125,21 @@ class Scene:
         self.epsilon = 2e-5 * max(self.extent, centre_scale)
         self._build_emitters()
         return self
+
+    def _check_materials(self, where: str) -> None:
+        """Every parameter finite and non-negative; rho_d + rho_g + rho_s <= 1 per channel."""
+        m = self.materials
+        for i, name in enumerate(self.material_names):
+            row = m[i]
+            if not np.all(np.isfinite(row)):
+                raise SceneError(f"{where}: materials.{name}: non-finite parameter")
+            if np.any(row[:L.TEX_D] < 0):
+                raise SceneError(f"{where}: materials.{name}: negative parameter")
+            rho = row[L.RHO_D:L.RHO_D + 3] * (row[L.TEX_D] < 0)  # a texture's scale is checked by its loader
+            rho = rho + row[L.RHO_G:L.RHO_G + 3] * (row[L.GLOSSY_MODEL] > 0)
+            rho = rho + row[L.RHO_S:L.RHO_S + 3] * (row[L.SPECULAR_MODEL] > 0)
+            if np.any(rho > 1.0 + 1e-9):
+                raise SceneError(f"{where}: materials.{name}: rho_d + rho_g + rho_s = {rho.max():.4g} > 1")
 
     def _build_emitters(self) -> None:
         emit = self.materials[self.tri_material, L.EMIT:L.EMIT + 3]
