@@ -51,6 +51,8 @@ class Integrator:
         self.rr_start = int(rr_start)
         self.bvh = scene.bvh
         self.batch = int(batch_size)
+        # Set to a list to record copies of every ray batch (for `pic speed`'s raw-embree ceiling).
+        self.ray_log: list | None = None
         t = scene.triangle_count
         light_pdf = np.zeros(t)
         if scene.emitter_tri.size:
@@ -130,6 +132,8 @@ class Integrator:
             active[:m] = np.arange(m, dtype=np.int32)
             k = m
             while k > 0:
+                if self.ray_log is not None:
+                    self.ray_log.append(("hit", self.ray_o32[:k].copy(), self.ray_d32[:k].copy(), None))
                 self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
                                    self.hit_u[:k], self.hit_v[:k])
                 shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
@@ -148,6 +152,9 @@ class Integrator:
                 ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
                                      self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
                 if ns:
+                    if self.ray_log is not None:
+                        self.ray_log.append(("shadow", self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
+                                             self.shc_t[:ns].copy()))
                     self.bvh.occluded(self.shc_o32[:ns], self.shc_d32[:ns], self.shc_t[:ns],
                                       self.sh_blocked[:ns])
                     resolve_shadows(self.sh_slot[:ns], self.sh_blocked[:ns], active[:k], self.nee_val[:k],

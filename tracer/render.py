@@ -160,9 +160,13 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16
         result.films[name] = film
         t0 = time.perf_counter()
         stats = TraceStats()
-        for s in range(n_spp):  # one pass per sample index keeps passes equal-weight
-            sample = np.full(pixels.size, s, np.int64)
-            stats.add(integrator.trace(est, cam, pixels, sample, film, seed=seed,
+        # Several sample indices per trace call keep batches full when few pixels qualify.
+        per_call = max(1, integrator.batch // max(pixels.size, 1))
+        for s0 in range(0, n_spp, per_call):
+            s1 = min(n_spp, s0 + per_call)
+            pix = np.tile(pixels, s1 - s0)
+            sample = np.repeat(np.arange(s0, s1, dtype=np.int64), pixels.size)
+            stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed,
                                        progress=bar.update if bar else None))
         result.seconds[name] = time.perf_counter() - t0
         result.stats[name] = stats

@@ -1,0 +1,46 @@
+"""`pic speed`: the tracer's throughput per estimator against the raw embree ceiling."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from ..cli import UsageError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("speed", help="benchmark paths/s and rays/s per component vs raw embree",
+                       description="Benchmark: paths/s and rays/s per estimator at each resolution, and "
+                       "the raw embree rate on the very same rays (the ceiling), with the ratio. "
+                       "Medians of --repeats runs; kernels are warmed first.")
+    p.add_argument("--scenes", default="cornell,office", help="comma-separated scenes (default cornell,office)")
+    p.add_argument("--res", default="256x256,512x512", help="comma-separated resolutions")
+    p.add_argument("--spp", type=int, default=4, help="passes per timed run (default 4)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per row; the median is reported")
+    p.add_argument("--estimators", default=None, help="subset of D,ID,IG,IS,full")
+    p.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from tracer import load_scene
+    from tracer.bvh import worker_count
+
+    from ..speed import format_rows, measure
+    from .render import parse_resolution
+
+    resolutions = [parse_resolution(r) for r in args.res.split(",") if r]
+    if args.spp < 1 or args.repeats < 1:
+        raise UsageError("--spp and --repeats must be >= 1")
+    ests = args.estimators.split(",") if args.estimators else None
+    print(f"threads: embree {worker_count()}, numba {os.environ.get('NUMBA_NUM_THREADS', 'default')}")
+    rows = []
+    for name in [s for s in args.scenes.split(",") if s]:
+        scene = load_scene(name)
+        view = scene.view(None)
+        for res in resolutions:
+            rows.extend(measure(scene, view, res, spp=args.spp, repeats=args.repeats, estimators=ests))
+    print(format_rows(rows))
+    if args.json:
+        args.json.write_text(json.dumps([r.as_dict() for r in rows], indent=2) + "\n")
+    return 0
