@@ -308,7 +308,10 @@ def load_obj(path: Path) -> MeshData:
     current = -1  # -1: no usemtl yet
 
     def resolve(token: str, count: int, number: int, kind: str) -> int:
-        index = int(token)
+        try:
+            index = int(token)
+        except ValueError:
+            raise SceneError(f"{where}: line {number}: f: bad index {token!r}") from None
         index = index - 1 if index > 0 else count + index
         if not 0 <= index < count:
             raise SceneError(f"{where}: line {number}: face refers to missing {kind} {token}")
@@ -330,13 +333,10 @@ def load_obj(path: Path) -> MeshData:
             face = []
             for token in tokens:
                 parts = token.split("/")
-                try:
-                    v = resolve(parts[0], len(positions), number, "vertex")
-                    vt = resolve(parts[1], len(texcoords), number, "texture coordinate") \
-                        if len(parts) > 1 and parts[1] else -1
-                    vn = resolve(parts[2], len(normals), number, "normal") if len(parts) > 2 and parts[2] else -1
-                except ValueError:
-                    raise SceneError(f"{at}: bad corner {token!r}") from None
+                v = resolve(parts[0], len(positions), number, "vertex")
+                vt = resolve(parts[1], len(texcoords), number, "texture coordinate") \
+                    if len(parts) > 1 and parts[1] else -1
+                vn = resolve(parts[2], len(normals), number, "normal") if len(parts) > 2 and parts[2] else -1
                 face.append((v, vt, vn))
             for k in range(1, len(face) - 1):
                 corners.extend((face[0], face[k], face[k + 1]))

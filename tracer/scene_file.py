@@ -254,6 +254,7 @@ class _Builder:
         self.specs: list[MaterialSpec] = []
         self.names: list[str] = []
         self.index: dict[str, int] = {}
+        self.mesh_cache: dict[Path, tuple[MeshData, np.ndarray | None]] = {}  # a file used twice loads once
 
     def add_material(self, spec: MaterialSpec, name: str | None = None) -> int:
         name = name or spec.name
@@ -409,20 +410,24 @@ def _uv_scale(table: dict, where: str) -> np.ndarray:
     return np.array([_number(x, f"{where}.uv_scale", positive=True) for x in value])
 
 
-def _add_mesh(builder: _Builder, mesh: MeshData, matrix: np.ndarray | None, override: int | None,
-              source: str) -> None:
+def _add_mesh(builder: _Builder, path: Path, where: str, matrix: np.ndarray | None, override: int | None) -> None:
+    """Add a mesh file's triangles; its own materials are added once per file (named ``stem/material``)."""
+    key = path.resolve()
+    if key not in builder.mesh_cache:
+        builder.mesh_cache[key] = (load_mesh(path, where), None)
+    mesh, global_index = builder.mesh_cache[key]
     vertices, normals, uvs = (mesh.vertices, mesh.normals, mesh.uvs) if matrix is None \
         else _apply_transform(mesh, matrix)
     if override is not None:
         material = np.full(len(vertices), override, np.int32)
     else:
-        used = np.unique(mesh.material)
-        global_index = np.full(len(mesh.materials), -1, np.int64)
-        stem = Path(source.split(":")[0]).stem
-        for k in used:
-            global_index[k] = builder.add_material(mesh.materials[k], f"{stem}/{mesh.materials[k].name}")
+        if global_index is None:
+            global_index = np.full(len(mesh.materials), -1, np.int64)
+            for k in np.unique(mesh.material):
+                global_index[k] = builder.add_material(mesh.materials[k], f"{path.stem}/{mesh.materials[k].name}")
+            builder.mesh_cache[key] = (mesh, global_index)
         material = global_index[mesh.material].astype(np.int32)
-    builder.add(vertices, normals, uvs, material, source)
+    builder.add(vertices, normals, uvs, material, _display(path))
 
 
 # ---------------------------------------------------------------------- loaders
@@ -496,10 +501,9 @@ def _load_toml(path: Path) -> tuple[_Builder, dict, str]:
         mesh_path = base_dir / relative
         if not mesh_path.is_file():
             raise SceneError(f"{where}.path: file not found: {relative}")
-        mesh = load_mesh(mesh_path, f"{where}.path")
         matrix = _transform(table["transform"], f"{where}.transform") if "transform" in table else None
         override = _material_ref(table, builder, defined, where) if "material" in table else None
-        _add_mesh(builder, mesh, matrix, override, _display(mesh_path))
+        _add_mesh(builder, mesh_path, f"{where}.path", matrix, override)
     return builder, doc, shown
 
 
@@ -552,7 +556,7 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
         environment = _rgb(doc.get("environment", 0.0), f"{shown}: environment")
     else:
         builder = _Builder()
-        _add_mesh(builder, load_mesh(path, shown), None, None, shown)
+        _add_mesh(builder, path, shown, None, None)
         scene_views, name, metric, environment = {}, path.stem, "office", np.zeros(3)
     for view_name, view in (views or {}).items():
         scene_views[view_name] = validate_view(view, f"{shown}: views.{view_name}")

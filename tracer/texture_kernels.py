@@ -7,6 +7,7 @@ top-left origin) so kernels never have to.
 """
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -33,15 +34,16 @@ def sample_texture(data, offset, width, height, k, u, v):
         u = 0.0
         v = 0.0
     # Reduce to [0, 1) first (repeat addressing) so huge u, v cannot overflow the int cast.
-    u = u - math.floor(u)
-    v = v - math.floor(v)
+    # np.floor keeps float64; numba's math.floor returns an int64 that overflows for huge values.
+    u = u - np.floor(u)
+    v = v - np.floor(v)
     w = width[k]
     h = height[k]
     # Continuous texel coordinates whose integer points are texel centres.
     x = u * w - 0.5
     y = v * h - 0.5
-    x0 = math.floor(x)
-    y0 = math.floor(y)
+    x0 = np.floor(x)
+    y0 = np.floor(y)
     fx = x - x0
     fy = y - y0
     i0 = int(x0)
