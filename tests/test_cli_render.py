@@ -1,0 +1,87 @@
+"""`pic render` end to end: outputs, summary, bare-OBJ form and bad input."""
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.imageio import read_exr
+
+
+def test_render_writes_components_gold_silver_gbuffer_and_summary(tmp_path):
+    out = tmp_path / "cg"
+    rc = main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
+               "--seed", "3", "--quiet"])
+    assert rc == 0
+    for name in ("D", "ID", "IG", "IS", "H", "gold", "silver"):
+        assert (out / f"{name}.exr").is_file() and (out / f"{name}.png").is_file()
+    for name in ("rho_d", "rho_hg", "rho_lg", "rho_s", "normal", "depth"):
+        assert (out / "gbuffer" / f"{name}.exr").is_file()
+    gold = read_exr(out / "gold.exr")
+    parts = sum(read_exr(out / f"{c}.exr") for c in ("D", "ID", "IG", "IS", "H"))
+    assert gold.shape == (16, 24, 3)
+    np.testing.assert_allclose(gold, parts, rtol=1e-5, atol=1e-6)  # float32 storage
+    s = json.loads((out / "summary.json").read_text())
+    assert s["components"] == ["D", "ID", "IG", "IS", "H"]
+    assert s["resolution"] == [24, 16] and s["seed"] == 3
+    assert s["estimators"]["ID"]["spp"] == 2 and s["estimators"]["ID"]["rays"] > 0
+    assert s["discarded_samples"] == 0 and s["rays_per_second"] > 0
+
+
+def test_render_component_restriction(tmp_path):
+    out = tmp_path / "c"
+    assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out),
+                 "--component", "D", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert list(s["estimators"]) == ["D"]
+
+
+def test_bare_obj_with_camera_flags(tmp_path):
+    obj = tmp_path / "room.obj"
+    mtl = tmp_path / "room.mtl"
+    mtl.write_text("newmtl wall\nKd 0.5 0.5 0.5\nnewmtl lamp\nKd 0 0 0\nKe 5 5 5\n")
+    obj.write_text("mtllib room.mtl\n"
+                   "v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
+                   "v -0.2 -0.2 2\nv -0.2 0.2 2\nv 0.2 0.2 2\nv 0.2 -0.2 2\n"
+                   "usemtl wall\nf 1 2 3\nf 1 3 4\nusemtl lamp\nf 5 6 7\nf 5 7 8\n")
+    out = tmp_path / "o"
+    rc = main(["render", "--scene", str(obj), "--eye", "0,0,1.5", "--look-at", "0,0,0", "--up", "0,1,0",
+               "--fov", "60", "--res", "12x12", "--spp", "4", "--out", str(out), "--quiet"])
+    assert rc == 0
+    d = read_exr(out / "D.exr")
+    assert d.shape == (12, 12, 3) and d[6, 6].min() > 0
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--scene", "no-such-scene"], "no-such-scene"),
+    (["--scene", "cornell", "--view", "nope"], "nope"),
+    (["--scene", "cornell", "--res", "axb"], "--res"),
+    (["--scene", "cornell", "--component", "XX"], "XX"),
+    (["--scene", "cornell", "--spp", "0"], "--spp"),
+])
+def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, argv, needle):
+    out = tmp_path / "never"
+    rc = main(["render", *argv, "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert needle in err and len(err.splitlines()) == 1
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".never")]
+
+
+def test_malformed_scene_file_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[materials.wall\nrho_d = [0.5, 0.5]\n")
+    out = tmp_path / "out"
+    assert main(["render", "--scene", str(bad), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_existing_output_directory_is_replaced_whole(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+    assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out), "--quiet"]) == 0
+    assert not (out / "stale.txt").exists() and (out / "gold.exr").exists()
