@@ -6,8 +6,17 @@ Notebook use::
     scene = load_scene("cornell")          # a name in assets/, a .toml or an .obj path
     result = render(scene, "main", spp=64)  # RenderResult: per-component mean/variance, G-buffer
 """
-from .errors import SceneError
-from .lobes import Lobe
+import os
+
+# numba's OpenMP workers spin after each parallel kernel and steal the cores
+# from embree's threads between stages; passive waiting doubled throughput here
+# (`pic speed`, cornell 256x256: 0.51 -> 0.91 M paths/s for the full tracer).
+# It must be set before the OpenMP runtime starts, i.e. before the first kernel.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("KMP_BLOCKTIME", "0")
+
+from .errors import SceneError  # noqa: E402
+from .lobes import Lobe  # noqa: E402
 
 
 def load_scene(*args, **kwargs):
