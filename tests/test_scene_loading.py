@@ -595,3 +595,18 @@ def test_gltf_uv_origin_is_flipped_to_bottom_left_and_normals_transformed(tmp_pa
     m = scene.materials[0]
     assert m[L.ALPHA_X] == pytest.approx(1e-3)  # roughness 0 is clamped to the smallest GGX alpha
     np.testing.assert_allclose(m[L.RHO_D:L.RHO_D + 3] + m[L.RHO_G:L.RHO_G + 3], 1.0)
+
+
+def test_readme_example_loads(tmp_path):
+    """The documented example in assets/README.md is a valid scene file."""
+    readme = (ASSETS / "README.md").read_text(encoding="utf-8")
+    example = readme.split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "textures").mkdir()
+    Image.fromarray(np.full((4, 4, 3), 200, np.uint8)).save(tmp_path / "textures" / "wood.png")
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "chair.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    scene = load_scene(write(tmp_path, example, "example.toml"))
+    assert scene.name == "example" and list(scene.views) == ["main"]
+    assert (scene.view("main").width, scene.view("main").height) == (640, 480)
+    assert scene.lobes_present() == L.DIFFUSE | L.GLOSSY  # only materials in use count
+    assert row(scene, "brushed")[L.ALPHA_Y] == 0.2 and row(scene, "glass")[L.SPECULAR_MODEL] == L.DIELECTRIC

@@ -553,7 +553,7 @@ def kitchen(out: Path) -> None:
                emission=(900.0, 820.0, 700.0))
     w.material("pendant_light", "pendant lamp openings, two-sided", rho_d=0.8, emission=(30.0, 27.0, 21.0),
                two_sided=True)
-    w.material("spot_light", "recessed spots", rho_d=0.8, emission=(40.0, 36.0, 30.0))
+    w.material("spot_light", "recessed spots", rho_d=0.8, emission=(15.0, 13.5, 11.25))
     w.material("pendant_shade", "glossy enamel shade", rho_d=(0.05, 0.2, 0.2),
                glossy={"model": "phong", "rho": 0.3, "n": 250})
     w.material("fruit", rho_d=(0.7, 0.25, 0.03), glossy={"model": "phong", "rho": 0.05, "n": 50})
@@ -599,7 +599,7 @@ def kitchen(out: Path) -> None:
     w.box((3.25, 1.9, 3.75), (3.55, H, 4.0), "steel")
     w.comment("spot lights over the counter")
     for x in (1.8, 2.6, 4.0):
-        floor_y(w, H - 0.002, x - 0.06, x + 0.06, 3.0, 3.12, "spot_light", -1)
+        floor_y(w, H - 0.002, x - 0.1, x + 0.1, 2.95, 3.15, "spot_light", -1)
     w.comment("brushed-steel fridge in the north-east corner")
     w.box((0.35, 0.0, 3.3), (1.2, 2.0, 4.0), "brushed_steel")
     w.box((1.05, 0.9, 3.27), (1.08, 1.6, 3.3), "chrome")
