@@ -1,0 +1,164 @@
+"""`pic metric`: indicators, r2, importances (with sensitivities) and predicted quality of a view.
+
+Two forms: ``--scene S [--view V]`` computes the indicators from the view's
+G-buffer (every view when --view is left out); ``--x-d X --x-hg X --x-lg X``
+evaluates the model on given indicator values without any scene.  ``--bench``
+times indicators + importances on a synthetic 512x512 G-buffer.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..cli import UsageError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("metric", help="evaluate the perceptual metric for a view or given indicators",
+                       description="Print a view's indicators, estimated r2, importances of ID/IG/IS (and "
+                       "their sensitivity d a_j / d x_k), and the predicted quality of the eight composites "
+                       "and gold.")
+    p.add_argument("--scene", help="scene name in assets/scenes or a scene file")
+    p.add_argument("--view", action="append", default=None, metavar="V",
+                   help="view name (repeatable; default: every view of the scene)")
+    p.add_argument("--res", default=None, help="G-buffer resolution WxH (default: the view's)")
+    p.add_argument("--x-d", dest="x_d", type=float, help="diffuse indicator (no scene)")
+    p.add_argument("--x-hg", dest="x_hg", type=float, help="high-gloss indicator (no scene)")
+    p.add_argument("--x-lg", dest="x_lg", type=float, help="low-gloss indicator (no scene)")
+    p.add_argument("--x-s", dest="x_s", type=float, default=None,
+                   help="specular indicator (default 1 - x_d - x_hg - x_lg)")
+    p.add_argument("--params", default=None,
+                   help="parameter set: office, kitchen or a .toml file (default: the scene's, else office)")
+    p.add_argument("--indicator", choices=("image", "pixel", "counts"), default=None,
+                   help="indicator definition (default: the parameter set's, image reflectivities eq 5)")
+    p.add_argument("--a-i", dest="a_i", type=float, default=0.0,
+                   help="the view's intercept a_i in eq 14 (default 0: quality relative to D)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--indicators-csv", dest="indicators_csv", type=Path, default=None,
+                   help="also write view,x_d,x_hg,x_lg,x_s rows (the input of pic calibrate)")
+    p.add_argument("--bench", action="store_true",
+                   help="time indicators + importances for a synthetic G-buffer and exit")
+    p.add_argument("--size", type=int, default=512, help="--bench G-buffer size (default 512)")
+    p.add_argument("--repeats", type=int, default=200, help="--bench repetitions (default 200)")
+    p.set_defaults(func=run)
+
+
+def parse_resolution(text):
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--res: expected WxH such as 512x512, got {text!r}") from None
+    if w <= 0 or h <= 0 or w * h > 1 << 26:
+        raise UsageError(f"--res: {text} is not a usable resolution")
+    return w, h
+
+
+def scene_params(scene, override):
+    """The parameter set a scene names (a relative path is taken from the scene file's folder)."""
+    from metric import load_params
+
+    name = override or getattr(scene, "metric_params", None) or "office"
+    text = str(name)
+    if (text.endswith(".toml") or "/" in text) and getattr(scene, "path", None) is not None:
+        candidate = Path(text)
+        if not candidate.is_absolute():
+            candidate = Path(scene.path).parent / candidate
+        return load_params(candidate)
+    return load_params(name)
+
+
+def scene_indicators(scene, view_names, resolution, method):
+    """name -> Indicators for the scene's views, from their G-buffers."""
+    from tracer.render import render_gbuffer
+
+    from metric import gbuffer_indicators
+
+    names = view_names or list(scene.views)
+    if not names:
+        raise UsageError(f"--scene {scene.name}: the scene has no views")
+    out = {}
+    for name in names:
+        view = scene.view(name)
+        gb = render_gbuffer(scene, view, resolution=resolution)
+        out[name] = gbuffer_indicators(gb, method=method)
+    return out
+
+
+def write_indicators_csv(path: Path, indicators: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = ["view,x_d,x_hg,x_lg,x_s"]
+    lines += [f"{v},{x.x_d!r},{x.x_hg!r},{x.x_lg!r},{x.x_s!r}" for v, x in indicators.items()]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def format_table(view: str, result) -> str:
+    from metric.model import COMPONENTS
+
+    x = result.indicators
+    lines = [
+        f"view {view}   params {result.params}",
+        f"  indicators  x_d {x.x_d:.6f}  x_hg {x.x_hg:.6f}  x_lg {x.x_lg:.6f}  x_s {x.x_s:.6f}"
+        + ("  (empty view: fallback)" if x.empty else ""),
+        f"  r2_hat      {result.r2:.6f}  (eq 13 before clamping: {result.r2_raw:.6f})",
+        f"  {'component':<10}{'importance':>12}{'eq 12 raw':>12}{'d/dx_d':>12}{'d/dx_hg':>12}{'d/dx_lg':>12}",
+    ]
+    for j, comp in enumerate(COMPONENTS):
+        g = result.gradient
+        lines.append(f"  {comp:<10}{result.importance[j]:>12.6f}{result.importance_raw[j]:>12.6f}"
+                     f"{g[j, 0]:>12.4g}{g[j, 1]:>12.4g}{g[j, 2]:>12.4g}")
+    quality = result.composite_qualities()
+    lines.append("  quality     " + "  ".join(f"{k} {v:.4f}" for k, v in quality.items()))
+    lines.append("  flags       " + (", ".join(result.flags) if result.flags else "none")
+                 + ("   EXTRAPOLATED" if result.extrapolated else ""))
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from metric import Indicators, evaluate, load_params
+    from metric.bench import bench_metric
+
+    if args.bench:
+        if args.size < 1 or args.repeats < 1:
+            raise UsageError("--size and --repeats must be positive")
+        timing = bench_metric(args.size, repeats=args.repeats, params=args.params or "office")
+        if args.json:
+            print(json.dumps(timing, indent=2))
+        else:
+            print(f"indicators (eq 5) + importances (eqs 12-13), {timing['size']}x{timing['size']} G-buffer, "
+                  f"{timing['repeats']} runs: median {timing['median_ms']:.3f} ms, best {timing['best_ms']:.3f} ms, "
+                  f"90th percentile {timing['p90_ms']:.3f} ms")
+        return 0
+    given = [v is not None for v in (args.x_d, args.x_hg, args.x_lg)]
+    if args.scene is not None and any(given):
+        raise UsageError("give either --scene or --x-d/--x-hg/--x-lg, not both")
+    if args.scene is None:
+        if not all(given):
+            raise UsageError("give --scene S, or all of --x-d, --x-hg and --x-lg")
+        params = load_params(args.params or "office")
+        indicators = {"cli": Indicators.from_values(args.x_d, args.x_hg, args.x_lg, args.x_s,
+                                                    where="--x-d/--x-hg/--x-lg/--x-s")}
+        scene_name = None
+    else:
+        from tracer import load_scene
+
+        scene = load_scene(args.scene)
+        params = scene_params(scene, args.params)
+        indicators = scene_indicators(scene, args.view, parse_resolution(args.res),
+                                      args.indicator or params.indicator)
+        scene_name = scene.name
+    if args.indicators_csv is not None:
+        write_indicators_csv(args.indicators_csv, indicators)
+    results = {v: evaluate(x, params) for v, x in indicators.items()}
+    if args.json:
+        doc = {"scene": scene_name, "params": params.name,
+               "params_file": str(params.path) if params.path else None,
+               "indicator": args.indicator or params.indicator,
+               "views": {v: r.as_dict(args.a_i) for v, r in results.items()}}
+        json.dump(doc, sys.stdout, indent=2)
+        print()
+    else:
+        print("\n".join(format_table(v, r) for v, r in results.items()))
+    return 0

@@ -1,0 +1,52 @@
+"""`pic scale`: Thurstonian (Case V) interval scales per image set from ranking data."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..cli import UsageError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("scale", help="Thurstone Case V scale values per image set from ranks or a pair matrix",
+                       description="Scale rank orders (CSV subject,set,image,rank; rank 1 = lowest quality) or "
+                       "a paired-comparison proportion matrix (CSV; header row of item names; entry [row, col] "
+                       "= proportion preferring the column item) to an interval scale per set, lowest value 0. "
+                       "Writes JSON (the input of pic calibrate).")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--ranks", type=Path, help="rank-order CSV")
+    src.add_argument("--matrix", type=Path, help="paired-comparison proportion matrix CSV (one set)")
+    p.add_argument("--judgements", type=int, default=None,
+                   help="judgements per pair behind --matrix (needed when a proportion is 0 or 1)")
+    p.add_argument("--set-name", dest="set_name", default=None, help="set name for --matrix (default: file stem)")
+    p.add_argument("--method", choices=("torgerson", "ml"), default="torgerson",
+                   help="torgerson: z of proportions clipped at 1/(2N), least squares (default); "
+                   "ml: maximum likelihood with a weak prior")
+    p.add_argument("--out", type=Path, default=None, help="write the JSON here (default: stdout)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from metric.scaling import read_matrix_csv, read_ranks_csv, scale_all, scale_report
+
+    if args.judgements is not None and args.matrix is None:
+        raise UsageError("--judgements goes with --matrix")
+    if args.ranks is not None:
+        sets = read_ranks_csv(args.ranks)
+    else:
+        counts = read_matrix_csv(args.matrix, judgements=args.judgements, name=args.set_name)
+        sets = {counts.name: counts}
+    report = scale_report(scale_all(sets, method=args.method))
+    report["source"] = str(args.ranks or args.matrix)
+    text = json.dumps(report, indent=2)
+    if args.out is None:
+        sys.stdout.write(text + "\n")
+        return 0
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text + "\n", encoding="utf-8")
+    for name, entry in report["sets"].items():
+        values = ", ".join(f"{k} {v:.3f}" for k, v in sorted(entry["scale"].items(), key=lambda kv: kv[1]))
+        print(f"set {name}: {values}  (rms proportion error {entry['fit']['rms_proportion_error']:.4f})")
+    print(f"wrote {args.out}")
+    return 0

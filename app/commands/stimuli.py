@@ -1,0 +1,92 @@
+"""`pic stimuli`: per view, the eight composites and gold, equalised (Appendix A), as PNG + manifest."""
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from ..cli import UsageError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("stimuli", help="render ranking-experiment stimuli: 8 composites + gold per view",
+                       description="For each view: render D, ID, IG, IS and H, compose D plus every subset of "
+                       "ID, IG, IS and gold, equalise contrast and hue against gold (paper Appendix A), and "
+                       "write PNGs (one exposure per set) plus manifest.json and indicators.csv.")
+    p.add_argument("--scene", required=True, help="scene name in assets/scenes or a scene file")
+    p.add_argument("--views", nargs="+", default=None, metavar="V", help="views (default: all)")
+    p.add_argument("--spp", type=int, required=True, help="samples per pixel per component")
+    p.add_argument("--out", type=Path, required=True, help="output directory (replaced atomically)")
+    p.add_argument("--res", default=None, help="resolution WxH (default: the views'; the paper used 512x512)")
+    p.add_argument("--seed", type=int, default=0, help="RNG seed")
+    p.add_argument("--no-equalise", dest="equalise", action="store_false", help="skip contrast equalisation")
+    p.add_argument("--no-hue-shift", dest="hue_shift", action="store_false", help="skip the albedo hue shift")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import numpy as np
+    from PIL import Image
+
+    from metric import gbuffer_indicators
+    from metric.stimuli import build_stimuli, display_exposure, to_srgb8
+    from tracer import load_scene
+    from tracer.render import render
+
+    from .metric import parse_resolution, write_indicators_csv
+
+    if args.spp < 1:
+        raise UsageError("--spp must be at least 1")
+    scene = load_scene(args.scene)
+    names = args.views or list(scene.views)
+    if not names:
+        raise UsageError(f"--scene {args.scene}: the scene has no views")
+    views = [scene.view(n) for n in names]  # unknown names fail before any rendering
+    resolution = parse_resolution(args.res)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        manifest = {"scene": scene.name, "spp": args.spp, "seed": args.seed,
+                    "ranking_csv": "subject,set,image,rank with set = view name, image = stimulus name, "
+                                   "rank 1 = lowest quality; read back by pic scale / pic calibrate",
+                    "views": {}}
+        indicators = {}
+        for view in views:
+            t0 = time.perf_counter()
+            result = render(scene, view, spp=args.spp, components=("D", "ID", "IG", "IS", "H"), seed=args.seed,
+                            resolution=resolution, progress=not args.quiet)
+            comps = {c: result.image(c) for c in ("D", "ID", "IG", "IS", "H")}
+            comps["gold"] = result.image("gold")
+            albedo = result.gbuffer.rho_d
+            images, info = build_stimuli(comps, albedo, equalise_contrast=args.equalise,
+                                         shift_hue=args.hue_shift)
+            exposure = display_exposure(images["gold"])
+            folder = tmp / view.name
+            folder.mkdir()
+            for name, img in images.items():
+                if not np.all(np.isfinite(img)):
+                    raise UsageError(f"view {view.name}: stimulus {name} has non-finite pixels")
+                Image.fromarray(to_srgb8(img, exposure)).save(folder / f"{name}.png")
+                info["images"][name]["file"] = f"{view.name}/{name}.png"
+            info["exposure"] = exposure
+            info["render_seconds"] = time.perf_counter() - t0
+            indicators[view.name] = gbuffer_indicators(result.gbuffer)
+            info["indicators"] = indicators[view.name].as_dict()
+            manifest["views"][view.name] = info
+            if not args.quiet:
+                print(f"view {view.name}: {len(images)} stimuli ({info['render_seconds']:.1f} s)")
+        write_indicators_csv(tmp / "indicators.csv", indicators)
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if not args.quiet:
+        print(f"wrote {out}/")
+    return 0

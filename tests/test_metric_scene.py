@@ -1,0 +1,89 @@
+"""The metric on real tracer G-buffers and the scene-based commands (pic metric --scene, pic stimuli)."""
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from metric import evaluate, gbuffer_indicators, load_params
+from metric.calibration import parse_composite, read_indicators_csv
+from metric.indicators import LUMINANCE_709
+from metric.model import COMPOSITES
+from tracer import load_scene
+from tracer import lobes as L
+from tracer.render import render_gbuffer
+
+RES = (24, 24)
+
+
+def test_gbuffer_indicators_match_the_material_table():
+    scene = load_scene("cornell-glossy")
+    gb = render_gbuffer(scene, None, resolution=RES)
+    x = gbuffer_indicators(gb)
+    ids = gb.material_id[gb.material_id >= 0]
+    counts = np.bincount(ids, minlength=scene.materials.shape[0]).astype(float)
+    lum = lambda col: scene.materials[:, col:col + 3] @ LUMINANCE_709
+    # Phong n = 50 < 320: low gloss; no high gloss anywhere.
+    parts = np.array([counts @ lum(L.RHO_D), 0.0, counts @ lum(L.RHO_G), counts @ lum(L.RHO_S)])
+    assert np.all(gb.rho_hg == 0)
+    assert x.as_array() == pytest.approx(parts / parts.sum(), rel=1e-9)
+    assert x.x_lg > 0 and x.x_s > 0
+    result = evaluate(x, scene.metric_params)
+    assert np.all(np.isfinite(result.importance)) and np.all(result.importance >= 0)
+
+
+def test_view_of_nothing_gives_the_fallback():
+    scene = load_scene("cornell-glossy")
+    view = scene.view(None)
+    away = type(view)("away", view.eye, view.eye - (view.look_at - view.eye), view.up, view.fov_deg, 8, 8)
+    gb = render_gbuffer(scene, away)
+    if np.any(gb.material_id >= 0):
+        pytest.fail("the camera behind the box's open side should see nothing")
+    x = gbuffer_indicators(gb)
+    assert x.empty
+    assert evaluate(x, "office").importance.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_pic_metric_scene(capsys, tmp_path):
+    csv = tmp_path / "ind.csv"
+    assert main(["metric", "--scene", "cornell-glossy", "--res", "24x24", "--json", "--indicators-csv", str(csv)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["scene"] == "cornell-glossy" and doc["params"] == "office"
+    (view, entry), = doc["views"].items()
+    assert set(entry["quality"]) == set(COMPOSITES)
+    assert read_indicators_csv(csv)[view].x_d == pytest.approx(entry["indicators"]["x_d"])
+    assert main(["metric", "--scene", "cornell-glossy", "--view", "nosuch"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "nosuch" in err
+
+
+def test_pic_stimuli_writes_a_ranking_ready_set(capsys, tmp_path):
+    out = tmp_path / "stim"
+    assert main(["stimuli", "--scene", "cornell-glossy", "--spp", "1", "--res", "16x16", "--out", str(out),
+                 "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    (view, info), = manifest["views"].items()
+    assert set(info["images"]) == set(COMPOSITES)
+    from PIL import Image
+
+    for name, entry in info["images"].items():
+        assert name == "gold" or parse_composite(name) is not None
+        img = np.asarray(Image.open(out / entry["file"]))
+        assert img.shape == (16, 16, 3) and img.dtype == np.uint8
+        assert entry["albedo_scale"] >= 0 and np.isfinite(entry["contrast_after"])
+    assert info["images"]["gold"]["albedo_scale"] == 0.0
+    assert view in read_indicators_csv(out / "indicators.csv")
+    # A ranking of these stimuli reads back through pic scale.
+    rows = ["subject,set,image,rank"] + [f"s{s},{view},{n},{k + 1}" for s in range(3)
+                                         for k, n in enumerate(COMPOSITES)]
+    ranks = tmp_path / "ranks.csv"
+    ranks.write_text("\n".join(rows) + "\n")
+    assert main(["scale", "--ranks", str(ranks)]) == 0
+    scale = json.loads(capsys.readouterr().out)["sets"][view]["scale"]
+    assert all(np.isfinite(v) for v in scale.values())
+
+
+def test_shipped_scenes_name_their_parameter_sets():
+    for name in ("office", "kitchen"):
+        scene = load_scene(name)
+        assert load_params(scene.metric_params).name == name
