@@ -12,7 +12,7 @@ from metric.calibration import (
     parse_composite,
 )
 from metric.model import COMPOSITES, estimate_r2, importance_eq12
-from metric.scaling import counts_from_rank_matrix, scale
+from metric.scaling import PairCounts, counts_from_rank_matrix, scale
 from test_metric_scaling import thurstone_ranks
 
 TRUE_C = np.array([0.95, -0.2, -0.5, -0.4])
@@ -114,6 +114,21 @@ def importances_from_ranks(rank_matrix):
     return fit_view("v", dict(zip(NAMES, values))).importance
 
 
+def bootstrap_importances(rank_matrix, resamples, rng):
+    """Importances from subject-bootstrap resamples; per-subject pair outcomes are computed once."""
+    subjects, k = rank_matrix.shape
+    better = (rank_matrix[:, None, :] > rank_matrix[:, :, None]).reshape(subjects, -1).astype(float)
+    n = np.full((k, k), float(subjects))
+    np.fill_diagonal(n, 0.0)
+    out = []
+    for _ in range(resamples):
+        weights = np.bincount(rng.integers(0, subjects, subjects), minlength=subjects).astype(float)
+        wins = (weights @ better).reshape(k, k)
+        values = scale(PairCounts("v", NAMES, wins, n)).values
+        out.append(fit_view("v", dict(zip(NAMES, values))).importance)
+    return np.array(out)
+
+
 def test_pipeline_from_thurstonian_ranks_recovers_importances_and_weights():
     rng = np.random.default_rng(7)
     subjects = 4000
@@ -123,8 +138,7 @@ def test_pipeline_from_thurstonian_ranks_recovers_importances_and_weights():
     for v, matrix in ranks.items():
         recovered.append(importances_from_ranks(matrix))
         # Standard error of the recovered importances by bootstrap over subjects.
-        boot = [importances_from_ranks(matrix[rng.integers(0, subjects, subjects)]) for _ in range(100)]
-        se.append(np.std(boot, axis=0, ddof=1))
+        se.append(np.std(bootstrap_importances(matrix, 100, rng), axis=0, ddof=1))
     recovered, se = np.array(recovered), np.array(se)
     assert np.corrcoef(recovered.ravel(), a_true.ravel())[0, 1] > 0.99
     # 30 z-tests at once: Bonferroni bound for a family-wise false-alarm rate of 1e-3.
