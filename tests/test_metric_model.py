@@ -178,3 +178,15 @@ def test_smoother_time_constant():
     assert s.update(b, dt) == b
     with pytest.raises(MetricInputError):
         IndicatorSmoother(-1.0)
+
+
+def test_metric_package_imports_no_tracer_app_numba_or_gl():
+    import subprocess
+    import sys
+
+    code = ("import sys, metric, metric.calibration, metric.scaling, metric.equalize, metric.stimuli, "
+            "metric.bench, metric.response; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('tracer', 'app', 'numba', 'moderngl', 'glfw', 'OpenGL')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
