@@ -87,3 +87,25 @@ def test_shipped_scenes_name_their_parameter_sets():
     for name in ("office", "kitchen"):
         scene = load_scene(name)
         assert load_params(scene.metric_params).name == name
+
+
+def test_pic_calibrate_from_scene_indicators(capsys, tmp_path):
+    rng = np.random.default_rng(0)
+    scene = load_scene("office")
+    views = list(scene.views)
+    rows = ["subject,set,image,rank"]
+    for v in views:
+        a = rng.uniform(0.1, 1.0, 3)
+        true_scale = np.array([a @ np.array(inc) for inc in COMPOSITES.values()])
+        for s in range(15):
+            ranks = np.argsort(np.argsort(true_scale + rng.normal(0, 0.7, 9))) + 1
+            rows += [f"s{s},{v},{n},{r}" for n, r in zip(COMPOSITES, ranks)]
+    ranks_csv = tmp_path / "ranks.csv"
+    ranks_csv.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "office-refit.toml"
+    assert main(["calibrate", "--ranks", str(ranks_csv), "--scene", "office", "--res", "16x16",
+                 "--exclude", views[-1], "--c", "office", "--out", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["views"] == views[:-1]
+    refit = load_params(out)
+    assert np.all(np.isfinite(refit.w)) and refit.fitted_region["r2_hat"] == (0.0, 1.0)
