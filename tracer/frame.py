@@ -20,12 +20,24 @@ def cross(a, b):
 
 
 @njit(cache=True)
+def length(v):
+    """Euclidean norm without underflow: components of 1e-300 would square to 0."""
+    scale = max(abs(v[0]), abs(v[1]), abs(v[2]))
+    if scale == 0.0 or not math.isfinite(scale):
+        return scale
+    x = v[0] / scale
+    y = v[1] / scale
+    z = v[2] / scale
+    return scale * math.sqrt(x * x + y * y + z * z)
+
+
+@njit(cache=True)
 def normalize(v):
     """Unit vector along ``v``; the zero vector maps to +z so callers never see NaN."""
-    length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if length == 0.0:
+    length_v = length(v)
+    if length_v == 0.0:
         return (0.0, 0.0, 1.0)
-    inv = 1.0 / length
+    inv = 1.0 / length_v
     return (v[0] * inv, v[1] * inv, v[2] * inv)
 
 

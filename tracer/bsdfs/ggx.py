@@ -21,6 +21,8 @@ import math
 
 from numba import njit
 
+from ..frame import normalize
+
 TWO_PI = 2.0 * math.pi
 MIN_ALPHA = 1e-4
 MAX_TAN2 = 1e200  # caps alpha^2 tan^2(theta) at grazing so Lambda stays finite
@@ -44,19 +46,16 @@ def ndf(ax, ay, m):
 @njit(cache=True)
 def smith_lambda(ax, ay, v):
     """Lambda(v); -1 + sqrt(1 + t) is written as t / (1 + sqrt(1 + t)) to avoid cancellation."""
-    rx = ax * v[0]
-    ry = ay * v[1]
-    t = min((rx * rx + ry * ry) / (v[2] * v[2]), MAX_TAN2)
+    # Divide before squaring: v.z^2 underflows to 0 at grazing, (ax vx / vz)^2 only overflows to inf.
+    rx = ax * v[0] / v[2]
+    ry = ay * v[1] / v[2]
+    t = min(rx * rx + ry * ry, MAX_TAN2)
     return 0.5 * t / (1.0 + math.sqrt(1.0 + t))
 
 
 @njit(cache=True)
 def _half(wo, wi):
-    hx = wo[0] + wi[0]
-    hy = wo[1] + wi[1]
-    hz = wo[2] + wi[2]
-    inv = 1.0 / math.sqrt(hx * hx + hy * hy + hz * hz)
-    return (hx * inv, hy * inv, hz * inv)
+    return normalize((wo[0] + wi[0], wo[1] + wi[1], wo[2] + wi[2]))
 
 
 @njit(cache=True)
@@ -67,7 +66,7 @@ def value(alpha_x, alpha_y, wo, wi):
     ax, ay = _clamp_alpha(alpha_x, alpha_y)
     m = _half(wo, wi)
     g2 = 1.0 / (1.0 + smith_lambda(ax, ay, wo) + smith_lambda(ax, ay, wi))
-    return min(ndf(ax, ay, m) * g2 / (4.0 * wo[2] * wi[2]), MAX_VALUE)
+    return min(ndf(ax, ay, m) * g2 / (4.0 * wo[2]) / wi[2], MAX_VALUE)
 
 
 @njit(cache=True)
@@ -91,13 +90,7 @@ def pdf(alpha_x, alpha_y, wo, wi):
 @njit(cache=True)
 def sample_visible_normal(ax, ay, wo, u1, u2):
     """Heitz 2018, listing 1: a microfacet normal distributed as G1(wo) max(0, wo.m) D(m) / wo.z."""
-    vx = ax * wo[0]
-    vy = ay * wo[1]
-    vz = wo[2]
-    inv = 1.0 / math.sqrt(vx * vx + vy * vy + vz * vz)
-    vx *= inv
-    vy *= inv
-    vz *= inv
+    vx, vy, vz = normalize((ax * wo[0], ay * wo[1], wo[2]))
     lensq = vx * vx + vy * vy
     if lensq > 0.0:
         il = 1.0 / math.sqrt(lensq)
@@ -115,13 +108,7 @@ def sample_visible_normal(ax, ay, wo, u1, u2):
     nx = p1 * t1[0] + p2 * t2[0] + p3 * vx
     ny = p1 * t1[1] + p2 * t2[1] + p3 * vy
     nz = p1 * t1[2] + p2 * t2[2] + p3 * vz
-    mx = ax * nx
-    my = ay * ny
-    mz = max(0.0, nz)
-    length = math.sqrt(mx * mx + my * my + mz * mz)
-    if length == 0.0:
-        return (0.0, 0.0, 1.0)
-    return (mx / length, my / length, mz / length)
+    return normalize((ax * nx, ay * ny, max(0.0, nz)))
 
 
 @njit(cache=True)

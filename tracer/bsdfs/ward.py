@@ -24,6 +24,8 @@ import math
 
 from numba import njit
 
+from ..frame import length as vector_length
+
 TWO_PI = 2.0 * math.pi
 MIN_ALPHA = 1e-4
 MAX_LOG = 700.0  # exp(700) ~ 1e304: cap of the (singular, measure-zero) peak at opposite grazing directions
@@ -44,9 +46,10 @@ def value(alpha_x, alpha_y, wo, wi):
     hy = wo[1] + wi[1]
     hz = wo[2] + wi[2]
     hh = hx * hx + hy * hy + hz * hz
-    tx = hx / ax
-    ty = hy / ay
-    exponent = (tx * tx + ty * ty) / (hz * hz)
+    # Divide by hz before squaring: hz^2 underflows to 0 at grazing, (hx / hz)^2 only overflows to inf.
+    tx = hx / hz / ax
+    ty = hy / hz / ay
+    exponent = tx * tx + ty * ty
     log_f = -math.log(math.pi * ax * ay) + math.log(hh) - 4.0 * math.log(hz) - exponent
     return math.exp(min(log_f, MAX_LOG))
 
@@ -67,14 +70,14 @@ def pdf(alpha_x, alpha_y, wo, wi):
     hx = wo[0] + wi[0]
     hy = wo[1] + wi[1]
     hz = wo[2] + wi[2]
-    length = math.sqrt(hx * hx + hy * hy + hz * hz)
+    length = vector_length((hx, hy, hz))
     cos_h = hz / length
-    o_dot_h = (wo[0] * hx + wo[1] * hy + wo[2] * hz) / length
+    o_dot_h = wo[0] * (hx / length) + wo[1] * (hy / length) + wo[2] * cos_h
     if o_dot_h <= 0.0 or cos_h <= 0.0:
         return 0.0
-    tx = hx / ax
-    ty = hy / ay
-    exponent = (tx * tx + ty * ty) / (hz * hz)
+    tx = hx / hz / ax
+    ty = hy / hz / ay
+    exponent = tx * tx + ty * ty
     log_p = -math.log(math.pi * ax * ay) - 3.0 * math.log(cos_h) - exponent - math.log(4.0 * o_dot_h)
     return math.exp(min(log_p, MAX_LOG))
 
