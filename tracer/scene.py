@@ -168,6 +168,9 @@ class Scene:
 
     def view(self, name: str | None) -> View:
         if name is None:
+            if not self.views:
+                raise SceneError(f"{self.path or self.name}: views: the scene has no views "
+                                 "(give a camera with --eye/--look-at)")
             name = next(iter(self.views))
         if name not in self.views:
             known = ", ".join(self.views) or "none"
