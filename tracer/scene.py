@@ -79,7 +79,7 @@ class Scene:
     tri_geo_normal: np.ndarray | None = None  # (T, 3) unit geometric normal (winding order)
     tri_area: np.ndarray | None = None  # (T,)
     emitter_tri: np.ndarray | None = None  # (E,) int32 emissive triangles
-    emitter_cdf: np.ndarray | None = None  # (E,) float64 CDF by power (area * luminance of emission * sides)
+    emitter_cdf: np.ndarray | None = None  # (E,) float64 CDF of the light-selection pmf (half power, half uniform)
     emitter_power: float = 0.0
     epsilon: float = 1e-4
     extent: float = 1.0
@@ -149,8 +149,13 @@ class Scene:
         idx = np.nonzero(power > 0)[0].astype(np.int32)
         self.emitter_tri = idx
         if idx.size:
-            cdf = np.cumsum(power[idx])
-            self.emitter_power = float(cdf[-1])
+            # Half by power, half uniform over emissive triangles: power alone starves the
+            # dimmer lights of a room when one bright source (a sun through a window) is
+            # mostly occluded.  Any positive pmf is unbiased; MIS uses the same one.
+            p = power[idx] / power[idx].sum()
+            pmf = 0.5 * p + 0.5 / idx.size
+            self.emitter_power = float(power[idx].sum())
+            cdf = np.cumsum(pmf)
             self.emitter_cdf = cdf / cdf[-1]
         else:
             self.emitter_power = 0.0
