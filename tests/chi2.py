@@ -85,9 +85,10 @@ def from_polar(theta, phi, frame):
 
 
 def _cell_integrals(pdf_func, frame, th_lo, th_hi, ph_lo, ph_hi, n_quad):
-    """Integral of pdf * sin(theta) over each (theta, phi) rectangle; also flags jumps inside.
+    """Integral of func * sin(theta) over each (theta, phi) rectangle; also flags jumps inside.
 
-    th_lo... are 1-D arrays of the same length (one entry per rectangle).
+    th_lo... are 1-D arrays of the same length C (one entry per rectangle); ``pdf_func``
+    returns (K,) or (K, channels).  Returns ((C,) or (C, channels), (C,) bool).
     """
     x, w = np.polynomial.legendre.leggauss(n_quad)
     x = 0.5 * (x + 1.0)
@@ -97,17 +98,20 @@ def _cell_integrals(pdf_func, frame, th_lo, th_hi, ph_lo, ph_hi, n_quad):
     th_grid = np.repeat(th[:, :, None], n_quad, axis=2)  # (C, q, q)
     ph_grid = np.repeat(ph[:, None, :], n_quad, axis=1)
     dirs = from_polar(th_grid.ravel(), ph_grid.ravel(), frame)
-    values = np.asarray(pdf_func(np.ascontiguousarray(dirs)), dtype=np.float64).reshape(th_grid.shape)
-    weights = w[:, None] * w[None, :]
-    area = ((th_hi - th_lo) * (ph_hi - ph_lo))[:, None, None]
-    integral = np.sum(values * np.sin(th_grid) * weights[None] * area, axis=(1, 2))
-    has_zero = np.any(values == 0.0, axis=(1, 2))
-    has_positive = np.any(values > 0.0, axis=(1, 2))
-    return integral, has_zero & has_positive
+    values = np.asarray(pdf_func(np.ascontiguousarray(dirs)), dtype=np.float64)
+    values = values.reshape(th_grid.shape + values.shape[1:])
+    weights = (w[:, None] * w[None, :])[None] * ((th_hi - th_lo) * (ph_hi - ph_lo))[:, None, None]
+    weights = weights * np.sin(th_grid)
+    if values.ndim == 4:
+        weights = weights[..., None]
+    integral = np.sum(values * weights, axis=(1, 2))
+    nonzero = values != 0.0 if values.ndim == 3 else np.any(values != 0.0, axis=3)
+    jumps = np.any(nonzero, axis=(1, 2)) & np.any(~nonzero, axis=(1, 2))
+    return integral, jumps
 
 
 def integrate_cells(pdf_func, frame, edges_theta, n_phi, n_quad=8, refine=8):
-    """(n_theta, n_phi) array of the pdf's integral over each cell."""
+    """(n_theta, n_phi[, channels]) array of the function's integral over each cell."""
     n_theta = len(edges_theta) - 1
     edges_phi = np.linspace(0.0, 2.0 * np.pi, n_phi + 1)
     it, ip = np.meshgrid(np.arange(n_theta), np.arange(n_phi), indexing="ij")
@@ -123,21 +127,32 @@ def integrate_cells(pdf_func, frame, edges_theta, n_phi, n_quad=8, refine=8):
     near_jump[1:, :] |= jump_grid[:-1, :]
     near_jump[:-1, :] |= jump_grid[1:, :]
     near_jump |= np.roll(jump_grid, 1, axis=1) | np.roll(jump_grid, -1, axis=1)
-    for cell in np.flatnonzero(near_jump.ravel()):
-        sub_t = np.linspace(edges_theta[it[cell]], edges_theta[it[cell] + 1], refine + 1)
-        sub_p = np.linspace(edges_phi[ip[cell]], edges_phi[ip[cell] + 1], refine + 1)
-        a, b = np.meshgrid(np.arange(refine), np.arange(refine), indexing="ij")
-        a = a.ravel()
-        b = b.ravel()
-        sub, _ = _cell_integrals(pdf_func, frame, sub_t[a], sub_t[a + 1], sub_p[b], sub_p[b + 1], n_quad)
-        integral[cell] = sub.sum()
-    return integral.reshape(n_theta, n_phi)
+    cells = np.flatnonzero(near_jump.ravel())
+    if len(cells):
+        frac = np.arange(refine) / refine
+        sub_a, sub_b = np.meshgrid(frac, frac, indexing="ij")
+        sub_a = sub_a.ravel()
+        sub_b = sub_b.ravel()
+        t0 = edges_theta[it[cells]][:, None]
+        dt = (edges_theta[it[cells] + 1] - edges_theta[it[cells]])[:, None]
+        p0 = edges_phi[ip[cells]][:, None]
+        dp = (edges_phi[ip[cells] + 1] - edges_phi[ip[cells]])[:, None]
+        lo_t = (t0 + dt * sub_a[None]).ravel()
+        lo_p = (p0 + dp * sub_b[None]).ravel()
+        sub, _ = _cell_integrals(
+            pdf_func, frame, lo_t, lo_t + np.repeat(dt / refine, refine * refine, axis=1).ravel(),
+            lo_p, lo_p + np.repeat(dp / refine, refine * refine, axis=1).ravel(), n_quad
+        )
+        integral[cells] = sub.reshape((len(cells), refine * refine) + sub.shape[1:]).sum(axis=1)
+    return integral.reshape((n_theta, n_phi) + integral.shape[1:])
 
 
 def integrate_sphere(func, axis=(0.0, 0.0, 1.0), theta_scale=None, n_theta=40, n_phi=40, n_quad=8, refine=8):
     """Integral of ``func(directions) -> (K,)`` over the sphere, on the same lobe-adapted grid."""
     frame = frame_about(axis)
-    return float(integrate_cells(func, frame, theta_edges(n_theta, theta_scale), n_phi, n_quad, refine).sum())
+    cells = integrate_cells(func, frame, theta_edges(n_theta, theta_scale), n_phi, n_quad, refine)
+    total = cells.sum(axis=(0, 1))
+    return float(total) if np.ndim(total) == 0 else total
 
 
 def chi2_test(
@@ -223,3 +238,18 @@ def chi2_test_half_vector(wo, directions, failed, pdf_func, theta_scale=None, **
         return np.where(o_dot_h > 0.0, density, 0.0)
 
     return chi2_test(half_vectors(wo, directions), failed, pdf_of_half, (0.0, 0.0, 1.0), theta_scale, **kwargs)
+
+
+def integrate_half_vector(wo, func, theta_scale=None, **kwargs):
+    """Integral over reflected directions wi of ``func(wi) -> (K,)``, computed in the
+    half-vector domain (dwi = 4 (wo.h) dh), where microfacet lobes are round at any incidence."""
+    wo_arr = np.asarray(wo, dtype=np.float64)
+
+    def in_half(h):
+        o_dot_h = h @ wo_arr
+        wi = 2.0 * o_dot_h[:, None] * h - wo_arr[None, :]
+        values = np.asarray(func(np.ascontiguousarray(wi)), dtype=np.float64)
+        jacobian = np.where((o_dot_h > 0.0) & (wi[:, 2] > 0.0), 4.0 * o_dot_h, 0.0)
+        return values * (jacobian if values.ndim == 1 else jacobian[:, None])
+
+    return integrate_sphere(in_half, (0.0, 0.0, 1.0), theta_scale, **kwargs)

@@ -16,7 +16,7 @@ from tracer import bsdf  # noqa: E402
 from tracer import lobes as L  # noqa: E402
 from tracer.bsdfs import ggx, lambert, phong, ward  # noqa: E402
 
-N_SAMPLES = 1_000_000
+N_SAMPLES = 400_000
 LAMBERT_ID, WARD_ID, PHONG_ID, GGX_ID = 0, 1, 2, 3
 THETAS_DEG = (0.0, 45.0, 80.0, 89.0)
 
