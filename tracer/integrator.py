@@ -72,7 +72,6 @@ class Integrator:
         self.acc = np.zeros((b, N_CLASSES, 3), f64)
         self.active = np.zeros(b, np.int32)
         self.active2 = np.zeros(b, np.int32)
-        self.ray_o64 = np.zeros((b, 3), f64)
         self.ray_d64 = np.zeros((b, 3), f64)
         self.ray_o32 = np.zeros((b, 3), f32)
         self.ray_d32 = np.zeros((b, 3), f32)
@@ -80,7 +79,6 @@ class Integrator:
         self.hit_prim = np.zeros(b, np.int32)
         self.hit_u = np.zeros(b, f32)
         self.hit_v = np.zeros(b, f32)
-        self.next_o64 = np.zeros((b, 3), f64)
         self.next_d64 = np.zeros((b, 3), f64)
         self.next_o32 = np.zeros((b, 3), f32)
         self.next_d32 = np.zeros((b, 3), f32)
@@ -119,7 +117,6 @@ class Integrator:
             generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
                                  camera.height, pix, smp, int(seed), int(estimator.stream), True,
                                  self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
-            self.ray_o64[:m] = camera.eye
             self.throughput[:m] = 1.0
             self.label[:m] = 0
             self.emit_class[:m] = 0
@@ -144,9 +141,9 @@ class Integrator:
                       self.rr_start,
                       self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
                       self.prev_delta, self.vertex, self.acc,
-                      active[:k], self.ray_o64[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
+                      active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
                       self.hit_u[:k], self.hit_v[:k],
-                      self.next_o64[:k], self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],
+                      self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],
                       self.next_alive[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
                       self.sh_has[:k], self.nee_val[:k], self.nee_class[:k])
                 ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
@@ -159,8 +156,8 @@ class Integrator:
                                       self.sh_blocked[:ns])
                     resolve_shadows(self.sh_slot[:ns], self.sh_blocked[:ns], active[:k], self.nee_val[:k],
                                     self.nee_class[:k], self.acc)
-                k = compact_rays(active[:k], self.next_alive[:k], self.next_o64[:k], self.next_d64[:k],
-                                 self.next_o32[:k], self.next_d32[:k], spare, self.ray_o64, self.ray_d64,
+                k = compact_rays(active[:k], self.next_alive[:k], self.next_d64[:k],
+                                 self.next_o32[:k], self.next_d32[:k], spare, self.ray_d64,
                                  self.ray_o32, self.ray_d32)
                 active, spare = spare, active
             d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)

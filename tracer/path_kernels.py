@@ -88,7 +88,7 @@ def _pick_emitter(cdf, u):
     return lo
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def shade(
     # scene
     tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
@@ -99,9 +99,9 @@ def shade(
     # per-path state (indexed by path id)
     key, throughput, label, emit_class, prev_pdf, prev_delta, vertex, acc,
     # current rays and their hits (indexed by active slot k)
-    active, ray_o64, ray_d64, hit_t, hit_prim, hit_u, hit_v,
+    active, ray_d64, hit_t, hit_prim, hit_u, hit_v,
     # outputs (indexed by k)
-    next_o64, next_d64, next_o32, next_d32, next_alive,
+    next_d64, next_o32, next_d32, next_alive,
     sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
 ):
     """Stage: shade every active hit; write the continuation ray and at most one shadow ray."""
@@ -281,9 +281,6 @@ def shade(
         ox = px + side * eps * gx
         oy = py + side * eps * gy
         oz = pz + side * eps * gz
-        next_o64[k, 0] = ox
-        next_o64[k, 1] = oy
-        next_o64[k, 2] = oz
         next_d64[k, 0] = wix
         next_d64[k, 1] = wiy
         next_d64[k, 2] = wiz
@@ -297,15 +294,14 @@ def shade(
 
 
 @njit(cache=True)
-def compact_rays(active, next_alive, next_o64, next_d64, next_o32, next_d32,
-                 out_active, ray_o64, ray_d64, ray_o32, ray_d32):
+def compact_rays(active, next_alive, next_d64, next_o32, next_d32,
+                 out_active, ray_d64, ray_o32, ray_d32):
     """Stage: keep the surviving paths, contiguous for embree. Returns their count."""
     n = 0
     for k in range(active.shape[0]):
         if next_alive[k]:
             out_active[n] = active[k]
             for c in range(3):
-                ray_o64[n, c] = next_o64[k, c]
                 ray_d64[n, c] = next_d64[k, c]
                 ray_o32[n, c] = next_o32[k, c]
                 ray_d32[n, c] = next_d32[k, c]

@@ -152,7 +152,7 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16
     if progress and total:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="path", unit_scale=True, desc=f"{scene.name}:{v.name}")
+        bar = tqdm(total=total, unit="path", unit_scale=True, desc=f"{scene.name}:{v.name}", mininterval=0.5)
     result = RenderResult(v.width, v.height, have, {}, gb)
     for name, pixels, n_spp in jobs:
         est = make_estimator(name, have)
