@@ -28,6 +28,10 @@ from scipy import stats
 P_MIN = 1e-4
 
 
+# Cells whose jump could move less than this much mass are not refined.
+JUMP_MASS = 1e-10
+
+
 @dataclass
 class Chi2Result:
     p_value: float
@@ -107,6 +111,11 @@ def _cell_integrals(pdf_func, frame, th_lo, th_hi, ph_lo, ph_hi, n_quad):
     integral = np.sum(values * weights, axis=(1, 2))
     nonzero = values != 0.0 if values.ndim == 3 else np.any(values != 0.0, axis=3)
     jumps = np.any(nonzero, axis=(1, 2)) & np.any(~nonzero, axis=(1, 2))
+    # A tail that underflows to 0 is no jump worth refining: ignore cells that could hold
+    # at most JUMP_MASS of the integral (the functions here integrate to about 1).
+    peak = np.max(np.abs(values.reshape(values.shape[0], -1)), axis=1)
+    cell_area = (th_hi - th_lo) * (ph_hi - ph_lo)
+    jumps &= peak * cell_area > JUMP_MASS
     return integral, jumps
 
 

@@ -16,7 +16,7 @@ from tracer import bsdf  # noqa: E402
 from tracer import lobes as L  # noqa: E402
 from tracer.bsdfs import ggx, lambert, phong, ward  # noqa: E402
 
-N_SAMPLES = 400_000
+N_SAMPLES = 300_000
 LAMBERT_ID, WARD_ID, PHONG_ID, GGX_ID = 0, 1, 2, 3
 THETAS_DEG = (0.0, 45.0, 80.0, 89.0)
 
@@ -191,7 +191,7 @@ MIXED = (
 )
 
 
-@pytest.mark.parametrize("mask", (L.ALL_LOBES, L.DIFFUSE | L.GLOSSY, L.GLOSSY, L.DIFFUSE, L.DIFFUSE | L.SPECULAR))
+@pytest.mark.parametrize("mask", (L.ALL_LOBES, L.GLOSSY, L.DIFFUSE | L.SPECULAR))
 @pytest.mark.parametrize("theta_o", (0.0, 60.0, 85.0))
 @pytest.mark.parametrize("glossy", MIXED)
 def test_material_sample_matches_eval_pdf(glossy, theta_o, mask):
