@@ -68,6 +68,14 @@ def f_cos_many(materials, m, rho_d, wo, mask, dirs):
     return out
 
 
+@njit(cache=True)
+def pdf_many(materials, m, rho_d, wo, mask, dirs):
+    out = np.zeros(dirs.shape[0])
+    for k in range(dirs.shape[0]):
+        out[k] = bsdf.bsdf_eval(materials, m, rho_d, wo, (dirs[k, 0], dirs[k, 1], dirs[k, 2]), mask)[3]
+    return out
+
+
 def seed_of(*params):
     return zlib.crc32(repr(params).encode())
 
@@ -150,9 +158,15 @@ def test_glossy_albedo_bounded_and_consistent_with_eval(glossy, theta_o):
     rho_d = (0.0, 0.0, 0.0)
     wo = direction(theta_o)
     u = np.random.default_rng(seed_of(glossy, theta_o)).random((N_SAMPLES, 3))
-    weights, lobe, _, _, _ = sample_many(materials, 0, rho_d, wo, L.ALL_LOBES, u)
+    weights, lobe, dirs, pdf_total, _ = sample_many(materials, 0, rho_d, wo, L.ALL_LOBES, u)
     assert np.all(np.isfinite(weights)) and np.all(weights >= 0.0)
     assert set(np.unique(lobe)) <= {0, L.GLOSSY}
+    # Per sample: the closed-form weight is f cos / pdf from bsdf_eval, and pdf_total is its pdf.
+    ok = lobe == L.GLOSSY
+    f_cos = f_cos_many(materials, 0, rho_d, wo, L.ALL_LOBES, np.ascontiguousarray(dirs[ok]))
+    eval_pdf = pdf_many(materials, 0, rho_d, wo, L.ALL_LOBES, np.ascontiguousarray(dirs[ok]))
+    np.testing.assert_allclose(pdf_total[ok], eval_pdf, rtol=1e-12)
+    np.testing.assert_allclose(weights[ok, 0], f_cos[:, 0] / eval_pdf, rtol=1e-8)
     mean, stderr = mc_mean(weights[:, 0])
     assert mean <= 1.0 + 4.0 * stderr, (mean, stderr)
     integral, quad_err = lobe_integral(materials, rho_d, wo, L.GLOSSY, model, ax, ay, n)
@@ -216,7 +230,11 @@ def test_lobe_restricted_estimators_are_unbiased(glossy, theta_o, mask):
     materials = material(model, ax, ay, n, rho_g=MIXED_RHO_G, specular_model=L.MIRROR, rho_s=rho_s)
     wo = direction(theta_o)
     u = np.random.default_rng(seed_of(glossy, theta_o, mask)).random((N_SAMPLES, 3))
-    weights, lobe, _, _, _ = sample_many(materials, 0, rho_d, wo, mask, u)
+    weights, lobe, dirs, pdf_total, is_delta = sample_many(materials, 0, rho_d, wo, mask, u)
+    non_delta = (lobe != 0) & ~is_delta
+    eval_pdf = pdf_many(materials, 0, rho_d, wo, mask, np.ascontiguousarray(dirs[non_delta]))
+    np.testing.assert_allclose(pdf_total[non_delta], eval_pdf, rtol=1e-12)  # the same mixture pdf
+    assert np.all(pdf_total[is_delta] == 0.0)
     expected = {
         L.DIFFUSE: (np.array(rho_d), np.zeros(3)),  # integral of rho_d / pi * cos
         L.GLOSSY: mixed_glossy_integral(glossy, theta_o),
