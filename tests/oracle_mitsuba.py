@@ -26,7 +26,8 @@ Conventions that make the two renderers compute the same integral:
   G1(wo) G1(wi); ours is the height-correlated 1 / (1 + L(wo) + L(wi)).
   The two differ by the factor 1 + L(wo) L(wi) / (1 + L(wo) + L(wi)), which
   for moderate alpha is far below Monte Carlo noise except at grazing angles
-  (see ``ggx_g2_gap``).
+  (see ``ggx_g2_gap``; at alpha 0.2 the directional albedo of our lobe is
+  higher by about 0.1 % at 60 degrees, 0.8 % at 75 and 4 % at 85).
 * Camera: ``perspective`` with ``fov_axis = 'y'`` and ``look_at``; Mitsuba's
   camera x axis is up x forward ("left"), so its image x runs along
   forward x up, as ours does.  Film: ``hdrfilm`` with the ``box`` filter (a
@@ -216,8 +217,10 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
         mesh = mi.Mesh(f"m{mat}_{name}", 3 * tris.size, tris.size, props,
                        has_vertex_normals=False, has_vertex_texcoords=False)
         params = mi.traverse(mesh)
-        params["vertex_positions"] = mi.Float(scene.tri_vertices[tris].reshape(-1).astype(np.float32))
-        params["faces"] = mi.UInt32(np.arange(3 * tris.size, dtype=np.uint32))
+        # The buffers' own array types: mi.Float is a plain float in scalar variants.
+        positions, faces = type(params["vertex_positions"]), type(params["faces"])
+        params["vertex_positions"] = positions(scene.tri_vertices[tris].reshape(-1).astype(np.float32))
+        params["faces"] = faces(np.arange(3 * tris.size, dtype=np.uint32))
         params.update()
         out[f"mesh_{mat}"] = mesh
     return out

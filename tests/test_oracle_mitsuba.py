@@ -11,6 +11,11 @@ few region means would).  Pass: every |z| < 4 and, per channel, the
 chi-square of the region z-scores has p > 1e-3.  A power check shows the same
 statistic rejects a one-vertex depth error and a mirrored image.
 
+Before that, both cameras are checked against exact geometry: the directly
+seen light of the Cornell box, whose expected pixel values are its emission
+times the area of the pixel it covers (polygon clipping), which pins down
+the field-of-view axis, the image orientation and the box pixel filter.
+
 Optional: skipped when mitsuba is not installed (``pip install -e '.[oracle]'``).
 """
 from __future__ import annotations
@@ -23,6 +28,7 @@ from scipy.stats import chi2
 
 from tracer import load_scene
 from tracer import lobes as L
+from tracer.camera import camera_basis
 from tracer.render import render
 
 try:
@@ -40,8 +46,50 @@ BLOCK = 8  # region side in pixels
 MAX_BOUNCES = 4
 Z_MAX = 4.0
 CHI2_P_MIN = 1e-3
-OUR_REPLICATES = 6
+OUR_REPLICATES = 8
 MITSUBA_REPLICATES = 8
+
+
+def _clip(polygon, axis, value, keep_above):
+    """Sutherland-Hodgman: the part of a convex polygon (list of (2,) points) on one side of a line."""
+    out = []
+    for i, a in enumerate(polygon):
+        b = polygon[(i + 1) % len(polygon)]
+        a_in = a[axis] >= value if keep_above else a[axis] <= value
+        b_in = b[axis] >= value if keep_above else b[axis] <= value
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            out.append(a + (value - a[axis]) / (b[axis] - a[axis]) * (b - a))
+    return out
+
+
+def _area(polygon):
+    if len(polygon) < 3:
+        return 0.0
+    p = np.array(polygon)
+    return 0.5 * abs(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1)))
+
+
+def pixel_coverage(scene, triangles, width, height):
+    """(H, W) area of each pixel covered by the projection of unoccluded triangles (row 0 = top)."""
+    cam = camera_basis(scene.view("main").with_resolution(width, height))
+    right = cam.right / np.dot(cam.right, cam.right)
+    up = cam.up / np.dot(cam.up, cam.up)
+    coverage = np.zeros((height, width))
+    for tri in triangles:
+        d = tri - cam.eye
+        depth = d @ cam.forward
+        assert np.all(depth > 0)
+        sx, sy = (d @ right) / depth, (d @ up) / depth  # film coordinates in [-1, 1], sy = +1 at the top
+        corners = [np.array(p) for p in zip((sx + 1) / 2 * width, (1 - sy) / 2 * height)]
+        for y in range(height):
+            for x in range(width):
+                poly = corners
+                for axis, value, above in ((0, x, True), (0, x + 1, False), (1, y, True), (1, y + 1, False)):
+                    poly = _clip(poly, axis, value, above) if poly else poly
+                coverage[y, x] += _area(poly)
+    return coverage
 
 
 def glossy_variant():
@@ -112,8 +160,8 @@ def agrees(stats):
 # spp per replicate: Mitsuba is several times faster, so it gets more samples and its
 # share of the standard error stays small.
 CASES = {
-    "cornell": (lambda: load_scene("cornell"), 384, 1024),
-    "cornell-mirror-ggx": (glossy_variant, 256, 1024),
+    "cornell": (lambda: load_scene("cornell"), 384, 2048),
+    "cornell-mirror-ggx": (glossy_variant, 288, 1536),
 }
 
 
@@ -127,6 +175,40 @@ def renders():
                            seeds=range(MITSUBA_REPLICATES))
         out[name] = (scene, a, b)
     return out
+
+
+def test_both_cameras_see_the_light_where_geometry_puts_it():
+    """Emission seen directly = E x pixel coverage, for our camera and Mitsuba's (no other light).
+
+    With every reflectance zero a sample is E when its jittered ray hits the
+    light and 0 otherwise, so the pixel mean / E is a binomial proportion with
+    the exact variance c (1 - c) / n: no estimated standard error needed.
+    """
+    scene = load_scene("cornell")
+    light = scene.material_names.index("light")
+    emission = scene.materials[light, L.EMIT:L.EMIT + 3]
+    coverage = pixel_coverage(scene, scene.tri_vertices[scene.tri_material == light], *RESOLUTION)
+    assert 0 < np.count_nonzero(coverage) < coverage.size // 10
+    black = scene.materials.copy()
+    black[:, L.RHO_D:L.RHO_D + 3] = 0.0  # no reflection: only the emitter seen directly is left
+    black_scene = dataclasses.replace(scene, materials=black, _bvh=None).finalize()
+    spp, reps = 1024, 2
+    a = np.stack([render(black_scene, "main", spp=spp, seed=s, max_bounces=0, resolution=RESOLUTION)
+                  .image("gold") for s in range(reps)])
+    b = render_mitsuba(scene, "main", spp=spp, max_bounces=-1, resolution=RESOLUTION, seeds=range(reps))
+    n = spp * reps
+    var = coverage * (1.0 - coverage) / n
+    for name, x, exact in (("ours", a, 1e-12), ("mitsuba", b, 1e-4)):  # Mitsuba sums in float32
+        hit_fraction = x.mean(axis=0) / emission  # (H, W, 3), the same proportion in every channel
+        assert np.allclose(hit_fraction, hit_fraction[..., :1], rtol=exact, atol=exact), name
+        hit_fraction = hit_fraction[..., 0]
+        constant = var == 0  # pixels wholly inside or outside the light
+        assert np.all(np.abs(hit_fraction - coverage)[constant] <= exact), name
+        z_pixel = (hit_fraction - coverage)[~constant] / np.sqrt(var[~constant])
+        z_sum = (hit_fraction - coverage).sum() / np.sqrt(var.sum())
+        print(f"{name}: light coverage sum {hit_fraction.sum():.5f} vs exact {coverage.sum():.5f}, "
+              f"z {z_sum:.2f}, max pixel |z| {np.abs(z_pixel).max():.2f} over {z_pixel.size} edge pixels")
+        assert abs(z_sum) < Z_MAX and np.all(np.abs(z_pixel) < Z_MAX), name
 
 
 @pytest.mark.parametrize("name", list(CASES))
