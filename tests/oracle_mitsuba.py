@@ -2,7 +2,7 @@
 
 ``mitsuba_scene_dict(scene, view)`` converts a :class:`tracer.scene.Scene` into a
 Mitsuba scene dict; ``render_mitsuba(...)`` renders it with Mitsuba's ``path``
-integrator.  Mitsuba is an optional dependency (``pip install -e '.[oracle]'``);
+integrator.  Mitsuba comes with the test extra (``pip install -e '.[test]'``);
 this module imports it lazily, so importing the module itself needs nothing.
 
 Conventions that make the two renderers compute the same integral:

@@ -16,7 +16,7 @@ seen light of the Cornell box, whose expected pixel values are its emission
 times the area of the pixel it covers (polygon clipping), which pins down
 the field-of-view axis, the image orientation and the box pixel filter.
 
-Optional: skipped when mitsuba is not installed (``pip install -e '.[oracle]'``).
+Skipped, with the reason, only when mitsuba is not importable (it is in the test extra).
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ try:
 
     MITSUBA = import_mitsuba()
 except ImportError as exc:  # the one optional dependency of the test suite
-    pytest.skip(f"mitsuba not importable ({exc}); install with pip install -e '.[oracle]'",
+    pytest.skip(f"mitsuba not importable ({exc}); install with pip install -e '.[test]'",
                 allow_module_level=True)
 
 pytestmark = pytest.mark.slow
