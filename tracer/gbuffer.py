@@ -13,6 +13,7 @@ from numba import njit, prange
 from . import lobes as L
 from .bsdf import glossy_is_high
 from .camera import CameraBasis, generate_camera_rays
+from .surface import interpolate2, interpolate3
 from .texture_kernels import sample_texture
 
 
@@ -65,9 +66,7 @@ def _fill(tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_dat
         bu = np.float64(hit_u[i])
         bv = np.float64(hit_v[i])
         bw = 1.0 - bu - bv
-        n0 = bw * tri_normals[prim, 0, 0] + bu * tri_normals[prim, 1, 0] + bv * tri_normals[prim, 2, 0]
-        n1 = bw * tri_normals[prim, 0, 1] + bu * tri_normals[prim, 1, 1] + bv * tri_normals[prim, 2, 1]
-        n2 = bw * tri_normals[prim, 0, 2] + bu * tri_normals[prim, 1, 2] + bv * tri_normals[prim, 2, 2]
+        n0, n1, n2 = interpolate3(tri_normals, prim, bw, bu, bv)
         nl = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
         if nl < 1e-12:
             n0, n1, n2, nl = tri_geo_normal[prim, 0], tri_geo_normal[prim, 1], tri_geo_normal[prim, 2], 1.0
@@ -79,8 +78,7 @@ def _fill(tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_dat
         cr, cg, cb = 1.0, 1.0, 1.0
         tex = int(materials[m, L.TEX_D])
         if tex >= 0:
-            tu = bw * tri_uvs[prim, 0, 0] + bu * tri_uvs[prim, 1, 0] + bv * tri_uvs[prim, 2, 0]
-            tv = bw * tri_uvs[prim, 0, 1] + bu * tri_uvs[prim, 1, 1] + bv * tri_uvs[prim, 2, 1]
+            tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
             cr, cg, cb = sample_texture(tex_data, tex_offset, tex_width, tex_height, tex, tu, tv)
         rho_d[i, 0] = materials[m, L.RHO_D] * cr
         rho_d[i, 1] = materials[m, L.RHO_D + 1] * cg

@@ -20,6 +20,7 @@ from numba import njit, prange
 from . import lobes as L
 from .bsdf import bsdf_eval, bsdf_sample
 from .frame import make_frame, to_local, to_world
+from .surface import interpolate2, interpolate3
 from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
                   DIM_ROULETTE, uniform, vertex_dim)
 from .texture_kernels import sample_texture
@@ -131,9 +132,7 @@ def shade(
         bu = np.float64(hit_u[k])
         bv = np.float64(hit_v[k])
         bw = 1.0 - bu - bv
-        px = bw * tri_vertices[prim, 0, 0] + bu * tri_vertices[prim, 1, 0] + bv * tri_vertices[prim, 2, 0]
-        py = bw * tri_vertices[prim, 0, 1] + bu * tri_vertices[prim, 1, 1] + bv * tri_vertices[prim, 2, 1]
-        pz = bw * tri_vertices[prim, 0, 2] + bu * tri_vertices[prim, 1, 2] + bv * tri_vertices[prim, 2, 2]
+        px, py, pz = interpolate3(tri_vertices, prim, bw, bu, bv)
         gx = tri_geo_normal[prim, 0]
         gy = tri_geo_normal[prim, 1]
         gz = tri_geo_normal[prim, 2]
@@ -164,9 +163,7 @@ def shade(
 
         # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
         dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC
-        nx = bw * tri_normals[prim, 0, 0] + bu * tri_normals[prim, 1, 0] + bv * tri_normals[prim, 2, 0]
-        ny = bw * tri_normals[prim, 0, 1] + bu * tri_normals[prim, 1, 1] + bv * tri_normals[prim, 2, 1]
-        nz = bw * tri_normals[prim, 0, 2] + bu * tri_normals[prim, 1, 2] + bv * tri_normals[prim, 2, 2]
+        nx, ny, nz = interpolate3(tri_normals, prim, bw, bu, bv)
         nl = math.sqrt(nx * nx + ny * ny + nz * nz)
         if nl > 1e-12:
             nx /= nl
@@ -190,8 +187,7 @@ def shade(
         rdb = materials[m, L.RHO_D + 2]
         tex = int(materials[m, L.TEX_D])
         if tex >= 0:
-            tu = bw * tri_uvs[prim, 0, 0] + bu * tri_uvs[prim, 1, 0] + bv * tri_uvs[prim, 2, 0]
-            tv = bw * tri_uvs[prim, 0, 1] + bu * tri_uvs[prim, 1, 1] + bv * tri_uvs[prim, 2, 1]
+            tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
             cr, cg, cb = sample_texture(tex_data, tex_offset, tex_width, tex_height, tex, tu, tv)
             rdr *= cr
             rdg *= cg
@@ -206,9 +202,7 @@ def shade(
             b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
                                                 uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
             b2 = 1.0 - b0 - b1
-            qx = b0 * tri_vertices[lt, 0, 0] + b1 * tri_vertices[lt, 1, 0] + b2 * tri_vertices[lt, 2, 0]
-            qy = b0 * tri_vertices[lt, 0, 1] + b1 * tri_vertices[lt, 1, 1] + b2 * tri_vertices[lt, 2, 1]
-            qz = b0 * tri_vertices[lt, 0, 2] + b1 * tri_vertices[lt, 1, 2] + b2 * tri_vertices[lt, 2, 2]
+            qx, qy, qz = interpolate3(tri_vertices, lt, b0, b1, b2)
             lx = qx - px
             ly = qy - py
             lz = qz - pz

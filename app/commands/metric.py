@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from ..cli import UsageError
+from .render import parse_resolution  # noqa: F401  (also used by calibrate and stimuli)
 
 
 def register(sub) -> None:
@@ -42,18 +43,6 @@ def register(sub) -> None:
     p.add_argument("--size", type=int, default=512, help="--bench G-buffer size (default 512)")
     p.add_argument("--repeats", type=int, default=200, help="--bench repetitions (default 200)")
     p.set_defaults(func=run)
-
-
-def parse_resolution(text):
-    if text is None:
-        return None
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise UsageError(f"--res: expected WxH such as 512x512, got {text!r}") from None
-    if w <= 0 or h <= 0 or w * h > 1 << 26:
-        raise UsageError(f"--res: {text} is not a usable resolution")
-    return w, h
 
 
 def scene_params(scene, override):
