@@ -507,7 +507,7 @@ def office(out: Path) -> None:
 
     w.view("1", (2.55, 1.25, 1.6), (2.55, 1.0, 3.7), 55, "seated view of the desk: monitor, lamp, papers, cabinet")
     w.view("2", (3.8, 1.6, 0.5), (0.3, 1.0, 1.9), 60, "standing by the door: bookshelf, chair, rug")
-    w.view("3", (1.0, 1.6, 1.2), (4.9, 1.2, 2.3), 60, "towards the window: transom glass, sky, plant, desk")
+    w.view("3", (1.0, 1.6, 1.2), (4.4, 0.9, 3.6), 62, "towards the window: transom glass, sky, plant, desk, monitor, chair")
     w.view("4", (3.0, 1.5, 2.1), (1.2, 1.15, 3.9), 55, "picture frame glass, lamp and desk corner")
     w.view("5", (4.4, 1.7, 1.0), (2.2, 0.6, 3.6), 60, "over the chair to the desk from the window side")
     w.view("6", (2.5, 1.4, 0.3), (2.5, 1.2, 4.0), 70, "wide view of the room from the south wall")
