@@ -295,7 +295,6 @@ def _torgerson(counts: PairCounts, r, c) -> tuple[np.ndarray, int]:
 
 
 def _maximum_likelihood(counts: PairCounts, r, c) -> np.ndarray:
-    k = len(counts.items)
     win_c = counts.wins[r, c]  # c preferred over r
     win_r = counts.wins[c, r]
     precision = 1.0 / PRIOR_SD**2

@@ -3,13 +3,13 @@ bsdf_sample against bsdf_eval's pdf (see tests/chi2.py for the binning and the s
 import math
 import os
 import sys
-import zlib
 
 import numpy as np
 import pytest
 from numba import njit
 
 sys.path.insert(0, os.path.dirname(__file__))
+from bsdf_helpers import direction, pdf_many, seed_of  # noqa: E402
 from chi2 import P_MIN, chi2_test, chi2_test_half_vector  # noqa: E402
 
 from tracer import bsdf  # noqa: E402
@@ -72,25 +72,6 @@ def sample_material(materials, m, rho_d, wo, mask, u):
         dirs[k, 2] = wi[2]
         failed[k] = lobe == 0 or is_delta
     return dirs, failed
-
-
-@njit(cache=True)
-def pdf_material(materials, m, rho_d, wo, mask, dirs):
-    out = np.zeros(dirs.shape[0])
-    for k in range(dirs.shape[0]):
-        out[k] = bsdf.bsdf_eval(materials, m, rho_d, wo, (dirs[k, 0], dirs[k, 1], dirs[k, 2]), mask)[3]
-    return out
-
-
-def seed_of(*params):
-    """A fixed seed per test case, so that cases do not share one random stream."""
-    return zlib.crc32(repr(params).encode())
-
-
-def direction(theta_deg, phi_deg=0.0):
-    t = math.radians(theta_deg)
-    p = math.radians(phi_deg)
-    return (math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t))
 
 
 def mirror(wo):
@@ -205,7 +186,7 @@ def test_material_sample_matches_eval_pdf(glossy, theta_o, mask):
     dirs, failed = sample_material(materials, 0, rho_d, wo, mask, u)
 
     def density(d):
-        return pdf_material(materials, 0, rho_d, wo, mask, d)
+        return pdf_many(materials, 0, rho_d, wo, mask, d)
 
     if model == L.PHONG:
         result = chi2_test(dirs, failed, density, axis=mirror(wo), theta_scale=min(1.0, 2.0 / math.sqrt(n)))

@@ -15,13 +15,13 @@ import functools
 import math
 import os
 import sys
-import zlib
 
 import numpy as np
 import pytest
 from numba import njit
 
 sys.path.insert(0, os.path.dirname(__file__))
+from bsdf_helpers import direction, pdf_many, seed_of  # noqa: E402
 from chi2 import integrate_half_vector, integrate_sphere  # noqa: E402
 
 from tracer import bsdf  # noqa: E402
@@ -66,24 +66,6 @@ def f_cos_many(materials, m, rho_d, wo, mask, dirs):
         out[k, 1] = fg * c
         out[k, 2] = fb * c
     return out
-
-
-@njit(cache=True)
-def pdf_many(materials, m, rho_d, wo, mask, dirs):
-    out = np.zeros(dirs.shape[0])
-    for k in range(dirs.shape[0]):
-        out[k] = bsdf.bsdf_eval(materials, m, rho_d, wo, (dirs[k, 0], dirs[k, 1], dirs[k, 2]), mask)[3]
-    return out
-
-
-def seed_of(*params):
-    return zlib.crc32(repr(params).encode())
-
-
-def direction(theta_deg, phi_deg=30.0):
-    t = math.radians(theta_deg)
-    p = math.radians(phi_deg)
-    return (math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t))
 
 
 def material(glossy_model=0, alpha_x=0.0, alpha_y=0.0, exponent=0.0, rho_g=(0.0, 0.0, 0.0), specular_model=0,

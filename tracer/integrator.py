@@ -9,7 +9,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import lobes as L
 from .camera import CameraBasis, generate_camera_rays
 from .estimators import Estimator
 from .film import Film
