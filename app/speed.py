@@ -1,10 +1,11 @@
 """`pic speed`: paths/s and rays/s per estimator against the raw embree ceiling.
 
-Each estimator runs a few full passes over the image; medians of several
-repeats are reported.  The ceiling replays exactly the rays that estimator
-traced (every closest-hit and shadow batch, recorded once) through the same
-two-thread embree wrapper with no shading, so the ratio is the fraction of
-pure intersection speed the whole tracer keeps.
+Each estimator runs ``spp`` passes over its pixels, batched as ``render``
+batches them (several sample indices per trace call when few pixels qualify);
+medians of several repeats are reported.  The ceiling replays exactly the
+rays of one such trace call (every closest-hit and shadow batch, recorded
+once) through the same two-thread embree wrapper with no shading, so the
+ratio is the fraction of pure intersection speed the whole tracer keeps.
 """
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
     from tracer.estimators import make_estimator, scene_components
     from tracer.film import Film
     from tracer.integrator import Integrator
-    from tracer.render import dedicated_pixels, render_gbuffer
+    from tracer.render import dedicated_pixels, render_gbuffer, sample_batches
     from tracer import lobes as L
 
     v = view.with_resolution(*resolution)
@@ -73,16 +74,17 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
             lobe = {"ID": L.DIFFUSE, "IG": L.GLOSSY, "IS": L.SPECULAR}[name]
             pixels = dedicated_pixels(gb, mat_lobes, lobe)
         film = Film.empty(est.records, v.width, v.height)
-        # Warm-up (compilation, caches) and one recorded pass for the ceiling.
+        # Warm-up (compilation, caches) and one recorded trace call, batched like the timed
+        # ones, for the ceiling.
         integ.ray_log = []
-        integ.trace(est, cam, pixels, np.zeros(pixels.size, np.int64), film)
+        integ.trace(est, cam, *next(sample_batches(pixels, 0, spp, integ.batch)), film)
         log, integ.ray_log = integ.ray_log, None
         path_rates, ray_rates, raw_rates, rpp = [], [], [], []
         for rep in range(repeats):
             t0 = time.perf_counter()
             st = None
-            for s in range(spp):
-                r = integ.trace(est, cam, pixels, np.full(pixels.size, 1 + rep * spp + s, np.int64), film)
+            for pix, sample in sample_batches(pixels, 1 + rep * spp, spp, integ.batch):
+                r = integ.trace(est, cam, pix, sample, film)
                 if st is None:
                     st = r
                 else:

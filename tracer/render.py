@@ -111,6 +111,19 @@ def dedicated_pixels(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) ->
     return np.flatnonzero(maximum_filter(has, size=3, mode="nearest"))
 
 
+def sample_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int):
+    """(pixel, sample) arrays covering samples first_sample .. first_sample + n_spp - 1 of ``pixels``.
+
+    Several sample indices go into one trace call when few pixels qualify (a
+    dedicated estimator on a small lobe), so batches stay full and the per-bounce
+    fixed costs are shared.
+    """
+    per_call = max(1, batch // max(pixels.size, 1))
+    for s0 in range(first_sample, first_sample + n_spp, per_call):
+        s1 = min(first_sample + n_spp, s0 + per_call)
+        yield np.tile(pixels, s1 - s0), np.repeat(np.arange(s0, s1, dtype=np.int64), pixels.size)
+
+
 def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16, components=None,
            seed: int = 0, classification: str = "pure", max_bounces: int = 4, resolution=None,
            progress: bool = False, integrator: Integrator | None = None,
@@ -160,12 +173,7 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16
         result.films[name] = film
         t0 = time.perf_counter()
         stats = TraceStats()
-        # Several sample indices per trace call keep batches full when few pixels qualify.
-        per_call = max(1, integrator.batch // max(pixels.size, 1))
-        for s0 in range(0, n_spp, per_call):
-            s1 = min(n_spp, s0 + per_call)
-            pix = np.tile(pixels, s1 - s0)
-            sample = np.repeat(np.arange(s0, s1, dtype=np.int64), pixels.size)
+        for pix, sample in sample_batches(pixels, 0, n_spp, integrator.batch):
             stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed,
                                        progress=bar.update if bar else None))
         result.seconds[name] = time.perf_counter() - t0

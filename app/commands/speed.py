@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from ..cli import UsageError
+
+ESTIMATORS = ("D", "ID", "IG", "IS", "full")
 
 
 def register(sub) -> None:
@@ -32,8 +33,13 @@ def run(args) -> int:
     resolutions = [parse_resolution(r) for r in args.res.split(",") if r]
     if args.spp < 1 or args.repeats < 1:
         raise UsageError("--spp and --repeats must be >= 1")
-    ests = args.estimators.split(",") if args.estimators else None
-    print(f"threads: embree {worker_count()}, numba {os.environ.get('NUMBA_NUM_THREADS', 'default')}")
+    ests = [e for e in args.estimators.split(",") if e] if args.estimators else None
+    unknown = sorted(set(ests or ()) - set(ESTIMATORS))
+    if unknown:
+        raise UsageError(f"--estimators: unknown {', '.join(unknown)}; choose from {','.join(ESTIMATORS)}")
+    import numba
+
+    print(f"threads: embree {worker_count()}, numba {numba.get_num_threads()}")
     rows = []
     for name in [s for s in args.scenes.split(",") if s]:
         scene = load_scene(name)

@@ -1,0 +1,28 @@
+"""`pic speed` runs end to end and reports consistent rates (a smoke test: no timing is asserted)."""
+import json
+
+from app.cli import main
+
+
+def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
+    out = tmp_path / "speed.json"
+    assert main(["speed", "--scenes", "cornell-glossy", "--res", "24x24", "--spp", "2", "--repeats", "1",
+                 "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    rows = json.loads(out.read_text())
+    assert [r["estimator"] for r in rows] == ["D", "ID", "IG", "IS", "full"]
+    for r in rows:
+        assert r["estimator"] in table
+        assert r["paths_per_s"] > 0 and r["rays_per_s"] > 0 and r["raw_rays_per_s"] > 0
+        assert r["ratio"] == r["rays_per_s"] / r["raw_rays_per_s"]
+        # A path has a camera ray; the full tracer also traces shadow rays and bounces.
+        assert r["rays_per_path"] >= 1.0
+    assert rows[-1]["rays_per_path"] > rows[0]["rays_per_path"] > 1.0
+
+
+def test_speed_bad_arguments_are_one_line_errors(capsys):
+    assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--estimators", "D,XX"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "XX" in err
+    assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--spp", "0"]) == 2
+    assert main(["speed", "--scenes", "nosuch", "--res", "16x16"]) == 2
