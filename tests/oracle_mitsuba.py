@@ -21,7 +21,11 @@ Conventions that make the two renderers compute the same integral:
   the same way, ``distribution = 'ggx'``.  A sum of lobes becomes nested
   ``blendbsdf`` nodes: with lobe weights w_i (sum 1) each child gets
   reflectance rho_i / w_i, so sum_i w_i f_i(rho_i / w_i) = sum_i f_i(rho_i).
-  Phong, Ward, the dielectric and textures are refused.
+  A pure smooth dielectric -> ``dielectric`` (int_ior = ior, ext_ior = 1,
+  rho_s on both reflection and transmission), not two-sided: both renderers
+  put the outside on the winding normal's side, and both scale radiance by
+  1/eta^2 on refraction.  Phong, Ward, a dielectric mixed with other lobes
+  and textures are refused.
 * Known model gap: Mitsuba's microfacet masking-shadowing is the separable
   G1(wo) G1(wi); ours is the height-correlated 1 / (1 + L(wo) + L(wi)).
   The two differ by the factor 1 + L(wo) L(wi) / (1 + L(wo) + L(wi)), which
@@ -144,9 +148,13 @@ def material_bsdf(row: np.ndarray, name: str) -> dict:
         lobes.append((bsdf, "specular_reflectance", rho_g))
     specular = int(row[L.SPECULAR_MODEL])
     rho_s = row[L.RHO_S:L.RHO_S + 3]
+    if specular == L.SpecularModel.DIELECTRIC and np.any(rho_s > 0):
+        if lobes:
+            raise OracleUnsupported(f"material {name}: a dielectric mixed with other lobes is not converted")
+        # Not wrapped in twosided: both renderers take the winding normal's side as outside.
+        return {"type": "dielectric", "int_ior": float(row[L.IOR]), "ext_ior": 1.0,
+                "specular_reflectance": _rgb(rho_s), "specular_transmittance": _rgb(rho_s)}
     if specular != L.SpecularModel.NONE and np.any(rho_s > 0):
-        if specular != L.SpecularModel.MIRROR:
-            raise OracleUnsupported(f"material {name}: dielectric is not converted")
         lobes.append(({"type": "conductor", "material": "none"}, "specular_reflectance", rho_s))
     if not lobes:  # black (e.g. a pure emitter): a diffuse lobe with zero reflectance
         lobes.append(({"type": "diffuse"}, "reflectance", np.zeros(3)))

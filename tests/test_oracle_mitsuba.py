@@ -107,6 +107,27 @@ def glossy_variant():
     return dataclasses.replace(base, name="cornell-mirror-ggx", materials=m, _bvh=None).finalize()
 
 
+def glass_variant():
+    """The Cornell box with a smooth glass short block (ior 1.5) and a diffuse tall block.
+
+    Built from cornell-glossy: the mirror short block becomes a pure dielectric,
+    the tall block keeps only its Lambert base.  Refraction, Fresnel, total
+    internal reflection, the 1/eta^2 radiance factor and caustics on the floor
+    under the block are all in play.
+    """
+    base = load_scene("cornell-glossy")
+    m = base.materials.copy()
+    short = base.material_names.index("short_block")
+    m[short, L.RHO_D:L.RHO_D + 3] = 0.0
+    m[short, L.SPECULAR_MODEL] = L.DIELECTRIC
+    m[short, L.RHO_S:L.RHO_S + 3] = 1.0
+    m[short, L.IOR] = 1.5
+    tall = base.material_names.index("tall_block")
+    m[tall, L.GLOSSY_MODEL] = L.GlossyModel.NONE
+    m[tall, L.RHO_G:L.RHO_G + 3] = 0.0
+    return dataclasses.replace(base, name="cornell-glass", materials=m, _bvh=None).finalize()
+
+
 def ours(scene, spp, seeds):
     """(R, H, W, 3) gold images, one independent render per seed."""
     images = []
@@ -162,6 +183,7 @@ def agrees(stats):
 CASES = {
     "cornell": (lambda: load_scene("cornell"), 384, 2048),
     "cornell-mirror-ggx": (glossy_variant, 288, 1536),
+    "cornell-glass": (glass_variant, 288, 1536),
 }
 
 
