@@ -7,7 +7,8 @@ errors come from independent replicates of both renderers (different seeds):
 the per-pixel variance across replicates, divided by the replicate count and
 summed over the region's pixels (pixels are independent within a render,
 which gives the estimate many more degrees of freedom than the spread of a
-few region means would).  Pass: every |z| < 4 and, per channel, the
+few region means would).  Pass: every |z| < Z_MAX (4.27: a family-wise
+false-alarm rate of 1e-3 over a case's 51 z-scores) and, per channel, the
 chi-square of the region z-scores has p > 1e-3.  A power check shows the same
 statistic rejects a one-vertex depth error and a mirrored image.
 
@@ -24,7 +25,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
 
 from tracer import load_scene
 from tracer import lobes as L
@@ -44,7 +45,11 @@ pytestmark = pytest.mark.slow
 RESOLUTION = (32, 32)
 BLOCK = 8  # region side in pixels
 MAX_BOUNCES = 4
-Z_MAX = 4.0
+# A case has 3 image z-scores and 3 per region: the bound keeps the chance that any one of
+# them exceeds it by noise alone at FAMILY_ALPHA (Bonferroni): 4.27.
+FAMILY_ALPHA = 1e-3
+Z_PER_CASE = 3 * (1 + (RESOLUTION[0] // BLOCK) * (RESOLUTION[1] // BLOCK))
+Z_MAX = float(norm.isf(FAMILY_ALPHA / (2 * Z_PER_CASE)))
 CHI2_P_MIN = 1e-3
 OUR_REPLICATES = 8
 MITSUBA_REPLICATES = 8
