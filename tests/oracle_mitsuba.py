@@ -166,28 +166,39 @@ def material_bsdf(row: np.ndarray, name: str) -> dict:
     return {"type": "twosided", "bsdf": _blend(parts)}
 
 
-def _check_scene(scene: Scene) -> None:
+def _check_scene(scene: Scene, keep: np.ndarray) -> None:
+    """Refuse what the converter cannot express, over the triangles ``keep`` selects."""
     m = scene.materials
-    used = np.unique(scene.tri_material)
+    used = np.unique(scene.tri_material[keep])
     emissive = np.any(m[used, L.EMIT:L.EMIT + 3] > 0, axis=1)
     if np.any(emissive & (m[used, L.TWO_SIDED_EMIT] > 0.5)):
         raise OracleUnsupported("two-sided emitters (Mitsuba's area emitter is one-sided)")
-    n = scene.tri_normals
-    ng = scene.tri_geo_normal[:, None, :]
+    n = scene.tri_normals[keep]
+    ng = scene.tri_geo_normal[keep][:, None, :]
     if np.any(np.abs(np.sum(n * ng, axis=2)) < 1.0 - 1e-9):
         raise OracleUnsupported("smooth shading normals (only flat triangles are converted)")
 
 
 def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_depth: int,
-                       spp: int, resolution: tuple[int, int] | None = None) -> dict:
+                       spp: int, resolution: tuple[int, int] | None = None,
+                       external: dict[str, dict] | None = None) -> dict:
     """Mitsuba scene dict for ``scene`` seen from ``view``.
 
     resolution : (width, height), default the view's.  Needs mitsuba imported
     with a variant set (``import_mitsuba``), since meshes are built as objects.
+    external : material name -> a Mitsuba shape dict that stands for that
+    material's triangles instead of converting them (e.g. the same OBJ file
+    read by Mitsuba's own loader, with a bitmap texture).
     """
     import mitsuba as mi
 
-    _check_scene(scene)
+    external = external or {}
+    unknown = set(external) - set(scene.material_names)
+    if unknown:
+        raise KeyError(f"external shapes for unknown materials {sorted(unknown)}")
+    skip = [scene.material_names.index(name) for name in external]
+    keep = ~np.isin(scene.tri_material, skip)
+    _check_scene(scene, keep)
     v = view if isinstance(view, View) else scene.view(view)
     if resolution is not None:
         v = v.with_resolution(*resolution)
@@ -213,7 +224,9 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
     }
     if np.any(scene.environment > 0):
         out["environment"] = {"type": "constant", "radiance": _rgb(scene.environment)}
-    for mat in np.unique(scene.tri_material):
+    for name, shape in external.items():
+        out[f"external_{name}"] = shape
+    for mat in np.unique(scene.tri_material[keep]):
         tris = np.nonzero(scene.tri_material == mat)[0]
         row = scene.materials[mat]
         name = scene.material_names[mat]
@@ -235,7 +248,8 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
 
 
 def render_mitsuba(scene: Scene, view: View | str | None = None, *, spp: int, max_bounces: int = 4,
-                   resolution: tuple[int, int] | None = None, seeds=(0,)) -> np.ndarray:
+                   resolution: tuple[int, int] | None = None, seeds=(0,),
+                   external: dict[str, dict] | None = None) -> np.ndarray:
     """Render with Mitsuba's path tracer; one image per seed.
 
     Returns (len(seeds), H, W, 3) float64 linear radiance, row 0 at the top.
@@ -244,7 +258,7 @@ def render_mitsuba(scene: Scene, view: View | str | None = None, *, spp: int, ma
     """
     mi = import_mitsuba()
     loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=spp,
-                                             resolution=resolution))
+                                             resolution=resolution, external=external))
     images = [np.array(mi.render(loaded, spp=int(spp), seed=int(s)), dtype=np.float64) for s in seeds]
     return np.stack(images)
 

@@ -22,6 +22,7 @@ Skipped, with the reason, only when mitsuba is not importable (it is in the test
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,6 +191,76 @@ CASES = {
     "cornell-mirror-ggx": (glossy_variant, 288, 1536),
     "cornell-glass": (glass_variant, 288, 1536),
 }
+
+
+POSTER_TEXELS = np.array([  # sRGB8 quadrants (top row of the image first); mid grey tests the decoding
+    [[230, 60, 40], [40, 200, 60]],
+    [[50, 70, 220], [128, 128, 128]],
+], np.uint8).repeat(4, axis=0).repeat(4, axis=1)
+
+
+def write_poster_scene(folder):
+    """The Cornell box with an OBJ poster (map_Kd texture) on the back wall; returns (toml, obj, png)."""
+    from PIL import Image
+
+    png = folder / "poster.png"
+    Image.fromarray(POSTER_TEXELS).save(png)
+    (folder / "poster.mtl").write_text("newmtl poster\nKd 1 1 1\nmap_Kd poster.png\n")
+    obj = folder / "poster.obj"
+    obj.write_text("mtllib poster.mtl\n"
+                   "v 500 200 550\nv 60 200 550\nv 60 520 550\nv 500 520 550\n"
+                   "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+                   "usemtl poster\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+    toml = folder / "cornell-poster.toml"
+    base = (Path(__file__).parent.parent / "assets" / "scenes" / "cornell.toml").read_text()
+    toml.write_text(base.replace('name = "cornell"', 'name = "cornell-poster"') +
+                    '\n[[meshes]]\npath = "poster.obj"\n')
+    return toml, obj, png
+
+
+def poster_shape(obj, png, flip_tex_coords=True, raw=False):
+    """The poster for Mitsuba: the same OBJ through Mitsuba's own loader, the PNG as its bitmap
+    (``raw=True`` skips the sRGB decoding)."""
+    return {"type": "obj", "filename": str(obj), "face_normals": True, "flip_tex_coords": flip_tex_coords,
+            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {
+                "type": "bitmap", "filename": str(png), "filter_type": "bilinear", "wrap_mode": "repeat",
+                "raw": raw}}}}
+
+
+@pytest.fixture(scope="module")
+def poster(tmp_path_factory):
+    toml, obj, png = write_poster_scene(tmp_path_factory.mktemp("poster"))
+    scene = load_scene(toml)
+    assert "poster/poster" in scene.material_names
+    a = ours(scene, POSTER_SPP[0], range(1000, 1000 + OUR_REPLICATES))
+    b = render_mitsuba(scene, "main", spp=POSTER_SPP[1], max_bounces=MAX_BOUNCES, resolution=RESOLUTION,
+                       seeds=range(MITSUBA_REPLICATES), external={"poster/poster": poster_shape(obj, png)})
+    return scene, obj, png, a, b
+
+
+POSTER_SPP = (288, 1536)
+
+
+def test_textured_obj_matches_mitsuba(poster):
+    """OBJ uv parsing, the texture's orientation, sRGB decoding and bilinear lookup, against
+    Mitsuba reading the very same OBJ and PNG with its own loaders."""
+    _, _, _, a, b = poster
+    stats = compare(a, b)
+    print(report("cornell-poster", stats))
+    assert agrees(stats), report("cornell-poster", stats)
+
+
+@pytest.mark.parametrize("slip", ["upside down", "not sRGB-decoded"])
+def test_textured_comparison_has_power(poster, slip):
+    """A texture upside down (Mitsuba told not to flip OBJ's v) or read as linear must be rejected."""
+    scene, obj, png, a, _ = poster
+    shape = poster_shape(obj, png, flip_tex_coords=False) if slip == "upside down" \
+        else poster_shape(obj, png, raw=True)
+    wrong = render_mitsuba(scene, "main", spp=POSTER_SPP[1], max_bounces=MAX_BOUNCES, resolution=RESOLUTION,
+                           seeds=range(MITSUBA_REPLICATES), external={"poster/poster": shape})
+    stats = compare(a, wrong)
+    print(report(f"cornell-poster vs Mitsuba with the texture {slip}", stats))
+    assert np.abs(stats["z_region"]).max() > Z_MAX
 
 
 @pytest.fixture(scope="module")
