@@ -496,6 +496,26 @@ def test_obj_mtl_mapping(tmp_path, caplog):
     np.testing.assert_allclose(scene.tri_normals[3], [[0, 0, 1]] * 3)  # no vn: the face normal
 
 
+def test_obj_and_mtl_accept_tabs_and_runs_of_blanks_after_the_keyword(tmp_path):
+    Image.fromarray(np.array([[[255, 0, 0], [0, 255, 0]]], np.uint8)).save(tmp_path / "t.png")
+    (tmp_path / "m.obj").write_text(OBJ)
+    (tmp_path / "m.mtl").write_text(MTL)
+    spaced = load_scene(tmp_path / "m.obj")
+    tabbed_dir = tmp_path / "tabbed"
+    tabbed_dir.mkdir()
+    (tabbed_dir / "t.png").write_bytes((tmp_path / "t.png").read_bytes())
+    for name, text in (("m.obj", OBJ), ("m.mtl", MTL)):
+        lines = [line.replace(" ", "\t", 1) if k % 2 else line.replace(" ", "  \t ", 1)
+                 for k, line in enumerate(text.splitlines())]
+        (tabbed_dir / name).write_text("\n".join(lines) + "\n")
+    tabbed = load_scene(tabbed_dir / "m.obj")
+    assert tabbed.material_names == spaced.material_names
+    np.testing.assert_array_equal(tabbed.materials, spaced.materials)
+    np.testing.assert_array_equal(tabbed.tri_vertices, spaced.tri_vertices)
+    np.testing.assert_array_equal(tabbed.tri_uvs, spaced.tri_uvs)
+    np.testing.assert_array_equal(tabbed.tri_normals, spaced.tri_normals)
+
+
 def test_obj_degenerate_triangles_are_dropped_with_a_warning(tmp_path, caplog):
     (tmp_path / "d.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\nf 1 2 3\nf 1 2 4\nf 1 1 3\n")
     with caplog.at_level(logging.WARNING, logger="tracer.scene"):

@@ -158,6 +158,12 @@ def _logical_lines(text: str):
             yield start, line
 
 
+def _statement(line: str) -> tuple[str, str]:
+    """(keyword, rest) of a stripped OBJ/MTL line; any run of spaces or tabs separates them."""
+    parts = line.split(None, 1)
+    return parts[0], (parts[1] if len(parts) > 1 else "")
+
+
 def _read_text(path: Path, where: str) -> str:
     try:
         return path.read_text(encoding="utf-8", errors="replace")
@@ -201,9 +207,8 @@ def parse_mtl(path: Path) -> dict[str, dict[str, object]]:
     materials: dict[str, dict[str, object]] = {}
     current: dict[str, object] | None = None
     for number, line in _logical_lines(_read_text(path, where)):
-        key, _, rest = line.partition(" ")
+        key, rest = _statement(line)
         key = key.lower()
-        rest = rest.strip()
         at = f"{where}: line {number}: {key}"
         if key == "newmtl":
             current = materials.setdefault(rest, {"_line": number})
@@ -318,7 +323,7 @@ def load_obj(path: Path) -> MeshData:
         return index
 
     for number, line in _logical_lines(_read_text(path, where)):
-        key, _, rest = line.partition(" ")
+        key, rest = _statement(line)
         tokens = rest.split()
         at = f"{where}: line {number}: {key}"
         if key == "v":
