@@ -58,6 +58,9 @@ def test_bare_obj_with_camera_flags(tmp_path):
     (["--scene", "cornell", "--res", "axb"], "--res"),
     (["--scene", "cornell", "--component", "XX"], "XX"),
     (["--scene", "cornell", "--spp", "0"], "--spp"),
+    (["--scene", "cornell", "--max-bounces", "-1"], "--max-bounces"),
+    (["--scene", "cornell", "--exposure", "nan"], "--exposure"),
+    (["--scene", "cornell", "--seed", "-1"], "--seed"),
 ])
 def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, argv, needle):
     out = tmp_path / "never"

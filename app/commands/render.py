@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -101,6 +102,10 @@ def run(args) -> int:
         raise UsageError("--spp must be at least 1")
     if args.max_bounces < 0:
         raise UsageError("--max-bounces must be >= 0")
+    if args.exposure is not None and not math.isfinite(args.exposure):
+        raise UsageError(f"--exposure must be a finite number of stops, got {args.exposure}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     comps = parse_components(args.component)
     scene, view = load_from_args(args)
     out = Path(args.out)
