@@ -36,6 +36,16 @@ def test_render_component_restriction(tmp_path):
     assert list(s["estimators"]) == ["D"]
 
 
+def test_samples_per_component(tmp_path):
+    out = tmp_path / "s"
+    assert main(["render", "--scene", "cornell-glossy", "--spp", "2,IG=3,H=1", "--res", "8x8", "--out", str(out),
+                 "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    spp = {name: e["spp"] for name, e in s["estimators"].items()}
+    assert spp == {"D": 2, "ID": 2, "IG": 3, "IS": 2, "full": 1}
+    assert s["estimators"]["full"]["paths"] == 64 and s["estimators"]["D"]["paths"] == 128
+
+
 def test_bare_obj_with_camera_flags(tmp_path):
     obj = tmp_path / "room.obj"
     mtl = tmp_path / "room.mtl"
@@ -58,6 +68,8 @@ def test_bare_obj_with_camera_flags(tmp_path):
     (["--scene", "cornell", "--res", "axb"], "--res"),
     (["--scene", "cornell", "--component", "XX"], "XX"),
     (["--scene", "cornell", "--spp", "0"], "--spp"),
+    (["--scene", "cornell", "--spp", "ID=x"], "--spp"),
+    (["--scene", "cornell", "--spp", "QQ=3"], "QQ"),
     (["--scene", "cornell", "--max-bounces", "-1"], "--max-bounces"),
     (["--scene", "cornell", "--exposure", "nan"], "--exposure"),
     (["--scene", "cornell", "--seed", "-1"], "--seed"),

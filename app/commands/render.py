@@ -23,7 +23,9 @@ def register(sub) -> None:
                        "component, gold (D+ID+IG+IS+H) and silver (D+ID+IG+IS) as linear EXR and "
                        "tone-mapped PNG, the G-buffer, and summary.json.")
     add_scene_arguments(p)
-    p.add_argument("--spp", type=int, default=16, help="samples per pixel per component (default 16)")
+    p.add_argument("--spp", default="16",
+                   help="samples per pixel per component: N for all, or per component such as "
+                   "'ID=64,IG=32' or '8,IS=128' (a bare number is the default for the rest; default 16)")
     p.add_argument("--out", type=Path, required=True, help="output directory (replaced atomically)")
     p.add_argument("--component", action="append", default=None, metavar="C",
                    help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H)")
@@ -95,11 +97,31 @@ def parse_components(values) -> tuple[str, ...] | None:
     return tuple(dict.fromkeys(comps))
 
 
+def parse_spp(text: str) -> dict[str, int]:
+    """``--spp``: 'N' or comma-separated 'C=N' items with at most one bare N (the default)."""
+    default, per = 16, {}
+    for item in (t.strip() for t in str(text).split(",")):
+        name, sep, value = item.rpartition("=")
+        name = name.strip()
+        try:
+            n = int(value)
+        except ValueError:
+            raise UsageError(f"--spp: expected N or C=N items such as ID=64, got {item!r}") from None
+        if n < 1:
+            raise UsageError(f"--spp must be at least 1, got {item!r}")
+        if not sep:
+            default = n
+        elif name not in COMPONENT_CHOICES:
+            raise UsageError(f"--spp: unknown component {name!r} (choose from {', '.join(COMPONENT_CHOICES)})")
+        else:
+            per[name] = n
+    return {c: per.get(c, default) for c in COMPONENT_CHOICES}
+
+
 def run(args) -> int:
     from tracer.render import render
 
-    if args.spp < 1:
-        raise UsageError("--spp must be at least 1")
+    spp = parse_spp(args.spp)
     if args.max_bounces < 0:
         raise UsageError("--max-bounces must be >= 0")
     if args.exposure is not None and not math.isfinite(args.exposure):
@@ -110,7 +132,7 @@ def run(args) -> int:
     scene, view = load_from_args(args)
     out = Path(args.out)
     t0 = time.perf_counter()
-    result = render(scene, view, spp=args.spp, components=comps, seed=args.seed,
+    result = render(scene, view, spp=spp, components=comps, seed=args.seed,
                     classification=args.classification, max_bounces=args.max_bounces,
                     progress=not args.quiet)
     seconds = time.perf_counter() - t0
