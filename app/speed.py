@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tracer.integrator import STAGES
+
 
 @dataclass
 class SpeedRow:
@@ -27,6 +29,7 @@ class SpeedRow:
     raw_rays_per_s: float  # the same rays through embree alone
     ratio: float
     rays_per_path: float
+    stage_share: dict  # fraction of the timed wall time per stage of the wavefront loop (+ "other")
 
     def as_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -80,6 +83,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
         integ.trace(est, cam, *next(sample_batches(pixels, 0, spp, integ.batch)), film)
         log, integ.ray_log = integ.ray_log, None
         path_rates, ray_rates, raw_rates, rpp = [], [], [], []
+        integ.stage_seconds, timed = {}, 0.0
         for rep in range(repeats):
             t0 = time.perf_counter()
             st = None
@@ -90,13 +94,19 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
                 else:
                     st.add(r)
             dt = time.perf_counter() - t0
+            timed += dt
             path_rates.append(st.paths / dt)
             ray_rates.append((st.rays + st.shadow_rays) / dt)
             rpp.append((st.rays + st.shadow_rays) / max(st.paths, 1))
+            stages, integ.stage_seconds = integ.stage_seconds, None  # the replay is not the tracer's time
             raw_rates.append(replay_rate(integ.bvh, log))
+            integ.stage_seconds = stages
+        stages, integ.stage_seconds = integ.stage_seconds, None
+        share = {k: stages.get(k, 0.0) / timed for k in STAGES}
+        share["other"] = max(0.0, 1.0 - sum(share.values()))
         pr, rr, raw = (statistics.median(x) for x in (path_rates, ray_rates, raw_rates))
         rows.append(SpeedRow(scene.name, tuple(resolution), name, spp, pr, rr, raw, rr / raw,
-                             statistics.median(rpp)))
+                             statistics.median(rpp), share))
     return rows
 
 
@@ -107,4 +117,12 @@ def format_rows(rows: list[SpeedRow]) -> str:
         res = f"{r.resolution[0]}x{r.resolution[1]}"
         lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<9}{r.paths_per_s / 1e6:>9.3f}{r.rays_per_s / 1e6:>9.2f}"
                      f"{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}{r.rays_per_path:>10.2f}")
+    names = list(STAGES) + ["other"]
+    short = {"compact_shadows": "cmp_sh", "compact_rays": "cmp_rays"}
+    head = f"{'share of wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
+    lines += ["", head, "-" * len(head)]
+    for r in rows:
+        res = f"{r.resolution[0]}x{r.resolution[1]}"
+        lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<7}"
+                     + "".join(f"{100 * r.stage_share.get(n, 0.0):>9.1f}%" for n in names))
     return "\n".join(lines)

@@ -2,6 +2,7 @@
 import json
 
 from app.cli import main
+from tracer.integrator import STAGES
 
 
 def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
@@ -17,6 +18,10 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
         assert r["ratio"] == r["rays_per_s"] / r["raw_rays_per_s"]
         # A path has a camera ray; the full tracer also traces shadow rays and bounces.
         assert r["rays_per_path"] >= 1.0
+        # Stage shares of the timed wall time: every stage of the loop, none negative, summing to 1.
+        share = r["stage_share"]
+        assert set(share) == set(STAGES) | {"other"} and min(share.values()) >= 0.0
+        assert abs(sum(share.values()) - 1.0) < 1e-9 and share["intersect"] > 0 and share["shade"] > 0
     assert rows[-1]["rays_per_path"] > rows[0]["rays_per_path"] > 1.0
 
 

@@ -5,6 +5,7 @@ session can call :meth:`Integrator.trace` every frame without allocating.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,22 @@ from .path_kernels import N_CLASSES, compact_rays, compact_shadows, flush_paths,
 from .scene import Scene
 
 DEFAULT_BATCH = 1 << 17
+STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
+
+
+class _StageClock:
+    """Adds the wall time since the previous mark to ``seconds[stage]``; does nothing without a dict."""
+
+    def __init__(self, seconds: dict[str, float] | None):
+        self.seconds = seconds
+        self.last = time.perf_counter() if seconds is not None else 0.0
+
+    def mark(self, stage: str) -> None:
+        if self.seconds is None:
+            return
+        now = time.perf_counter()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self.last
+        self.last = now
 
 
 @dataclass
@@ -52,6 +69,8 @@ class Integrator:
         self.batch = int(batch_size)
         # Set to a list to record copies of every ray batch (for `pic speed`'s raw-embree ceiling).
         self.ray_log: list | None = None
+        # Set to a dict to accumulate wall seconds per stage of the loop (keys from STAGES).
+        self.stage_seconds: dict[str, float] | None = None
         t = scene.triangle_count
         light_pdf = np.zeros(t)
         if scene.emitter_tri.size:
@@ -113,6 +132,7 @@ class Integrator:
             smp = sample[start:start + self.batch]
             m = pix.shape[0]
             rays0, sh0 = self.bvh.rays_traced, self.bvh.shadow_rays_traced
+            clock = _StageClock(self.stage_seconds)
             generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
                                  camera.height, pix, smp, int(seed), int(estimator.stream), True,
                                  self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
@@ -127,11 +147,14 @@ class Integrator:
             spare = self.active2
             active[:m] = np.arange(m, dtype=np.int32)
             k = m
+            clock.mark("camera")
             while k > 0:
                 if self.ray_log is not None:
                     self.ray_log.append(("hit", self.ray_o32[:k].copy(), self.ray_d32[:k].copy(), None))
+                    clock.mark("log")
                 self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
                                    self.hit_u[:k], self.hit_v[:k])
+                clock.mark("intersect")
                 shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
                       sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
                       sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
@@ -145,21 +168,28 @@ class Integrator:
                       self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],
                       self.next_alive[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
                       self.sh_has[:k], self.nee_val[:k], self.nee_class[:k])
+                clock.mark("shade")
                 ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
                                      self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
+                clock.mark("compact_shadows")
                 if ns:
                     if self.ray_log is not None:
                         self.ray_log.append(("shadow", self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
                                              self.shc_t[:ns].copy()))
+                        clock.mark("log")
                     self.bvh.occluded(self.shc_o32[:ns], self.shc_d32[:ns], self.shc_t[:ns],
                                       self.sh_blocked[:ns])
+                    clock.mark("occluded")
                     resolve_shadows(self.sh_slot[:ns], self.sh_blocked[:ns], active[:k], self.nee_val[:k],
                                     self.nee_class[:k], self.acc)
+                    clock.mark("resolve")
                 k = compact_rays(active[:k], self.next_alive[:k], self.next_d64[:k],
                                  self.next_o32[:k], self.next_d32[:k], spare, self.ray_d64,
                                  self.ray_o32, self.ray_d32)
                 active, spare = spare, active
+                clock.mark("compact_rays")
             d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)
+            clock.mark("flush")
             film.discarded += d
             stats.add(TraceStats(m, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))
             if progress is not None:
