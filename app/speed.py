@@ -52,7 +52,7 @@ def replay_rate(bvh, log) -> float:
 
 def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> list[SpeedRow]:
     from tracer.camera import camera_basis
-    from tracer.estimators import make_estimator, scene_components
+    from tracer.estimators import ESTIMATORS, LOBE_OF_COMPONENT, make_estimator, scene_components
     from tracer.film import Film
     from tracer.integrator import Integrator
     from tracer.render import dedicated_pixels, render_gbuffer, sample_batches
@@ -64,7 +64,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
     integ = Integrator(scene)
     gb = render_gbuffer(scene, v)
     mat_lobes = L.material_lobes(scene.materials)
-    names = [c for c in ("D", "ID", "IG", "IS") if c in comps] + ["full"]
+    names = [n for n in ESTIMATORS if n in comps or n == "full"]
     if estimators:
         names = [n for n in names if n in estimators]
     rows = []
@@ -74,8 +74,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
         if name in ("D", "full"):
             pixels = np.arange(n_pix)
         else:
-            lobe = {"ID": L.DIFFUSE, "IG": L.GLOSSY, "IS": L.SPECULAR}[name]
-            pixels = dedicated_pixels(gb, mat_lobes, lobe)
+            pixels = dedicated_pixels(gb, mat_lobes, LOBE_OF_COMPONENT[name])
         film = Film.empty(est.records, v.width, v.height)
         # Warm-up (compilation, caches) and one recorded trace call, batched like the timed
         # ones, for the ceiling.
@@ -98,9 +97,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
             path_rates.append(st.paths / dt)
             ray_rates.append((st.rays + st.shadow_rays) / dt)
             rpp.append((st.rays + st.shadow_rays) / max(st.paths, 1))
-            stages, integ.stage_seconds = integ.stage_seconds, None  # the replay is not the tracer's time
-            raw_rates.append(replay_rate(integ.bvh, log))
-            integ.stage_seconds = stages
+            raw_rates.append(replay_rate(integ.bvh, log))  # embree alone: adds to no stage
         stages, integ.stage_seconds = integ.stage_seconds, None
         share = {k: stages.get(k, 0.0) / timed for k in STAGES}
         share["other"] = max(0.0, 1.0 - sum(share.values()))

@@ -11,6 +11,7 @@ from .path_kernels import CLASS_NAMES
 CLASSIFICATIONS = ("pure", "first-lobe")
 COMPONENTS = ("D", "ID", "IG", "IS", "H")
 LOBE_OF_COMPONENT = {"ID": L.DIFFUSE, "IG": L.GLOSSY, "IS": L.SPECULAR}
+ESTIMATORS = ("D", *LOBE_OF_COMPONENT, "full")  # the names make_estimator takes
 
 
 @dataclass(frozen=True)

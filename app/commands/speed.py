@@ -6,8 +6,6 @@ from pathlib import Path
 
 from ..cli import UsageError
 
-ESTIMATORS = ("D", "ID", "IG", "IS", "full")
-
 
 def register(sub) -> None:
     p = sub.add_parser("speed", help="benchmark paths/s and rays/s per component vs raw embree",
@@ -33,6 +31,8 @@ def run(args) -> int:
     resolutions = [parse_resolution(r) for r in args.res.split(",") if r]
     if args.spp < 1 or args.repeats < 1:
         raise UsageError("--spp and --repeats must be >= 1")
+    from tracer.estimators import ESTIMATORS
+
     ests = [e for e in args.estimators.split(",") if e] if args.estimators else None
     unknown = sorted(set(ests or ()) - set(ESTIMATORS))
     if unknown:
