@@ -5,9 +5,10 @@ import pytest
 from scene_builders import box_inward, furnace_box, make_scene, material, quad
 from tracer import SceneError, load_scene
 from tracer import lobes as L
+from tracer.estimators import make_estimator
 from tracer.film import Film
 from tracer.path_kernels import flush_paths
-from tracer.render import dedicated_pixels, render, render_gbuffer
+from tracer.render import dedicated_pixels, probe_batches, render, render_gbuffer
 from tracer.scene import View
 
 
@@ -38,7 +39,7 @@ def test_diffuse_only_scene_has_no_glossy_specular_or_hybrid_buffers():
     np.testing.assert_array_equal(r.image("H"), 0.0)
 
 
-def test_pixels_without_the_lobe_are_exactly_zero_and_get_no_samples():
+def test_pixels_without_the_lobe_are_exactly_zero_and_only_probed():
     scene = load_scene("cornell-glossy")
     res = (48, 48)
     r = render(scene, "main", spp=4, resolution=res, components=("IG", "IS"))
@@ -49,9 +50,13 @@ def test_pixels_without_the_lobe_are_exactly_zero_and_get_no_samples():
         outside = np.ones(res[0] * res[1], bool)
         outside[pix] = False
         assert 0 < pix.size < 0.5 * outside.size  # the blocks cover a minority of the image
-        assert np.all(film.count[0][outside] == 0)
+        # Every pixel holds its 4 nominal samples; outside the mask most are untraced zeros.
+        assert np.all(film.count[0] == 4)
         np.testing.assert_array_equal(r.image(comp).reshape(-1, 3)[outside], 0.0)
-        assert r.stats[comp].paths == pix.size * 4
+        probes = sum(p.size for p, *_ in probe_batches(np.flatnonzero(outside), 0, 4, 1 << 17, seed=0,
+                                                       stream=make_estimator(comp, r.components).stream))
+        assert 0 < probes < 0.25 * outside.sum() * 4  # about PROBE_RATE of the outside samples
+        assert r.stats[comp].paths == pix.size * 4 + probes
         # Inside the mask, pixels whose visible material has the lobe do get light.
         has = (r.gbuffer.lobe_mask(lobes) & lobe) != 0
         assert r.image(comp)[has].sum() > 0

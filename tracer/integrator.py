@@ -114,14 +114,20 @@ class Integrator:
         self.sh_blocked = np.zeros(b, np.bool_)
 
     def trace(self, estimator: Estimator, camera: CameraBasis, pixel: np.ndarray, sample: np.ndarray,
-              film: Film, *, seed: int = 0, progress=None) -> TraceStats:
+              film: Film, *, seed: int = 0, progress=None, weight: np.ndarray | None = None) -> TraceStats:
         """Trace one path per (pixel[i], sample[i]) with ``estimator``; add them to ``film``.
 
         pixel, sample : (n,) int64.  ``film`` must have a slot per recorded class.
+        weight : optional (n,) float64 initial throughput of each path (default 1), e.g. the
+          1 / probability of a sample traced with that probability (``tracer.render``'s probes).
         ``progress`` is called with the number of paths finished after each batch.
         """
         pixel = np.ascontiguousarray(pixel, np.int64)
         sample = np.ascontiguousarray(sample, np.int64)
+        if weight is not None:
+            weight = np.ascontiguousarray(weight, np.float64)
+            if weight.shape != pixel.shape:
+                raise ValueError(f"weight has shape {weight.shape}, expected {pixel.shape}")
         slots = np.full(N_CLASSES, -1, np.int32)
         for c, s in zip(estimator.records, range(len(estimator.records))):
             slots[list(("D", "ID", "IG", "IS", "H")).index(c)] = film.slot(c)
@@ -136,7 +142,10 @@ class Integrator:
             generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
                                  camera.height, pix, smp, int(seed), int(estimator.stream), True,
                                  self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
-            self.throughput[:m] = 1.0
+            if weight is None:
+                self.throughput[:m] = 1.0
+            else:
+                self.throughput[:m] = weight[start:start + m, None]
             self.label[:m] = 0
             self.emit_class[:m] = 0
             self.prev_pdf[:m] = 0.0

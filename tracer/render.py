@@ -20,6 +20,7 @@ from .estimators import COMPONENTS, LOBE_OF_COMPONENT, make_estimator, scene_com
 from .film import Film
 from .gbuffer import GBuffer, render_gbuffer_with
 from .integrator import Integrator, TraceStats
+from .rng import uniform_array
 from .scene import Scene, View
 
 
@@ -35,6 +36,7 @@ class RenderResult:
     stats: dict[str, TraceStats] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     spp: dict[str, int] = field(default_factory=dict)
+    warmup_seconds: float = 0.0  # kernel compilation / cache loading, kept out of ``seconds``
 
     def _source(self, name: str) -> tuple[Film, str] | None:
         if name == "H":
@@ -101,14 +103,60 @@ def render_gbuffer(scene: Scene, view: str | View | None = None, *, resolution=N
 
 
 def dedicated_pixels(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) -> np.ndarray:
-    """Pixels that get samples of the dedicated estimator for ``lobe``.
+    """Pixels that get every sample of the dedicated estimator for ``lobe``.
 
     A pixel qualifies when the visible material at its centre, or at a
     neighbour's centre, has the lobe (the 3x3 dilation catches silhouettes that
-    jittered samples may straddle).  Other pixels are exactly 0 with no rays.
+    jittered samples may straddle).  The other pixels are not skipped outright,
+    which would drop geometry thinner than a pixel that no centre ray hits: they
+    are probed (:func:`probe_batches`), so the estimate stays unbiased everywhere.
     """
+    return np.flatnonzero(_qualified(gbuffer, material_lobes, lobe))
+
+
+def _qualified(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) -> np.ndarray:
     has = (gbuffer.lobe_mask(material_lobes) & lobe) != 0
-    return np.flatnonzero(maximum_filter(has, size=3, mode="nearest"))
+    return maximum_filter(has, size=3, mode="nearest").ravel()
+
+
+def probed_pixels(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) -> np.ndarray:
+    """The pixels :func:`dedicated_pixels` leaves out: traced only by probes."""
+    return np.flatnonzero(~_qualified(gbuffer, material_lobes, lobe))
+
+
+# Probability that one nominal sample of a pixel outside the dedicated set is traced.
+# Each traced probe carries weight 1 / PROBE_RATE and the untraced samples count as
+# zeros, so the pixel's mean is unbiased whatever its centre ray saw; a probe whose
+# camera ray meets no material with the lobe ends at the first vertex (a camera ray and
+# one hit: 1/8 of the cost of a camera ray per skipped pixel sample).
+PROBE_RATE = 0.125
+PROBE_DIM = 1 << 20  # RNG dimension of the probe decision, far from any path dimension
+
+
+def probe_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int, *, seed: int,
+                  stream: int, rate: float = PROBE_RATE):
+    """(pixel, sample, weight, untraced) for samples first_sample .. +n_spp of skipped ``pixels``.
+
+    Each nominal (pixel, sample) is traced with probability ``rate`` (a hash of its
+    coordinates, so reproducible) and weight 1 / rate; ``untraced`` is the (pixels.size,)
+    number of nominal samples per pixel of this batch that were not traced (each counts
+    as a zero sample in the film).
+    """
+    if pixels.size == 0 or n_spp <= 0:
+        return
+    per_call = max(1, int(batch / max(pixels.size * rate, 1.0)))
+    for s0 in range(first_sample, first_sample + n_spp, per_call):
+        s1 = min(first_sample + n_spp, s0 + per_call)
+        pix = np.tile(pixels, s1 - s0)
+        smp = np.repeat(np.arange(s0, s1, dtype=np.int64), pixels.size)
+        take = uniform_array(seed, stream, pix, smp, PROBE_DIM) < rate
+        traced = np.bincount(np.tile(np.arange(pixels.size), s1 - s0)[take], minlength=pixels.size)
+        yield pix[take], smp[take], np.full(int(take.sum()), 1.0 / rate), (s1 - s0) - traced
+
+
+def add_untraced(film: Film, pixels: np.ndarray, untraced: np.ndarray) -> None:
+    """Count nominal samples that were not traced as zero samples of every class of ``film``."""
+    film.count[:, pixels] += untraced[None, :]
 
 
 def sample_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int):
@@ -124,51 +172,132 @@ def sample_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int
         yield np.tile(pixels, s1 - s0), np.repeat(np.arange(s0, s1, dtype=np.int64), pixels.size)
 
 
-def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16, components=None,
-           seed: int = 0, classification: str = "pure", max_bounces: int = 4, resolution=None,
-           progress: bool = False, integrator: Integrator | None = None,
+DEFAULT_SPP = 16  # samples per pixel of any component the ``spp`` argument leaves out
+
+
+def spp_per_component(spp: int | dict) -> dict[str, int]:
+    """``spp`` as {component: samples}: one number for all, or a dict where every component it
+    leaves out gets :data:`DEFAULT_SPP` (H included)."""
+    if isinstance(spp, dict):
+        unknown = [c for c in spp if c not in COMPONENTS]
+        if unknown:
+            raise ValueError(f"spp: unknown component(s) {unknown}; choose from {COMPONENTS}")
+        out = {c: int(spp.get(c, DEFAULT_SPP)) for c in COMPONENTS}
+    else:
+        out = {c: int(spp) for c in COMPONENTS}
+    bad = {c: n for c, n in out.items() if n < 0}
+    if bad:
+        raise ValueError(f"spp must be >= 0, got {bad}")
+    return out
+
+
+# Bytes per pixel held while rendering: film accumulators (sum + sumsq float64 RGB and an
+# int64 count = 56 B per class slot), the G-buffer (~140 B), the (pixel, sample) index
+# arrays of a pass (16 B) and the output images written at the end (~10 float64 RGB, 240 B).
+_FILM_BYTES_PER_SLOT = 56
+_OTHER_BYTES_PER_PIXEL = 140 + 16 + 240
+_FIXED_BYTES = 200 << 20  # wavefront buffers of one batch, the BVH, the interpreter
+
+
+def estimate_memory(width: int, height: int, components: tuple[str, ...]) -> int:
+    """Approximate peak bytes of ``render`` at width x height with these components."""
+    slots = sum(1 for c in components if c != "H")  # dedicated films (D, ID, IG, IS)
+    if "H" in components:
+        slots += len(components)  # the full tracer records every class
+    per_pixel = slots * _FILM_BYTES_PER_SLOT + _OTHER_BYTES_PER_PIXEL
+    return int(width) * int(height) * per_pixel + _FIXED_BYTES
+
+
+def available_memory() -> int | None:
+    """Bytes the OS reports as available (MemAvailable), or None where unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def kernels_cached() -> bool | None:
+    """Whether numba's on-disk cache holds the path-tracing kernels for the current source
+    (False: the first render of this process compiles them, 10-30 s); None if unknown."""
+    try:
+        from . import path_kernels
+
+        return all(bool(k._cache._cache_file._load_index()) for k in
+                   (path_kernels.shade, path_kernels.flush_paths, path_kernels.compact_rays))
+    except Exception:  # noqa: BLE001 - numba internals differ between versions
+        return None
+
+
+def warm_up(integrator: Integrator, estimator, camera) -> float:
+    """Trace one throwaway path so compilation (or cache loading) stays out of timed work.
+    Returns the seconds it took."""
+    t0 = time.perf_counter()
+    scratch = Film.empty(estimator.records, 1, 1)  # the path of pixel 0 lands in slot 0
+    integrator.trace(estimator, camera, np.zeros(1, np.int64), np.zeros(1, np.int64), scratch)
+    return time.perf_counter() - t0
+
+
+def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DEFAULT_SPP,
+           components=None, seed: int = 0, classification: str = "pure", max_bounces: int = 4,
+           resolution=None, progress: bool = False, integrator: Integrator | None = None,
            routed: bool = False) -> RenderResult:
     """Render a view by components.
 
-    spp : samples per pixel, one number for every estimator or a dict per component
+    spp : samples per pixel, one number for every estimator or a dict per component;
+      components a dict leaves out get DEFAULT_SPP (16).  H's samples are the full tracer's.
     components : subset of ("D", "ID", "IG", "IS", "H"); default: all the scene has.
       Components the scene lacks get no film, no rays and no samples.
     classification : "pure" (paper; H = mixed eye-side lobes) or "first-lobe" (H empty)
     routed : also run the full tracer when H is not wanted (its routed classes, for comparison);
       it runs anyway whenever H is rendered.
+    Compilation of the kernels (first use in a process) is done before any timing starts and
+    reported as ``RenderResult.warmup_seconds``.
     """
     v = _as_view(scene, view, resolution)
     cam = camera_basis(v)
     have = scene_components(scene.lobes_present(), classification)
-    wanted = tuple(c for c in (components or COMPONENTS) if c in have)
     unknown = [c for c in (components or ()) if c not in COMPONENTS]
     if unknown:
         raise ValueError(f"unknown component(s) {unknown}; choose from {COMPONENTS}")
-    spp_of = spp if isinstance(spp, dict) else {c: int(spp) for c in COMPONENTS}
+    wanted = tuple(c for c in (components or COMPONENTS) if c in have)
+    spp_of = spp_per_component(spp)
     if integrator is None:
         integrator = Integrator(scene, max_bounces=max_bounces, classification=classification)
     gb = render_gbuffer_with(scene, cam)
     mat_lobes = L.material_lobes(scene.materials)
     n_pix = v.width * v.height
+    all_pixels = np.arange(n_pix)
+    no_pixels = all_pixels[:0]
 
-    jobs = []  # (estimator name, pixels, spp)
+    jobs = []  # (estimator name, fully sampled pixels, probed pixels, spp)
     for c in wanted:
         if c == "H":
             continue
-        pixels = np.arange(n_pix) if c == "D" else dedicated_pixels(gb, mat_lobes, LOBE_OF_COMPONENT[c])
-        jobs.append((c, pixels, int(spp_of.get(c, 0))))
+        if c == "D":
+            jobs.append((c, all_pixels, no_pixels, spp_of[c]))
+        else:
+            lobe = LOBE_OF_COMPONENT[c]
+            jobs.append((c, dedicated_pixels(gb, mat_lobes, lobe), probed_pixels(gb, mat_lobes, lobe),
+                         spp_of[c]))
     if "H" in wanted or routed:
-        jobs.append(("full", np.arange(n_pix), int(spp_of.get("H", max(spp_of.values())))))
+        jobs.append(("full", all_pixels, no_pixels, spp_of["H"]))
 
-    total = sum(p.size * s for _, p, s in jobs)
+    result = RenderResult(v.width, v.height, have, {}, gb)
+    estimators = {name: make_estimator(name, have) for name, *_ in jobs}
+    for name, est in estimators.items():
+        result.warmup_seconds += warm_up(integrator, est, cam)
+    total = sum(int(p.size * s + q.size * s * PROBE_RATE) for _, p, q, s in jobs)
     bar = None
     if progress and total:
         from tqdm import tqdm
 
         bar = tqdm(total=total, unit="path", unit_scale=True, desc=f"{scene.name}:{v.name}", mininterval=0.5)
-    result = RenderResult(v.width, v.height, have, {}, gb)
-    for name, pixels, n_spp in jobs:
-        est = make_estimator(name, have)
+    for name, pixels, probed, n_spp in jobs:
+        est = estimators[name]
         film = Film.empty(est.records, v.width, v.height)
         result.films[name] = film
         t0 = time.perf_counter()
@@ -176,6 +305,11 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = 16
         for pix, sample in sample_batches(pixels, 0, n_spp, integrator.batch):
             stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed,
                                        progress=bar.update if bar else None))
+        for pix, sample, weight, untraced in probe_batches(probed, 0, n_spp, integrator.batch, seed=seed,
+                                                           stream=est.stream):
+            stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed, weight=weight,
+                                       progress=bar.update if bar else None))
+            add_untraced(film, probed, untraced)
         result.seconds[name] = time.perf_counter() - t0
         result.stats[name] = stats
         result.spp[name] = n_spp

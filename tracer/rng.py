@@ -51,3 +51,23 @@ def uniform(key, dim):
 def vertex_dim(vertex, offset):
     """Dimension index of ``offset`` within the block of path vertex ``vertex`` (1 = visible point)."""
     return DIMS_CAMERA + (vertex - 1) * DIMS_PER_VERTEX + offset
+
+
+def _mix64_np(z: np.ndarray) -> np.ndarray:
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+def uniform_array(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray, dim: int) -> np.ndarray:
+    """numpy twin of ``uniform(path_key(seed, stream, pixel, sample), dim)`` for whole arrays.
+
+    Used outside the kernels for per-sample decisions (e.g. which skipped pixels are
+    probed) that must be as reproducible as the paths themselves.
+    """
+    with np.errstate(over="ignore"):
+        k = _mix64_np(np.uint64(seed) * _GOLDEN + np.uint64(stream))
+        k = _mix64_np(k ^ (np.asarray(pixel).astype(np.uint64) * _C1))
+        k = _mix64_np(k ^ (np.asarray(sample).astype(np.uint64) * _C2))
+        z = _mix64_np(k + np.uint64(dim + 1) * _GOLDEN)
+    return (z >> np.uint64(11)).astype(np.float64) * _INV_2_53
