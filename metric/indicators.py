@@ -39,14 +39,26 @@ HIGH_GLOSS_MIN_PHONG_N = 320.0
 INDICATOR_NAMES = ("x_d", "x_hg", "x_lg", "x_s")
 METHODS = ("image", "pixel", "counts")
 
-# Sum of the four indicators may differ from 1 by rounding only.
-_SUM_TOLERANCE = 1e-6
+# Sum of the four indicators may differ from 1 by this much (rounding, values typed with
+# six decimals); each value may lie this far outside [0, 1].  evaluate() uses the same bound.
+SUM_TOLERANCE = 1e-6
+_SUM_TOLERANCE = SUM_TOLERANCE
+
+
+LOBE_NAMES = ("d", "hg", "lg", "s")
 
 
 class Indicators(NamedTuple):
     """The four indicators of one view; ``x_d + x_hg + x_lg + x_s = 1``.
 
     ``empty`` marks the no-reflectance fallback (see the module docstring).
+    ``lobes`` says which lobes (d, hg, lg, s) some visible pixel of the view has
+    (a positive reflectance in any RGB channel); the G-buffer functions fill it.
+    ``None`` (values typed in or read from a CSV) means "not measured": lobe k
+    then counts as present exactly when ``x_k > 0``, which is the same thing for
+    every indicator method as long as no colour weight is 0.  A component whose
+    eye-side lobe no visible pixel has is exactly zero in the image, so
+    :func:`metric.model.evaluate` gives it importance 0 (see :meth:`present`).
     """
 
     x_d: float
@@ -54,6 +66,25 @@ class Indicators(NamedTuple):
     x_lg: float
     x_s: float
     empty: bool = False
+    lobes: tuple[bool, bool, bool, bool] | None = None
+
+    def lobes_present(self) -> tuple[bool, bool, bool, bool]:
+        """(d, hg, lg, s): which lobes the view has (measured, else ``x_k > 0``; none when empty)."""
+        if self.empty:
+            return (False, False, False, False)
+        if self.lobes is not None:
+            return tuple(bool(v) for v in self.lobes)
+        return tuple(bool(v > 0.0) for v in (self.x_d, self.x_hg, self.x_lg, self.x_s))
+
+    def present(self) -> tuple[bool, bool, bool]:
+        """(ID, IG, IS): which indirect components the view can have at all.
+
+        ID needs a diffuse lobe at the visible point, IG a glossy one (high or low
+        gloss), IS a specular one (DESIGN.md section 3: a pixel whose visible
+        material lacks the lobe contributes exactly zero to that component).
+        """
+        d, hg, lg, s = self.lobes_present()
+        return (d, hg or lg, s)
 
     def as_array(self) -> np.ndarray:
         """(4,) float64: x_d, x_hg, x_lg, x_s."""
@@ -64,14 +95,17 @@ class Indicators(NamedTuple):
         return np.array([self.x_d, self.x_hg, self.x_lg], dtype=np.float64)
 
     def as_dict(self) -> dict:
-        return {"x_d": self.x_d, "x_hg": self.x_hg, "x_lg": self.x_lg, "x_s": self.x_s, "empty": self.empty}
+        return {"x_d": self.x_d, "x_hg": self.x_hg, "x_lg": self.x_lg, "x_s": self.x_s, "empty": self.empty,
+                "lobes": dict(zip(LOBE_NAMES, self.lobes_present())),
+                "lobes_measured": self.lobes is not None or self.empty}
 
     @classmethod
     def from_values(cls, x_d, x_hg, x_lg, x_s=None, *, where: str = "indicators") -> "Indicators":
-        """Build from given values, checking they are finite, in [0, 1] and sum to 1.
+        """Build from given values, checking they are finite, in [0, 1] and sum to 1
+        (within ``SUM_TOLERANCE``).
 
         ``x_s`` defaults to ``1 - x_d - x_hg - x_lg``.  ``where`` names the
-        source in error messages.
+        source in error messages.  Lobe presence is not measured (``lobes=None``).
         """
         values = {"x_d": x_d, "x_hg": x_hg, "x_lg": x_lg}
         if x_s is not None:
@@ -95,7 +129,7 @@ class Indicators(NamedTuple):
         return cls(values["x_d"], values["x_hg"], values["x_lg"], values["x_s"], False)
 
 
-EMPTY_VIEW = Indicators(1.0, 0.0, 0.0, 0.0, True)
+EMPTY_VIEW = Indicators(1.0, 0.0, 0.0, 0.0, True, (False, False, False, False))
 
 
 def is_high_gloss(*, ward_alpha=None, phong_n=None, ggx_alpha=None):
@@ -174,17 +208,32 @@ def _as_lobe_arrays(rho_d, rho_hg, rho_lg, rho_s):
     return arrays, shape
 
 
-def _lobe_sums(arrays, w, colour_weights) -> np.ndarray:
-    """(4,) weighted sums over pixels of each lobe's scalar reflectance."""
+def _lobe_sums(arrays, w, colour_weights) -> tuple[np.ndarray, tuple[bool, bool, bool, bool]]:
+    """(4,) weighted sums over pixels of each lobe's scalar reflectance, and which lobes some
+    weighted pixel has (a positive weighted RGB sum: reflectances are non-negative)."""
     cw = np.asarray(colour_weights, dtype=np.float64)
     sums = np.empty(4)
+    present = []
     for k, rho in enumerate(arrays):
         if rho.ndim == 3:
             # Luminance is linear: sum RGB over pixels first (one BLAS matrix-vector product).
-            sums[k] = (w @ rho.reshape(-1, 3)) @ cw
+            rgb = w @ rho.reshape(-1, 3)
+            sums[k] = rgb @ cw
+            present.append(bool(np.any(rgb > 0.0)))
         else:
             sums[k] = w @ rho.reshape(-1)
-    return sums
+            present.append(bool(sums[k] > 0.0))
+    return sums, tuple(present)
+
+
+def _lobe_presence(arrays, w) -> tuple[bool, bool, bool, bool]:
+    """Which lobes some pixel of positive weight has (any RGB channel positive)."""
+    selected = w > 0.0
+    out = []
+    for rho in arrays:
+        flat = rho.reshape(selected.shape[0], 3) if rho.ndim == 3 else rho.reshape(-1, 1)
+        out.append(bool(np.any(flat[selected] > 0.0)))
+    return tuple(out)
 
 
 def _pixel_scalars(arrays, colour_weights) -> list[np.ndarray]:
@@ -198,14 +247,14 @@ def _pixel_scalars(arrays, colour_weights) -> list[np.ndarray]:
     return out
 
 
-def _normalised(parts: np.ndarray, where: str) -> Indicators:
+def _normalised(parts: np.ndarray, where: str, lobes: tuple[bool, bool, bool, bool]) -> Indicators:
     if not np.all(np.isfinite(parts)) or np.any(parts < 0):
         raise MetricInputError(f"{where}: reflectances must be finite and non-negative")
     total = float(parts.sum())
     if total <= 0.0:
         return EMPTY_VIEW
     x = parts / total
-    return Indicators(float(x[0]), float(x[1]), float(x[2]), float(x[3]), False)
+    return Indicators(float(x[0]), float(x[1]), float(x[2]), float(x[3]), False, lobes)
 
 
 def image_reflectivities(rho_d, rho_hg, rho_lg, rho_s, *, mask=None, weights=None,
@@ -218,7 +267,8 @@ def image_reflectivities(rho_d, rho_hg, rho_lg, rho_s, *, mask=None, weights=Non
     """
     arrays, shape = _as_lobe_arrays(rho_d, rho_hg, rho_lg, rho_s)
     w = _pixel_weights(shape, mask, weights)
-    return _normalised(_lobe_sums(arrays, w, colour_weights), "image_reflectivities")
+    sums, lobes = _lobe_sums(arrays, w, colour_weights)
+    return _normalised(sums, "image_reflectivities", lobes)
 
 
 def pixel_reflectivities(rho_d, rho_hg, rho_lg, rho_s, *, mask=None, weights=None,
@@ -233,10 +283,11 @@ def pixel_reflectivities(rho_d, rho_hg, rho_lg, rho_s, *, mask=None, weights=Non
     scalars = _pixel_scalars(arrays, colour_weights)
     total = scalars[0] + scalars[1] + scalars[2] + scalars[3]
     lit = total > 0
+    w_all = w
     w = np.where(lit, w, 0.0)
     inv_total = np.divide(1.0, total, out=np.zeros_like(total), where=lit)
     parts = np.array([w @ (s * inv_total) for s in scalars])
-    return _normalised(parts, "pixel_reflectivities")
+    return _normalised(parts, "pixel_reflectivities", _lobe_presence(arrays, w_all))
 
 
 def lobe_counts(rho_d, rho_hg, rho_lg, rho_s, *, mask=None, weights=None,
@@ -251,7 +302,7 @@ def lobe_counts(rho_d, rho_hg, rho_lg, rho_s, *, mask=None, weights=None,
     w = _pixel_weights(shape, mask, weights)
     scalars = _pixel_scalars(arrays, colour_weights)
     parts = np.array([w @ (s > 0).astype(np.float64) for s in scalars])
-    return _normalised(parts, "lobe_counts")
+    return _normalised(parts, "lobe_counts", _lobe_presence(arrays, w))
 
 
 _BY_METHOD = {"image": image_reflectivities, "pixel": pixel_reflectivities, "counts": lobe_counts}

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import MetricInputError
-from .indicators import Indicators
+from .indicators import SUM_TOLERANCE, Indicators
 from .params import MetricParams, load_params
 
 COMPONENTS = ("ID", "IG", "IS")
@@ -33,6 +33,9 @@ COMPOSITES = {
 
 # Values at most this far outside a fitted range still count as inside (rounding).
 _REGION_TOLERANCE = 1e-9
+
+# Flag prefixes that make MetricResult.extrapolated true.
+EXTRAPOLATION_FLAGS = ("r2_", "outside_fitted", "importance_clamped")
 
 
 def estimate_r2(x, c) -> np.ndarray:
@@ -92,6 +95,12 @@ def quality(importance, inclusion, a_i: float = 0.0) -> float:
     case.  ``a_i`` is the view's intercept (the direct-only image's scale
     value); the metric does not predict it, so 0 gives quality relative to D.
     """
+    try:
+        a_i = float(a_i)
+    except (TypeError, ValueError):
+        raise MetricInputError(f"a_i: not a number: {a_i!r}") from None
+    if not np.isfinite(a_i):
+        raise MetricInputError(f"a_i: must be a finite number, got {a_i!r}")
     c = np.asarray(inclusion, dtype=np.float64)
     if c.shape != (3,):
         raise MetricInputError(f"inclusion: expected 3 values for ID, IG, IS, got shape {c.shape}")
@@ -110,8 +119,10 @@ class MetricResult:
     gradient : (3, 3) d importance_j / d (x_d, x_hg, x_lg) of the clamped model
         (zero where a clamp is active); gradient_unclamped: same for the raw
         eq 12 with the raw eq 13 inside.
-    flags : why the result may be unreliable: "empty_view", "r2_below_0",
-        "r2_above_1", "importance_clamped:<comp>", "outside_fitted:<name>".
+    flags : "empty_view" and "absent:<comp>" (importance 0 exactly: the view has no
+        lobe for that component) are informative; "r2_below_0", "r2_above_1",
+        "outside_fitted:<name>" and "importance_clamped:<comp>" (eq 12 gave a
+        negative importance to a component the view has) mark extrapolation.
     """
 
     params: str
@@ -126,8 +137,12 @@ class MetricResult:
 
     @property
     def extrapolated(self) -> bool:
-        """True when the parameters are used outside what they were fitted on."""
-        return any(f.startswith(("r2_", "outside_fitted")) for f in self.flags)
+        """True when the parameters are used outside what they were fitted on.
+
+        A clamped importance counts: a fitted model that predicts a negative
+        importance for a component the view has is outside its data.
+        """
+        return any(f.startswith(EXTRAPOLATION_FLAGS) for f in self.flags)
 
     def quality(self, inclusion, a_i: float = 0.0) -> float:
         """Eq. 14 with this view's (clamped) importances."""
@@ -156,6 +171,7 @@ class MetricResult:
             "r2": self.r2,
             "importance_raw": by_comp(self.importance_raw),
             "importance": by_comp(self.importance),
+            "present": {c: bool(p) for c, p in zip(COMPONENTS, self.indicators.present())},
             "sensitivity": grad(self.gradient),
             "sensitivity_unclamped": grad(self.gradient_unclamped),
             "quality": self.composite_qualities(a_i),
@@ -173,19 +189,52 @@ def _region_flags(x4: np.ndarray, r2_raw: float, region: dict) -> list[str]:
     return flags
 
 
+def check_indicators(indicators: Indicators, where: str = "indicators") -> np.ndarray:
+    """(4,) float64 of ``indicators`` after checking they lie on the simplex.
+
+    Each value must be finite and in [0, 1], and ``x_d + x_hg + x_lg + x_s`` must
+    be 1, both within ``SUM_TOLERANCE`` (1e-6, the bound
+    :meth:`Indicators.from_values` uses).  Raises MetricInputError otherwise.
+    """
+    if not isinstance(indicators, Indicators):
+        raise MetricInputError(f"{where}: expected metric.Indicators, got {type(indicators).__name__}")
+    try:
+        x4 = indicators.as_array()
+    except (TypeError, ValueError):
+        raise MetricInputError(f"{where}: not numbers: {tuple(indicators)[:4]!r}") from None
+    names = ("x_d", "x_hg", "x_lg", "x_s")
+    for name, value in zip(names, x4):
+        if not np.isfinite(value):
+            raise MetricInputError(f"{where}: {name} = {value!r} is not finite")
+        if value < -SUM_TOLERANCE or value > 1.0 + SUM_TOLERANCE:
+            raise MetricInputError(f"{where}: {name} = {value!r} is outside [0, 1]")
+    total = float(x4.sum())
+    if abs(total - 1.0) > SUM_TOLERANCE:
+        raise MetricInputError(f"{where}: x_d + x_hg + x_lg + x_s = {total:.9g}, must be 1 "
+                               f"(within {SUM_TOLERANCE:g})")
+    if indicators.lobes is not None and len(indicators.lobes) != 4:
+        raise MetricInputError(f"{where}: lobes: expected 4 flags (d, hg, lg, s), got {indicators.lobes!r}")
+    return x4
+
+
 def evaluate(indicators: Indicators, params) -> MetricResult:
     """Eqs 12-13 (or 11) for one view, with the stability rules of DESIGN.md section 5.
 
-    r2 is clamped to [0, 1] before it enters eq 12; importances are clamped
-    at >= 0.  A view with no reflectance (``indicators.empty``) gets zero
-    importance for every component: with nothing reflecting, no indirect light
-    reaches the eye.
+    The indicators must lie on the simplex (:func:`check_indicators`).  r2 is
+    clamped to [0, 1] before it enters eq 12; importances are clamped at >= 0.
+
+    Absent components: a component whose eye-side lobe no visible pixel has
+    (``Indicators.present``: ID needs a diffuse lobe, IG a glossy one, IS a
+    specular one) is exactly zero in the image, so its importance is 0 and its
+    gradient 0, flagged ``absent:<comp>``, whatever eq 12 says.  A view with no
+    reflectance (``indicators.empty``) has every component absent; with nothing
+    reflecting, no indirect light reaches the eye.  The r2 and region flags are
+    only raised when some component is present (otherwise the model is unused).
     """
     params = load_params(params) if not isinstance(params, MetricParams) else params
-    x4 = indicators.as_array()
-    if not np.all(np.isfinite(x4)):
-        raise MetricInputError(f"indicators: not finite: {x4.tolist()}")
+    x4 = check_indicators(indicators)
     x = x4[:3]
+    present = np.array(indicators.present(), dtype=bool)
     c, w = params.c, params.w
     flags: list[str] = []
     r2_raw = float(estimate_r2(x, c))
@@ -204,12 +253,13 @@ def evaluate(indicators: Indicators, params) -> MetricResult:
         slope = c[1:] if 0.0 < r2_raw < 1.0 else np.zeros(3)
         grad_r2_clamped = _gradient_eq12(x, r2, slope, w)
     flags += _region_flags(x4, r2_raw, params.fitted_region)
+    if not present.any():
+        flags = []  # nothing uses the model: no extrapolation to report
     if indicators.empty:
         flags.insert(0, "empty_view")
-        importance = np.zeros(3)
-        gradient = np.zeros((3, 3))
-    else:
-        importance = np.maximum(raw, 0.0)
-        gradient = np.where((raw > 0.0)[:, None], grad_r2_clamped, 0.0)
-        flags += [f"importance_clamped:{comp}" for comp, a in zip(COMPONENTS, raw) if a < 0.0]
+    importance = np.where(present, np.maximum(raw, 0.0), 0.0)
+    gradient = np.where(((raw > 0.0) & present)[:, None], grad_r2_clamped, 0.0)
+    flags += [f"absent:{comp}" for comp, here in zip(COMPONENTS, present) if not here]
+    flags += [f"importance_clamped:{comp}" for comp, a, here in zip(COMPONENTS, raw, present)
+              if here and a < 0.0]
     return MetricResult(params.name, indicators, r2_raw, r2, raw, importance, gradient, grad_raw, flags)

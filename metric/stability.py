@@ -17,6 +17,10 @@ Call :meth:`reset` on a cut (new view loaded) so the old view does not bleed in.
 A convex combination of points with ``sum x = 1`` keeps ``sum x = 1``, so the
 smoothed indicators stay valid.  Empty-view frames are not averaged in: they
 carry no material information (see ``metric.indicators``).
+
+Lobe presence (``Indicators.lobes``) is not averaged: the smoothed value carries
+the latest frame's, because a component whose lobe the current frame does not
+show is exactly zero in the current image, whatever the recent frames held.
 """
 from __future__ import annotations
 
@@ -38,10 +42,12 @@ class IndicatorSmoother:
             raise MetricInputError(f"smoother: time_constant must be finite and >= 0, got {time_constant!r}")
         self.time_constant = float(time_constant)
         self._state: np.ndarray | None = None
+        self._lobes = None
 
     def reset(self) -> None:
         """Forget the history (camera cut, new scene)."""
         self._state = None
+        self._lobes = None
 
     @property
     def value(self) -> Indicators:
@@ -49,7 +55,7 @@ class IndicatorSmoother:
         if self._state is None:
             return EMPTY_VIEW
         s = self._state
-        return Indicators(float(s[0]), float(s[1]), float(s[2]), float(s[3]), False)
+        return Indicators(float(s[0]), float(s[1]), float(s[2]), float(s[3]), False, self._lobes)
 
     def update(self, frame: Indicators, dt: float) -> Indicators:
         """Fold in one frame's indicators measured ``dt`` seconds after the previous one."""
@@ -58,6 +64,7 @@ class IndicatorSmoother:
         if frame.empty:
             return self.value
         x = frame.as_array()
+        self._lobes = frame.lobes
         if self._state is None or self.time_constant == 0.0:
             self._state = x
         else:

@@ -32,7 +32,9 @@ def test_metric_from_given_indicators(capsys):
     view = doc["views"]["cli"]
     assert view["r2"] == pytest.approx(6.07 - 5.26 * 0.8 - 4.74 * 0.2)
     assert set(view["quality"]) == set(NAMES)
-    assert view["importance"]["IS"] == 0.0 and "importance_clamped:IS" in view["flags"]
+    # x_s = 0: no specular lobe, so IS is absent (importance exactly 0), not a clamp.
+    assert view["importance"]["IS"] == 0.0 and view["flags"] == ["absent:IS"]
+    assert view["present"] == {"ID": True, "IG": True, "IS": False} and not view["extrapolated"]
     assert set(view["sensitivity"]["ID"]) == {"d_x_d", "d_x_hg", "d_x_lg"}
     assert main(["metric", "--x-d", "0.5", "--x-hg", "0.2", "--x-lg", "0.2", "--params", "kitchen"]) == 0
     table = capsys.readouterr().out

@@ -109,3 +109,17 @@ def test_pic_calibrate_from_scene_indicators(capsys, tmp_path):
     assert report["views"] == views[:-1]
     refit = load_params(out)
     assert np.all(np.isfinite(refit.w)) and refit.fitted_region["r2_hat"] == (0.0, 1.0)
+
+
+def test_pic_metric_cornell_gives_no_importance_to_absent_components(capsys):
+    # Issue 6 item 5: no glossy or specular material anywhere; eq 12 said IG 21.65, IS 6.64.
+    assert main(["metric", "--scene", "cornell", "--res", "16x16", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (entry,) = doc["views"].values()
+    assert entry["indicators"]["lobes"] == {"d": True, "hg": False, "lg": False, "s": False}
+    assert entry["importance"] == {"ID": 0.0, "IG": 0.0, "IS": 0.0}
+    assert {"absent:IG", "absent:IS", "importance_clamped:ID"} <= set(entry["flags"])
+    assert entry["extrapolated"] is True
+    assert main(["metric", "--scene", "cornell", "--res", "16x16"]) == 0
+    table = capsys.readouterr().out
+    assert "absent:IG" in table and "EXTRAPOLATED" in table
