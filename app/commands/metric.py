@@ -30,7 +30,9 @@ def register(sub) -> None:
     p.add_argument("--x-s", dest="x_s", type=float, default=None,
                    help="specular indicator (default 1 - x_d - x_hg - x_lg)")
     p.add_argument("--params", default=None,
-                   help="parameter set: office, kitchen or a .toml file (default: the scene's, else office)")
+                   help="parameter set: office, kitchen or a .toml file, relative to the working directory "
+                   "(default: the set the scene file names, a path there being relative to the scene file; "
+                   "else office)")
     p.add_argument("--indicator", choices=("image", "pixel", "counts"), default=None,
                    help="indicator definition (default: the parameter set's, image reflectivities eq 5)")
     p.add_argument("--a-i", dest="a_i", type=float, default=0.0,
@@ -46,10 +48,17 @@ def register(sub) -> None:
 
 
 def scene_params(scene, override):
-    """The parameter set a scene names (a relative path is taken from the scene file's folder)."""
+    """The parameter set to use for ``scene``.
+
+    ``override`` (``--params`` on the command line) is a shipped name or a path taken
+    as given, i.e. relative to the working directory.  Only a path written inside the
+    scene file (its ``metric`` field) is taken relative to the scene file's folder.
+    """
     from metric import load_params
 
-    name = override or getattr(scene, "metric_params", None) or "office"
+    if override:
+        return load_params(override)
+    name = getattr(scene, "metric_params", None) or "office"
     text = str(name)
     if (text.endswith(".toml") or "/" in text) and getattr(scene, "path", None) is not None:
         candidate = Path(text)
