@@ -522,16 +522,27 @@ def _toml_views(doc: dict, shown: str, resolution: tuple[int, int]) -> dict[str,
 
 
 def _resolve(source: str | Path) -> Path:
+    """The file a ``--scene`` names.  A bare name (no folder, no suffix) that is a shipped scene
+    wins over anything in the working directory (such as a folder of pic output of that name);
+    a directory is never a scene."""
     path = Path(source)
-    if path.suffix.lower() in (".toml",) + MESH_SUFFIXES or path.exists() or len(path.parts) > 1:
-        if not path.is_file():
+    text = str(source)
+    shipped = SCENES / f"{text}.toml"
+    bare = len(path.parts) == 1 and not path.suffix
+    if bare and shipped.is_file():
+        return shipped
+    if path.is_dir():
+        what = "a folder of pic output" if (path / ".pic-output").is_file() else "a directory"
+        raise SceneError(f"{source}: is {what}, not a scene (a scene is a shipped name, a .toml file or "
+                         f"an .obj/.gltf/.glb mesh; shipped: {', '.join(list_scenes()) or 'none'})")
+    if path.suffix.lower() in (".toml",) + MESH_SUFFIXES or path.exists() or not bare:
+        if not path.exists():
             raise SceneError(f"{source}: file not found")
+        if not path.is_file():
+            raise SceneError(f"{source}: not a regular file")
         return path
-    candidate = SCENES / f"{source}.toml"
-    if not candidate.is_file():
-        known = ", ".join(list_scenes()) or "none"
-        raise SceneError(f"{source}: no such scene file or shipped scene (shipped: {known})")
-    return candidate
+    known = ", ".join(list_scenes()) or "none"
+    raise SceneError(f"{source}: no such scene file or shipped scene (shipped: {known})")
 
 
 def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
