@@ -24,9 +24,39 @@ def user_errors() -> tuple[type[BaseException], ...]:
     return tuple(types)
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Shows each flag's default (unless it has none or the help text already says it)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if "default" in text or d is None or d is False or d is argparse.SUPPRESS \
+                or not action.option_strings or isinstance(d, list):
+            return text
+        return f"{text} [default: %(default)s]"
+
+
+class Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+def version() -> str:
+    try:
+        from importlib.metadata import version as dist_version
+
+        return dist_version("perceptual-components")
+    except Exception:  # noqa: BLE001 - running from a source tree that is not installed
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pic", description="Perceptual component renderer.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = Parser(prog="pic", description="Perceptual component renderer: renders global illumination "
+                    "by light-transport components (D, ID, IG, IS, H) and allocates samples with a "
+                    "perceptual metric. `pic COMMAND --help` for each command.")
+    parser.add_argument("--version", action="version", version=f"pic {version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
         if hasattr(module, "register"):
@@ -35,8 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .scene_args import join_negative_vectors
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_vectors(sys.argv[1:] if argv is None else list(argv)))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

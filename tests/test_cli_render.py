@@ -94,9 +94,11 @@ def test_malformed_scene_file_names_the_file(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_existing_output_directory_is_replaced_whole(tmp_path):
+def test_an_earlier_pic_output_is_replaced_whole(tmp_path):
     out = tmp_path / "o"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
-    assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out), "--quiet"]) == 0
+    args = ["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    (out / "stale.txt").write_text("from the first run")
+    assert main(args) == 0
     assert not (out / "stale.txt").exists() and (out / "gold.exr").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name != "o"]  # no staging or .old leftovers

@@ -10,7 +10,9 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
     assert main(["speed", "--scenes", "cornell-glossy", "--res", "24x24", "--spp", "2", "--repeats", "1",
                  "--json", str(out)]) == 0
     table = capsys.readouterr().out
-    rows = json.loads(out.read_text())
+    doc = json.loads(out.read_text())
+    assert doc["written_by"] == "pic speed"
+    rows = doc["rows"]
     assert [r["estimator"] for r in rows] == ["D", "ID", "IG", "IS", "full"]
     for r in rows:
         assert r["estimator"] in table
@@ -31,3 +33,9 @@ def test_speed_bad_arguments_are_one_line_errors(capsys):
     assert len(err.splitlines()) == 1 and "XX" in err
     assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--spp", "0"]) == 2
     assert main(["speed", "--scenes", "nosuch", "--res", "16x16"]) == 2
+
+
+def test_speed_estimators_the_scene_lacks_are_refused(capsys):
+    assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--estimators", "IG"]) == 2
+    err = capsys.readouterr()
+    assert "cornell has none of them" in err.err and err.out == ""

@@ -3,9 +3,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
+import sys
 import time
 from pathlib import Path
 
@@ -13,6 +11,7 @@ import numpy as np
 
 from ..cli import UsageError
 from ..imageio import auto_exposure, write_exr, write_png
+from ..scene_args import add_scene_arguments, load_from_args, parse_resolution  # noqa: F401 (re-exported)
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
 
@@ -23,68 +22,25 @@ def register(sub) -> None:
                        "component, gold (D+ID+IG+IS+H) and silver (D+ID+IG+IS) as linear EXR and "
                        "tone-mapped PNG, the G-buffer, and summary.json.")
     add_scene_arguments(p)
-    p.add_argument("--spp", default="16",
-                   help="samples per pixel per component: N for all, or per component such as "
-                   "'ID=64,IG=32' or '8,IS=128' (a bare number is the default for the rest; default 16)")
-    p.add_argument("--out", type=Path, required=True, help="output directory (replaced atomically)")
+    p.add_argument("--spp", action="append", default=None, metavar="SPP",
+                   help="samples per pixel: N for every component, or items such as 'ID=64,IG=32' or "
+                   "'8,IS=128' (a bare N is the default for the rest; repeatable) [default: 16]")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output directory; replaced only if an earlier pic run wrote it")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out even if it is a folder pic did not write")
     p.add_argument("--component", action="append", default=None, metavar="C",
-                   help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H)")
+                   help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H) [default: all "
+                   "the scene has]")
     p.add_argument("--seed", type=int, default=0, help="RNG seed (renders are reproducible)")
     p.add_argument("--max-bounces", type=int, default=4,
                    help="indirect bounces (Cycles' convention; Mitsuba max_depth = this + 2)")
     p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure",
                    help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes, H empty")
     p.add_argument("--exposure", type=float, default=None,
-                   help="PNG exposure in stops (default: automatic, from gold)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+                   help="PNG exposure in stops [default: automatic, from the rendered sum]")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.set_defaults(func=run)
-
-
-def add_scene_arguments(p) -> None:
-    """--scene/--view plus the camera flags of the bare-mesh form (shared with other commands)."""
-    p.add_argument("--scene", required=True,
-                   help="scene name in assets/scenes, a .toml scene file, or a bare .obj/.gltf/.glb mesh")
-    p.add_argument("--view", default=None, help="named view (default: the scene's first; 'cli' with --eye)")
-    p.add_argument("--eye", help="camera position x,y,z (defines a view named 'cli')")
-    p.add_argument("--look-at", dest="look_at", help="camera target x,y,z")
-    p.add_argument("--up", default="0,1,0", help="camera up x,y,z (default 0,1,0)")
-    p.add_argument("--fov", type=float, default=45.0, help="vertical field of view in degrees (default 45)")
-    p.add_argument("--res", default=None, help="resolution WxH (overrides the scene's)")
-
-
-def parse_resolution(text: str | None):
-    if text is None:
-        return None
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise UsageError(f"--res: expected WxH such as 512x512, got {text!r}") from None
-    if w <= 0 or h <= 0 or w * h > 1 << 26:
-        raise UsageError(f"--res: {text} is not a usable resolution")
-    return w, h
-
-
-def load_from_args(args):
-    """(scene, view name) from --scene and the camera flags."""
-    from tracer.scene import View
-    from tracer.scene_file import load_scene, parse_vec3
-
-    res = parse_resolution(args.res)
-    views = None
-    view_name = args.view
-    if args.eye is not None or args.look_at is not None:
-        if args.eye is None or args.look_at is None:
-            raise UsageError("--eye and --look-at go together")
-        w, h = res or (512, 512)
-        views = {"cli": View("cli", parse_vec3(args.eye, "--eye"), parse_vec3(args.look_at, "--look-at"),
-                             parse_vec3(args.up, "--up"), float(args.fov), w, h)}
-        view_name = view_name or "cli"
-    scene = load_scene(args.scene, views=views, resolution=res)
-    view = scene.view(view_name)  # raises a SceneError naming the known views
-    from tracer.camera import camera_basis
-
-    camera_basis(view)  # validates the camera before anything is written
-    return scene, view
 
 
 def parse_components(values) -> tuple[str, ...] | None:
@@ -97,10 +53,17 @@ def parse_components(values) -> tuple[str, ...] | None:
     return tuple(dict.fromkeys(comps))
 
 
-def parse_spp(text: str) -> dict[str, int]:
-    """``--spp``: 'N' or comma-separated 'C=N' items with at most one bare N (the default)."""
-    default, per = 16, {}
-    for item in (t.strip() for t in str(text).split(",")):
+def parse_spp(values) -> dict[str, int]:
+    """``--spp`` (one string or a list from repeated flags): 'N' or comma-separated 'C=N' items,
+    with at most one bare N (the default for the components not named)."""
+    from tracer.render import DEFAULT_SPP
+
+    if values is None:
+        values = []
+    elif isinstance(values, str):
+        values = [values]
+    default, per = None, {}
+    for item in (t.strip() for v in values for t in str(v).split(",")):
         name, sep, value = item.rpartition("=")
         name = name.strip()
         try:
@@ -110,16 +73,37 @@ def parse_spp(text: str) -> dict[str, int]:
         if n < 1:
             raise UsageError(f"--spp must be at least 1, got {item!r}")
         if not sep:
+            if default is not None and default != n:
+                raise UsageError(f"--spp: two defaults ({default} and {n}); give one bare N and C=N for "
+                                 "the rest, e.g. 8,IS=128")
             default = n
         elif name not in COMPONENT_CHOICES:
             raise UsageError(f"--spp: unknown component {name!r} (choose from {', '.join(COMPONENT_CHOICES)})")
+        elif name in per and per[name] != n:
+            raise UsageError(f"--spp: {name} given twice ({per[name]} and {n})")
         else:
             per[name] = n
+    default = DEFAULT_SPP if default is None else default
     return {c: per.get(c, default) for c in COMPONENT_CHOICES}
 
 
+def check_memory(view, components, flag: str = "--res") -> None:
+    """Refuse a render whose buffers would not fit in the memory the machine has available."""
+    from tracer.render import available_memory, estimate_memory
+
+    need = estimate_memory(view.width, view.height, components)
+    have = available_memory()
+    if have is not None and need > 0.8 * have:
+        raise UsageError(f"{flag} {view.width}x{view.height}: the render needs about {need / 1e9:.1f} GB, "
+                         f"more than the {have / 1e9:.1f} GB this machine has available; use a smaller "
+                         "resolution")
+
+
 def run(args) -> int:
-    from tracer.render import render
+    from tracer.estimators import scene_components
+    from tracer.render import kernels_cached, render
+
+    from ..outputs import OutputDir
 
     spp = parse_spp(args.spp)
     if args.max_bounces < 0:
@@ -128,59 +112,76 @@ def run(args) -> int:
         raise UsageError(f"--exposure must be a finite number of stops, got {args.exposure}")
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    comps = parse_components(args.component)
+    requested = parse_components(args.component)
     scene, view = load_from_args(args)
-    out = Path(args.out)
-    t0 = time.perf_counter()
-    result = render(scene, view, spp=spp, components=comps, seed=args.seed,
-                    classification=args.classification, max_bounces=args.max_bounces,
-                    progress=not args.quiet)
-    seconds = time.perf_counter() - t0
-    write_outputs(out, scene, view, result, args, seconds)
+    have = scene_components(scene.lobes_present(), args.classification)
+    comps = have if requested is None else tuple(c for c in requested if c in have)
+    missing = [c for c in (requested or ()) if c not in have]
+    if missing:
+        why = ", ".join(f"{c} ({_absence(c, args.classification)})" for c in missing)
+        if not comps:
+            raise UsageError(f"--component: {scene.name} has no {why}; it has {', '.join(have)}")
+        if not args.quiet:
+            print(f"pic render: note: {scene.name} has no {why}; rendering {', '.join(comps)}",
+                  file=sys.stderr)
+    check_memory(view, comps)
+    with OutputDir(args.out, "render", force=args.force) as out:
+        if not args.quiet and kernels_cached() is False:
+            print("compiling kernels (first run; 10-30 s, cached for later runs) ...", file=sys.stderr)
+        t0 = time.perf_counter()
+        result = render(scene, view, spp=spp, components=comps, seed=args.seed,
+                        classification=args.classification, max_bounces=args.max_bounces,
+                        progress=not args.quiet)
+        seconds = time.perf_counter() - t0 - result.warmup_seconds
+        written = write_outputs(out, scene, view, result, comps, args, seconds)
+        out.commit()
     if not args.quiet:
-        print(f"wrote {out}/ ({seconds:.1f} s, {result.discarded} discarded samples)")
+        print(f"wrote {args.out}/ ({', '.join(written)}; {seconds:.1f} s, {result.discarded} discarded samples)")
     return 0
 
 
-def write_outputs(out: Path, scene, view, result, args, seconds: float) -> None:
-    """Write into a temporary sibling directory, then move it into place: no partial output."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        gold = result.image("gold")
-        scale = auto_exposure(gold) if args.exposure is None else 2.0 ** args.exposure
-        images = {c: result.image(c) for c in result.components}
-        images["gold"] = gold
+def _absence(component: str, classification: str) -> str:
+    if component == "H":
+        return ("hybrid paths: H needs two kinds of lobe" if classification == "pure"
+                else "H in first-lobe classification")
+    return {"ID": "diffuse", "IG": "glossy", "IS": "specular"}[component] + " lobe"
+
+
+def write_outputs(out, scene, view, result, comps, args, seconds: float) -> list[str]:
+    """Write the rendered components (and gold / silver when every part was rendered) into the
+    staging folder ``out.staging``; returns the image names written."""
+    tmp = out.staging
+    have = result.components
+    images = {c: result.image(c) for c in comps}
+    if set(have) <= set(comps):
+        images["gold"] = result.image("gold")
+    if set(c for c in have if c != "H") <= set(comps):
         images["silver"] = result.image("silver")
-        for name, img in images.items():
-            write_exr(tmp / f"{name}.exr", img)
-            write_png(tmp / f"{name}.png", img, scale)
-        gb = result.gbuffer
-        gdir = tmp / "gbuffer"
-        gdir.mkdir()
-        for name in ("rho_d", "rho_hg", "rho_lg", "rho_s", "normal"):
-            write_exr(gdir / f"{name}.exr", getattr(gb, name))
-        depth = np.where(np.isfinite(gb.depth), gb.depth, 0.0)
-        write_exr(gdir / "depth.exr", depth)
-        np.save(gdir / "material_id.npy", gb.material_id)
-        write_png(gdir / "rho_d.png", gb.rho_d, 1.0)
-        write_png(gdir / "normal.png", (0.5 * gb.normal + 0.5) ** 2.2, 1.0)
-        summary = make_summary(scene, view, result, args, seconds, scale)
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    exposure_source = images.get("gold", sum(images.values()))
+    scale = auto_exposure(exposure_source) if args.exposure is None else 2.0 ** args.exposure
+    for name, img in images.items():
+        write_exr(tmp / f"{name}.exr", img)
+        write_png(tmp / f"{name}.png", img, scale)
+    gb = result.gbuffer
+    gdir = out.mkdir("gbuffer")
+    for name in ("rho_d", "rho_hg", "rho_lg", "rho_s", "normal"):
+        write_exr(gdir / f"{name}.exr", getattr(gb, name))
+    depth = np.where(np.isfinite(gb.depth), gb.depth, 0.0)
+    write_exr(gdir / "depth.exr", depth)
+    np.save(gdir / "material_id.npy", gb.material_id)
+    write_png(gdir / "rho_d.png", gb.rho_d, 1.0)
+    write_png(gdir / "normal.png", (0.5 * gb.normal + 0.5) ** 2.2, 1.0)
+    summary = make_summary(scene, view, result, comps, list(images), args, seconds, scale)
+    (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return list(images)
 
 
-def make_summary(scene, view, result, args, seconds, scale) -> dict:
+def make_summary(scene, view, result, comps, images, args, seconds, scale) -> dict:
+    """summary.json: what was rendered, how, and at what cost.
+
+    ``estimators`` is keyed by estimator: D, ID, IG, IS are the dedicated estimators of those
+    components; ``full`` is the routing path tracer whose H class is the H image (``serves``).
+    """
     per = {}
     total_rays = 0
     for name, st in result.stats.items():
@@ -188,8 +189,9 @@ def make_summary(scene, view, result, args, seconds, scale) -> dict:
         total_rays += rays
         secs = result.seconds.get(name, 0.0)
         per[name] = {
+            "serves": ["H"] if name == "full" else [name],
             "spp": result.spp.get(name, 0),
-            "components": list(result.films[name].names),
+            "records": list(result.films[name].names),
             "paths": st.paths,
             "rays": st.rays,
             "shadow_rays": st.shadow_rays,
@@ -199,19 +201,26 @@ def make_summary(scene, view, result, args, seconds, scale) -> dict:
             "discarded_samples": st.discarded,
         }
     return {
+        "written_by": "pic render",
         "scene": scene.name,
         "scene_source": str(scene.path) if scene.path else None,
         "view": view.name,
+        "camera": {"eye": list(map(float, view.eye)), "look_at": list(map(float, view.look_at)),
+                   "up": list(map(float, view.up)), "fov_deg": float(view.fov_deg)},
         "resolution": [view.width, view.height],
         "seed": args.seed,
         "max_bounces": args.max_bounces,
         "classification": args.classification,
-        "components": list(result.components),
+        "scene_components": list(result.components),
+        "components": list(comps),
+        "images": list(images),
         "estimators": per,
         "seconds": round(seconds, 4),
+        "warmup_seconds": round(result.warmup_seconds, 4),
         "rays": total_rays,
         "rays_per_second": round(total_rays / seconds, 1) if seconds > 0 else None,
         "discarded_samples": result.discarded,
         "png_scale": scale,
         "metric_params": scene.metric_params,
+        "material_names": {str(i): name for i, name in enumerate(scene.material_names)},
     }

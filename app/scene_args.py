@@ -1,0 +1,108 @@
+"""The scene and camera flags every command shares (``--scene``, ``--view``, ``--eye``,
+``--look-at``, ``--up``, ``--fov``, ``--res``) and their one reading.
+
+Precedence: ``--view V`` starts from the scene's view V (default: its first view) and any
+explicit camera flag overrides that view's field; ``--eye`` and ``--look-at`` without
+``--view`` define a fresh view named ``cli`` (up 0,1,0 and fov 45 unless given).
+"""
+from __future__ import annotations
+
+from .cli import UsageError
+
+MAX_PIXELS = 1 << 26  # 8192 x 8192
+DEFAULT_UP = "0,1,0"
+DEFAULT_FOV = 45.0
+CLI_RESOLUTION = (512, 512)
+
+
+def add_scene_arguments(p, *, views: bool = True) -> None:
+    """--scene/--view plus the camera flags of the bare-mesh form."""
+    p.add_argument("--scene", required=True,
+                   help="scene name in assets/scenes (see `pic scenes`), a .toml scene file, or a bare "
+                   ".obj/.gltf/.glb mesh")
+    if views:
+        p.add_argument("--view", default=None,
+                       help="named view (default: the scene's first); camera flags override its fields")
+    p.add_argument("--eye", help="camera position x,y,z")
+    p.add_argument("--look-at", dest="look_at", help="camera target x,y,z")
+    p.add_argument("--up", default=None, help=f"camera up x,y,z (default: the view's, else {DEFAULT_UP})")
+    p.add_argument("--fov", type=float, default=None,
+                   help=f"vertical field of view in degrees (default: the view's, else {DEFAULT_FOV:g})")
+    p.add_argument("--res", default=None, help="resolution WxH (default: the view's)")
+
+
+def parse_resolution(text: str | None):
+    """'WxH' -> (W, H), or None for None."""
+    if text is None:
+        return None
+    try:
+        w, h = (int(x) for x in str(text).lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--res: expected WxH such as 512x512, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise UsageError(f"--res {text}: width and height must be positive")
+    if w * h > MAX_PIXELS:
+        raise UsageError(f"--res {text}: {w * h:,} pixels is above the limit of {MAX_PIXELS:,} (8192x8192)")
+    return w, h
+
+
+def load_from_args(args):
+    """(scene, view) from --scene, --view and the camera flags (validated before any work)."""
+    from tracer.camera import camera_basis
+    from tracer.scene import View
+    from tracer.scene_file import load_scene, parse_vec3
+
+    res = parse_resolution(getattr(args, "res", None))
+    view_name = getattr(args, "view", None)
+    eye = parse_vec3(args.eye, "--eye") if args.eye is not None else None
+    look_at = parse_vec3(args.look_at, "--look-at") if args.look_at is not None else None
+    up = parse_vec3(args.up, "--up") if args.up is not None else None
+    fov = args.fov
+    if fov is not None and not 0.0 < fov < 180.0:
+        raise UsageError(f"--fov must lie in (0, 180) degrees, got {fov}")
+    scene = load_scene(args.scene, resolution=res)
+    fresh = view_name is None and (eye is not None or look_at is not None)
+    if fresh or (view_name is None and not scene.views):
+        if eye is None and look_at is None:
+            raise UsageError(f"--scene {args.scene}: the scene has no views; give --eye and --look-at")
+        if eye is None or look_at is None:
+            hint = " (or --view V to move one of the scene's views)" if scene.views else ""
+            raise UsageError(f"--eye and --look-at go together{hint}")
+        w, h = res or CLI_RESOLUTION
+        view = View("cli", eye, look_at, up if up is not None else parse_vec3(DEFAULT_UP, "--up"),
+                    float(fov if fov is not None else DEFAULT_FOV), w, h)
+    else:
+        base = scene.view(view_name)  # raises a SceneError naming the known views
+        view = View(base.name, eye if eye is not None else base.eye,
+                    look_at if look_at is not None else base.look_at,
+                    up if up is not None else base.up, float(fov if fov is not None else base.fov_deg),
+                    base.width, base.height)
+    camera_basis(view)  # validates the camera before anything is written
+    return scene, view
+
+
+VECTOR_FLAGS = ("--eye", "--look-at", "--up")
+
+
+def join_negative_vectors(argv: list[str]) -> list[str]:
+    """``--eye -1,2,3`` -> ``--eye=-1,2,3``: argparse takes a value starting with '-' for a flag
+    unless it is a plain number, so coordinate lists with a negative first value need this."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in VECTOR_FLAGS and i + 1 < len(argv) and argv[i + 1].startswith("-") and _numbers(argv[i + 1]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def _numbers(text: str) -> bool:
+    try:
+        [float(t) for t in text.split(",")]
+    except ValueError:
+        return False
+    return True
