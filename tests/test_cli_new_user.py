@@ -210,3 +210,14 @@ def test_version_scenes_and_defaults_in_help(capsys):
     with pytest.raises(SystemExit):
         main(["render", "--help"])
     assert "[default: 0]" in capsys.readouterr().out  # --seed
+
+
+# ------------------------------------------------------------------ 14. one documented spp default
+def test_spp_dict_gives_every_left_out_component_the_default():
+    from tracer import load_scene
+    from tracer.render import DEFAULT_SPP, render
+
+    r = render(load_scene("cornell-glossy"), "main", spp={"ID": 2}, resolution=(8, 8))
+    assert r.spp["ID"] == 2
+    assert r.spp["D"] == r.spp["IG"] == r.spp["IS"] == r.spp["full"] == DEFAULT_SPP
+    assert r.films["D"].count[0].min() == DEFAULT_SPP
