@@ -12,7 +12,12 @@ naming the cause.  A design column that is zero for every view (office: no
 high gloss, so ``r2 * x_hg = 0``) gets the weight 0 exactly, which is what
 Appendix B shows for the office's w_hg.  Fewer views than the parameters that
 remain is refused.  Leave-one-out: each view is predicted from a fit to the
-others (minimum norm where the others underdetermine the fit; flagged).
+others (minimum norm where the others underdetermine the fit; flagged); when c
+is fitted here and eq 12 uses its estimate of r2, each eq 12 fold refits c
+without the held-out view as well, so nothing of that view enters its own
+prediction.  A view whose scale values are all equal has an undefined eq 4 r2
+(SS_tot = 0; ``ViewFit.r2 is None``, ``null`` with ``r2_undefined`` in reports),
+never 1.
 """
 from __future__ import annotations
 
@@ -29,6 +34,11 @@ from .params import C_NAMES, W_NAMES, MetricParams
 
 # Singular values below this times the largest count as zero (rank decisions).
 RANK_RTOL = 1e-10
+
+# Eq 4's r2 = 1 - SS_res / SS_tot is undefined when every scale value of a view is equal.
+R2_UNDEFINED = "undefined: every scale value of the view is equal (SS_tot = 0)"
+# Values closer than this to their mean (scale units, times max(1, |value|)) count as equal.
+EQUAL_VALUES_RTOL = 1e-12
 
 _TOKEN = re.compile(r"^(D|ID|IG|IS)$", re.IGNORECASE)
 
@@ -59,13 +69,20 @@ class ViewFit:
     view: str
     a_i: float
     importance: np.ndarray  # (3,) ID, IG, IS
-    r2: float
+    r2: float | None  # None: undefined (every scale value equal, SS_tot = 0)
     residual_rms: float
     images: int
 
+    @property
+    def r2_defined(self) -> bool:
+        return self.r2 is not None
+
     def as_dict(self) -> dict:
-        return {"a_i": self.a_i, **{f"a_{c}": float(a) for c, a in zip(COMPONENTS, self.importance)},
-                "r2": self.r2, "residual_rms": self.residual_rms, "images": self.images}
+        out = {"a_i": self.a_i, **{f"a_{c}": float(a) for c, a in zip(COMPONENTS, self.importance)},
+               "r2": self.r2, "residual_rms": self.residual_rms, "images": self.images}
+        if self.r2 is None:
+            out["r2_undefined"] = R2_UNDEFINED
+        return out
 
 
 def fit_view(view: str, scale_values: dict[str, float], *, include_gold: bool = False,
@@ -96,8 +113,12 @@ def fit_view(view: str, scale_values: dict[str, float], *, include_gold: bool = 
                                f"({len(rows)} usable images); eq 4 needs e.g. all eight composites")
     coef, *_ = np.linalg.lstsq(design, y, rcond=None)
     residual = y - design @ coef
-    total = float(np.sum((y - y.mean()) ** 2))
-    r2 = 1.0 - float(residual @ residual) / total if total > 0 else 1.0
+    spread = np.abs(y - y.mean())
+    if np.all(spread <= EQUAL_VALUES_RTOL * max(1.0, float(np.max(np.abs(y))))):
+        r2 = None  # SS_tot = 0: nothing to explain, r2 undefined (not 1)
+    else:
+        total = float(np.sum((y - y.mean()) ** 2))
+        r2 = 1.0 - float(residual @ residual) / total
     return ViewFit(view, float(coef[0]), coef[1:].copy(), r2, float(np.sqrt(np.mean(residual**2))), len(rows))
 
 
@@ -134,12 +155,18 @@ def _lstsq(design, target):
 
 
 def fit_linear(design, target, names, *, what: str, where: str = "calibration",
-               column_labels: list[str] | None = None) -> LinearFit:
+               column_labels: list[str] | None = None, fold_design=None,
+               fold_underdetermined: bool = False) -> LinearFit:
     """Minimum-norm least squares with condition number, residuals and leave-one-out errors.
 
     Refuses (MetricInputError) fewer rows than effective parameters (columns
     that are not zero for every row); warns (MetricWarning) on all-zero columns
     and on a rank-deficient remainder.
+
+    ``fold_design(i)``, when given, is the design to use in the leave-one-out fold
+    that holds out row i (for a design built from quantities that were themselves
+    fitted, such as eq 12's ``r2_hat``, which must be refitted without row i too);
+    ``fold_underdetermined`` marks those inner fits as underdetermined.
     """
     design = np.asarray(design, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
@@ -168,13 +195,13 @@ def fit_linear(design, target, names, *, what: str, where: str = "calibration",
         warnings.warn(f"{where}: {note}", MetricWarning, stacklevel=3)
     residuals = target - design @ coef
     loo = np.zeros(n_rows)
-    loo_under = False
+    loo_under = bool(fold_underdetermined)
     for i in range(n_rows):
         keep = np.arange(n_rows) != i
-        sub_i = design[keep][:, live]
-        c_i, rank_i = _lstsq(sub_i, target[keep])
+        design_i = design if fold_design is None else np.asarray(fold_design(i), dtype=np.float64)
+        c_i, rank_i = _lstsq(design_i[keep][:, live], target[keep])
         loo_under |= rank_i < effective
-        loo[i] = design[i, live] @ c_i - target[i]
+        loo[i] = design_i[i, live] @ c_i - target[i]
     return LinearFit(list(names), coef, rank, cond, residuals, loo, bool(loo_under), notes)
 
 
@@ -186,21 +213,54 @@ def fit_r2_model(x, r2, *, where: str = "calibration") -> LinearFit:
                       column_labels=["1", "x_d", "x_hg", "x_lg"])
 
 
-def fit_importance_model(x, r2, importance, *, where: str = "calibration") -> list[LinearFit]:
+def loo_r2_estimates(x, r2_observed) -> tuple[np.ndarray, bool]:
+    """Eq 13 refitted without each view: row i is ``r2_hat`` of every view from the c
+    fitted on the views other than i (minimum norm, no warnings), and whether any
+    such fit was underdetermined."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    r2_observed = np.asarray(r2_observed, dtype=np.float64).reshape(-1)
+    design = np.column_stack([np.ones(len(x)), x])
+    live = np.any(design != 0.0, axis=0)
+    out = np.empty((len(x), len(x)))
+    under = False
+    for i in range(len(x)):
+        keep = np.arange(len(x)) != i
+        c_i = np.zeros(4)
+        sub, rank = _lstsq(design[keep][:, live], r2_observed[keep])
+        c_i[live] = sub
+        under |= rank < int(live.sum())
+        out[i] = estimate_r2(x, c_i)
+    return out, bool(under)
+
+
+def _eq12_design(x, r2) -> np.ndarray:
+    return np.column_stack([np.ones(len(x)), 1.0 - r2, r2[:, None] * x])
+
+
+def fit_importance_model(x, r2, importance, *, where: str = "calibration", r2_folds=None,
+                         folds_underdetermined: bool = False) -> list[LinearFit]:
     """Eq 12 by least squares, one fit per component.
 
     Design ``[1, 1 - r2, r2 x_d, r2 x_hg, r2 x_lg]``; x (n, 3), r2 (n,),
-    importance (n, 3) columns ID, IG, IS.
+    importance (n, 3) columns ID, IG, IS.  ``r2_folds`` (n, n), when r2 is itself
+    fitted on these views (the eq 13 estimate with c fitted here): row i is the r2
+    to use in the leave-one-out fold holding out view i (:func:`loo_r2_estimates`),
+    so the held-out view influences neither c nor w of its own prediction.
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
     r2 = np.asarray(r2, dtype=np.float64).reshape(-1)
     a = np.asarray(importance, dtype=np.float64).reshape(-1, 3)
-    design = np.column_stack([np.ones(len(x)), 1.0 - r2, r2[:, None] * x])
+    design = _eq12_design(x, r2)
+    fold_design = None
+    if r2_folds is not None:
+        r2_folds = np.asarray(r2_folds, dtype=np.float64).reshape(len(x), len(x))
+        fold_design = lambda i: _eq12_design(x, r2_folds[i])  # noqa: E731
     labels = ["1", "1 - r2", "r2 x_d", "r2 x_hg", "r2 x_lg"]
     fits = []
     for j, comp in enumerate(COMPONENTS):
         fits.append(fit_linear(design, a[:, j], list(W_NAMES), what=f"eq 12 ({comp})", where=where,
-                               column_labels=labels))
+                               column_labels=labels, fold_design=fold_design,
+                               fold_underdetermined=folds_underdetermined))
     return fits
 
 
@@ -232,24 +292,40 @@ def calibrate(view_scales: dict[str, dict[str, float]], view_indicators: dict[st
         if v not in view_indicators:
             raise MetricInputError(f"{indicator_source}: no indicators for view {v!r}")
     view_fits = {v: fit_view(v, view_scales[v], include_gold=include_gold, where=where) for v in views}
+    undefined = [v for v in views if not view_fits[v].r2_defined]
+    if undefined and (c is None or r2_for_w == "observed"):
+        use = "the eq 13 fit" if c is None else "the eq 12 fit with --r2-for-w observed"
+        raise MetricInputError(f"{where}: set {undefined[0]!r}: every scale value is equal, so its eq 4 r2 "
+                               f"is undefined (SS_tot = 0) and the view cannot enter {use}; exclude it "
+                               f"(--exclude {undefined[0]}), collect more judgements, or keep c from a "
+                               "parameter set (--c office)")
+    for v in undefined:
+        warnings.warn(f"{where}: set {v!r}: every scale value is equal: eq 4 r2 undefined, importances 0; "
+                      "the view enters eq 12 with its eq 13 estimate of r2", MetricWarning, stacklevel=2)
     x = np.array([view_indicators[v].free() for v in views]).reshape(-1, 3)
-    r2_obs = np.array([view_fits[v].r2 for v in views])
+    r2_obs = np.array([np.nan if view_fits[v].r2 is None else view_fits[v].r2 for v in views])
     a_obs = np.array([view_fits[v].importance for v in views]).reshape(-1, 3)
     report: dict = {"views": views, "excluded": list(exclude),
                     "view_fits": {v: f.as_dict() for v, f in view_fits.items()},
                     "indicators": {v: view_indicators[v].as_dict() for v in views}}
+    r2_folds, folds_under = None, False
     if c is None:
         r2_fit = fit_r2_model(x, r2_obs, where=where)
         c_vec = r2_fit.coef
         report["eq13"] = r2_fit.as_dict(views)
+        if r2_for_w == "estimated":
+            # Leave-one-out for eq 12 refits c without the held-out view too.
+            r2_folds, folds_under = loo_r2_estimates(x, r2_obs)
     else:
         c_vec = np.asarray(c, dtype=np.float64).reshape(4)
         report["eq13"] = {"coef": dict(zip(C_NAMES, map(float, c_vec))), "fitted": False}
     r2_hat = estimate_r2(x, c_vec)
     report["r2_hat"] = {v: float(r) for v, r in zip(views, r2_hat)}
     r2_used = r2_hat if r2_for_w == "estimated" else r2_obs
-    w_fits = fit_importance_model(x, r2_used, a_obs, where=where)
+    w_fits = fit_importance_model(x, r2_used, a_obs, where=where, r2_folds=r2_folds,
+                                  folds_underdetermined=folds_under)
     report["eq12"] = {comp: f.as_dict(views) for comp, f in zip(COMPONENTS, w_fits)}
+    report["eq12_loo_refits_c"] = r2_folds is not None
     report["r2_for_w"] = r2_for_w
     w = np.array([f.coef for f in w_fits])
     x4 = np.array([view_indicators[v].as_array() for v in views]).reshape(-1, 4)

@@ -169,22 +169,25 @@ def split_gloss(rho_g, high_gloss) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pixel_weights(shape, mask, weights) -> np.ndarray:
-    """(H*W,) float64 weight of each pixel (mask times weights)."""
+    """(H*W,) float64 weight of each pixel (mask times weights); both must be (H, W) exactly."""
+    shape = tuple(shape)
     n = int(np.prod(shape))
-    if weights is None and mask is not None:
-        m = np.asarray(mask, dtype=bool).reshape(-1)
-        if m.shape[0] != n:
-            raise MetricInputError(f"mask: shape {np.shape(mask)} does not match the G-buffer {tuple(shape)}")
-        return m.astype(np.float64)  # the per-frame path: one cheap conversion
-    w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
-    if w.shape[0] != n:
-        raise MetricInputError(f"weights: shape {np.shape(weights)} does not match the G-buffer {tuple(shape)}")
-    if weights is not None and (not np.all(np.isfinite(w)) or np.any(w < 0)):
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != shape:
+            raise MetricInputError(f"mask: shape {m.shape} does not match the G-buffer {shape}")
+        m = m.reshape(-1)
+        if weights is None:
+            return m.astype(np.float64)  # the per-frame path: one cheap conversion
+    if weights is None:
+        return np.ones(n)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != shape:
+        raise MetricInputError(f"weights: shape {w.shape} does not match the G-buffer {shape}")
+    w = w.reshape(-1)
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise MetricInputError("weights: must be finite and non-negative")
     if mask is not None:
-        m = np.asarray(mask, dtype=bool).reshape(-1)
-        if m.shape[0] != n:
-            raise MetricInputError(f"mask: shape {np.shape(mask)} does not match the G-buffer {tuple(shape)}")
         w = w * m
     return w
 

@@ -205,9 +205,9 @@ def check_indicators(indicators: Indicators, where: str = "indicators") -> np.nd
     names = ("x_d", "x_hg", "x_lg", "x_s")
     for name, value in zip(names, x4):
         if not np.isfinite(value):
-            raise MetricInputError(f"{where}: {name} = {value!r} is not finite")
+            raise MetricInputError(f"{where}: {name} = {float(value)!r} is not finite")
         if value < -SUM_TOLERANCE or value > 1.0 + SUM_TOLERANCE:
-            raise MetricInputError(f"{where}: {name} = {value!r} is outside [0, 1]")
+            raise MetricInputError(f"{where}: {name} = {float(value)!r} is outside [0, 1]")
     total = float(x4.sum())
     if abs(total - 1.0) > SUM_TOLERANCE:
         raise MetricInputError(f"{where}: x_d + x_hg + x_lg + x_s = {total:.9g}, must be 1 "

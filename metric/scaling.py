@@ -30,17 +30,20 @@ are not independent (a ranking is transitive), so its p-value is indicative.
 from __future__ import annotations
 
 import csv
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy import optimize, special, stats
 
-from .errors import MetricInputError
+from .errors import MetricInputError, MetricWarning
 
 METHODS = ("torgerson", "ml")
 PRIOR_SD = 10.0  # in scale units; typical image sets span 0-3, so the prior barely pulls
 RANK_COLUMNS = ("subject", "set", "image", "rank")
+# Scale values closer than this (scale units) count as equal.
+EQUAL_SCALE_ATOL = 1e-12
 
 
 @dataclass
@@ -326,11 +329,24 @@ def scale(counts: PairCounts, *, method: str = "torgerson") -> ScaleResult:
     if len(r) == 0:
         raise MetricInputError(f"{where}: set {counts.name!r}: no item pair was judged")
     _check_connected(counts, r, c, where)
+    n = counts.n[r, c]
+    if counts.judgements_known and np.all(n < 2):
+        raise MetricInputError(
+            f"{where}: set {counts.name!r}: every pair was judged only once (a single subject's ranking); "
+            "one judgement per pair gives no interval scale (its proportion 0 or 1 is clipped to "
+            "1/(2n) = 0.5, so every value would be 0): need at least 2 judgements per pair")
+    single = int(np.sum(n < 2)) if counts.judgements_known else 0
+    if single and method == "torgerson":
+        warnings.warn(f"{where}: set {counts.name!r}: {single} of {len(r)} pairs were judged only once; their "
+                      "proportions are clipped to 0.5 and pull those values together (--method ml uses them)",
+                      MetricWarning, stacklevel=2)
     values, clipped = _torgerson(counts, r, c)
     if method == "ml":
         values = _maximum_likelihood(counts, r, c)
     values = values - values.min()
-    n = counts.n[r, c]
+    if np.all(np.abs(values) <= EQUAL_SCALE_ATOL):
+        warnings.warn(f"{where}: set {counts.name!r}: every scale value is 0 (the judgements show no "
+                      "preference between any two images)", MetricWarning, stacklevel=2)
     p_obs = counts.wins[r, c] / n
     p_fit = special.ndtr(values[c] - values[r])
     rms = float(np.sqrt(np.mean((p_obs - p_fit) ** 2)))

@@ -130,7 +130,7 @@ def test_calibrate_and_scale_bad_input(capsys, tmp_path):
     assert_user_error(capsys, ["scale", "--ranks", str(malformed)], "bad.csv", "row 1", "rank")
     unknown = tmp_path / "unknown.csv"
     unknown.write_text("subject,set,image,rank\n" + "".join(
-        f"a,v0,{n},{k + 1}\n" for k, n in enumerate(NAMES[:-1] + ["silver"])))
+        f"{subject},v0,{n},{k + 1}\n" for subject in "ab" for k, n in enumerate(NAMES[:-1] + ["silver"])))
     assert_user_error(capsys, ["calibrate", "--ranks", str(unknown), "--indicators", str(ind_csv),
                                "--out", str(tmp_path / "f.toml")], "unknown.csv", "unknown item 'silver'")
     missing_view = tmp_path / "ind2.csv"

@@ -47,8 +47,13 @@ def _summary(report: dict, out: Path) -> str:
     lines.append(f"  {'view':<8}{'a_i':>9}{'a_ID':>9}{'a_IG':>9}{'a_IS':>9}{'r2':>8}{'r2_hat':>9}")
     for v in report["views"]:
         f = report["view_fits"][v]
+        r2 = "undef" if f["r2"] is None else f"{f['r2']:.3f}"
         lines.append(f"  {v:<8}{f['a_i']:>9.3f}{f['a_ID']:>9.3f}{f['a_IG']:>9.3f}{f['a_IS']:>9.3f}"
-                     f"{f['r2']:>8.3f}{report['r2_hat'][v]:>9.3f}")
+                     f"{r2:>8}{report['r2_hat'][v]:>9.3f}")
+    undefined = [v for v in report["views"] if report["view_fits"][v]["r2"] is None]
+    if undefined:
+        lines.append(f"  r2 undefined for {', '.join(undefined)}: every scale value of the view is equal "
+                     "(SS_tot = 0)")
     fits = [("eq 13", report["eq13"])] + [(f"eq 12 {c}", report["eq12"][c]) for c in ("ID", "IG", "IS")]
     for label, fit in fits:
         coef = "  ".join(f"{k} {v:.6g}" for k, v in fit["coef"].items())

@@ -92,7 +92,7 @@ def write_indicators_csv(path: Path, indicators: dict) -> None:
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def format_table(view: str, result) -> str:
+def format_table(view: str, result, a_i: float = 0.0) -> str:
     from metric.model import COMPONENTS
 
     x = result.indicators
@@ -107,16 +107,31 @@ def format_table(view: str, result) -> str:
         g = result.gradient
         lines.append(f"  {comp:<10}{result.importance[j]:>12.6f}{result.importance_raw[j]:>12.6f}"
                      f"{g[j, 0]:>12.4g}{g[j, 1]:>12.4g}{g[j, 2]:>12.4g}")
-    quality = result.composite_qualities()
-    lines.append("  quality     " + "  ".join(f"{k} {v:.4f}" for k, v in quality.items()))
+    quality = result.composite_qualities(a_i)
+    lines.append(f"  quality     (a_i {a_i:g})  " + "  ".join(f"{k} {v:.4f}" for k, v in quality.items()))
     lines.append("  flags       " + (", ".join(result.flags) if result.flags else "none")
                  + ("   EXTRAPOLATED" if result.extrapolated else ""))
     return "\n".join(lines)
 
 
+FLOAT_FLAGS = (("x_d", "--x-d"), ("x_hg", "--x-hg"), ("x_lg", "--x-lg"), ("x_s", "--x-s"), ("a_i", "--a-i"))
+
+
+def check_finite_flags(args, flags=FLOAT_FLAGS) -> None:
+    """Refuse NaN and infinities on the float flags (argparse's float() accepts them)."""
+    import math
+
+    for dest, flag in flags:
+        value = getattr(args, dest, None)
+        if value is not None and not math.isfinite(value):
+            raise UsageError(f"{flag}: must be a finite number, got {value!r}")
+
+
 def run(args) -> int:
     from metric import Indicators, evaluate, load_params
     from metric.bench import bench_metric
+
+    check_finite_flags(args)
 
     if args.bench:
         if args.size < 1 or args.repeats < 1:
@@ -158,5 +173,5 @@ def run(args) -> int:
         json.dump(doc, sys.stdout, indent=2)
         print()
     else:
-        print("\n".join(format_table(v, r) for v, r in results.items()))
+        print("\n".join(format_table(v, r, args.a_i) for v, r in results.items()))
     return 0
