@@ -343,17 +343,21 @@ def read_indicators_csv(path) -> dict[str, Indicators]:
     from .scaling import _read_csv_rows
 
     path = Path(path)
-    rows = [r for r in _read_csv_rows(path) if any(c.strip() for c in r)]
+    # Blank rows and comment rows (a first cell starting with '#', such as the signature
+    # line pic writes first) are skipped; row numbers stay those of the file.
+    rows = [(k, r) for k, r in enumerate(_read_csv_rows(path), start=1)
+            if any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
     if not rows:
         raise MetricInputError(f"{path}: row 1: empty file (expected header view,x_d,x_hg,x_lg[,x_s])")
-    header = [h.strip().lower() for h in rows[0]]
+    header_no, header_row = rows[0]
+    header = [h.strip().lower() for h in header_row]
     required = ["view", "x_d", "x_hg", "x_lg"]
     missing = [c for c in required if c not in header]
     if missing:
-        raise MetricInputError(f"{path}: row 1: header lacks column(s) {', '.join(missing)}")
+        raise MetricInputError(f"{path}: row {header_no}: header lacks column(s) {', '.join(missing)}")
     col = {c: header.index(c) for c in header}
     out: dict[str, Indicators] = {}
-    for row_no, row in enumerate(rows[1:], start=2):
+    for row_no, row in rows[1:]:
         if len(row) != len(header):
             raise MetricInputError(f"{path}: row {row_no}: {len(row)} fields, header has {len(header)}")
         view = row[col["view"]].strip()
@@ -378,6 +382,10 @@ def read_scale_json(path) -> dict[str, dict[str, float]]:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise MetricInputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise MetricInputError(f"{path}: is a directory, not a JSON file") from None
+    except OSError as exc:
+        raise MetricInputError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MetricInputError(f"{path}: not valid JSON: {exc}") from None
     sets = data.get("sets") if isinstance(data, dict) else None

@@ -131,10 +131,14 @@ def load_params(name_or_path) -> MetricParams:
         if not candidate.is_file():
             known = ", ".join(sorted(p.stem for p in PARAMS_DIR.glob("*.toml"))) or "none"
             raise MetricInputError(f"metric params: no parameter set named {text!r} (known: {known})")
+    if candidate.is_dir():
+        raise MetricInputError(f"{candidate}: is a directory, not a parameter file")
     if not candidate.is_file():
         raise MetricInputError(f"{candidate}: no such parameter file")
     try:
         data = tomllib.loads(candidate.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise MetricInputError(f"{candidate}: cannot read ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise MetricInputError(f"{candidate}: not valid TOML: {str(exc).splitlines()[0]}") from None
     return params_from_dict(data, where=_where(candidate), path=candidate)

@@ -241,11 +241,16 @@ def read_matrix_csv(path, *, judgements: int | None = None, name: str | None = N
 
 
 def _read_csv_rows(path: Path) -> list[list[str]]:
+    path = Path(path)
     try:
         with path.open(newline="", encoding="utf-8") as f:
             return list(csv.reader(f))
     except FileNotFoundError:
         raise MetricInputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise MetricInputError(f"{path}: is a directory, not a CSV file") from None
+    except OSError as exc:
+        raise MetricInputError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except (csv.Error, UnicodeDecodeError) as exc:
         raise MetricInputError(f"{path}: malformed CSV: {exc}") from None
 

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import json
-import sys
-import warnings
 from pathlib import Path
 
 from ..cli import UsageError
@@ -38,6 +36,8 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="parameter file to write (.toml)")
     p.add_argument("--report", type=Path, default=None, help="write the full fit report as JSON here")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of a summary")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out / --report file even if pic did not write it")
     p.set_defaults(func=run)
 
 
@@ -71,53 +71,56 @@ def _summary(report: dict, out: Path) -> str:
 def run(args) -> int:
     from metric import load_params
     from metric.calibration import calibrate, read_indicators_csv, read_scale_json
-    from metric.errors import MetricWarning
-    from metric.params import save_params
+    from metric.params import params_to_toml
     from metric.scaling import read_ranks_csv, scale_all
 
-    if args.ranks is not None:
-        results = scale_all(read_ranks_csv(args.ranks), method=args.method)
-        scales = {name: dict(zip(r.items, map(float, r.values))) for name, r in results.items()}
-        where = str(args.ranks)
-    else:
-        scales = read_scale_json(args.scale)
-        where = str(args.scale)
-    if args.indicators is not None:
-        indicators = read_indicators_csv(args.indicators)
-        ind_source = str(args.indicators)
-    else:
-        from tracer import load_scene
+    from ..outputs import check_output_file, signature_line, write_output_file
+    from .metric import relay_metric_warnings
 
-        from .metric import parse_resolution, scene_indicators
-
-        scene = load_scene(args.scene)
-        indicators = scene_indicators(scene, [v for v in scales if v in scene.views] or None,
-                                      parse_resolution(args.res), args.indicator)
-        ind_source = f"scene {scene.name}"
-    c = None if args.c_source == "fit" else load_params(args.c_source).c
+    # Outputs first: nothing is read, scaled or rendered for a run that cannot write its result.
     if args.out.suffix != ".toml":
-        raise UsageError(f"--out: {args.out} should end in .toml")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MetricWarning)
+        raise UsageError(f"--out {args.out}: should end in .toml")
+    check_output_file(args.out, flag="--out", force=args.force)
+    if args.report is not None:
+        if args.report.resolve() == args.out.resolve():
+            raise UsageError(f"--report {args.report}: is the same file as --out")
+        check_output_file(args.report, flag="--report", force=args.force)
+    with relay_metric_warnings("calibrate") as messages:
+        if args.ranks is not None:
+            results = scale_all(read_ranks_csv(args.ranks), method=args.method)
+            scales = {name: dict(zip(r.items, map(float, r.values))) for name, r in results.items()}
+            where = str(args.ranks)
+        else:
+            scales = read_scale_json(args.scale)
+            where = str(args.scale)
+        if args.indicators is not None:
+            indicators = read_indicators_csv(args.indicators)
+            ind_source = str(args.indicators)
+        else:
+            from tracer import load_scene
+
+            from .metric import parse_resolution, scene_indicators
+
+            scene = load_scene(args.scene)
+            indicators = scene_indicators(scene, [v for v in scales if v in scene.views] or None,
+                                          parse_resolution(args.res), args.indicator)
+            ind_source = f"scene {scene.name}"
+        c = None if args.c_source == "fit" else load_params(args.c_source).c
         cal = calibrate(scales, indicators, name=args.name, exclude=args.exclude, c=c, r2_for_w=args.r2_for_w,
                         include_gold=args.include_gold, indicator=args.indicator, where=where,
                         indicator_source=ind_source)
-    for w in caught:
-        if issubclass(w.category, MetricWarning):
-            print(f"pic calibrate: warning: {w.message}", file=sys.stderr)
-        else:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    report = cal.report
-    report["warnings"] = [str(w.message) for w in caught if issubclass(w.category, MetricWarning)]
-    save_params(cal.params, args.out, comments=[
-        f"Written by pic calibrate from {where} and {ind_source}.",
+    report = {"written_by": "pic calibrate", **cal.report, "warnings": list(messages)}
+    toml = params_to_toml(cal.params, comments=[
+        signature_line("calibrate").removeprefix("# "),
+        f"From {where} and {ind_source}.",
         "fitted_region: the box of the training views' indicators and the unclamped-r2 band.",
     ])
+    report_text = json.dumps(report, indent=2, allow_nan=False) + "\n"
+    write_output_file(args.out, toml, flag="--out", force=args.force)
     if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        write_output_file(args.report, report_text, flag="--report", force=args.force)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(report_text, end="")
     else:
         print(_summary(report, args.out))
     return 0

@@ -40,6 +40,8 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--indicators-csv", dest="indicators_csv", type=Path, default=None,
                    help="also write view,x_d,x_hg,x_lg,x_s rows (the input of pic calibrate)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --indicators-csv file even if pic did not write it")
     p.add_argument("--bench", action="store_true",
                    help="time indicators + importances for a synthetic G-buffer and exit")
     p.add_argument("--size", type=int, default=512, help="--bench G-buffer size (default 512)")
@@ -85,11 +87,46 @@ def scene_indicators(scene, view_names, resolution, method):
     return out
 
 
-def write_indicators_csv(path: Path, indicators: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lines = ["view,x_d,x_hg,x_lg,x_s"]
-    lines += [f"{v},{x.x_d!r},{x.x_hg!r},{x.x_lg!r},{x.x_s!r}" for v, x in indicators.items()]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+def indicators_csv_text(indicators: dict, command: str) -> str:
+    """The indicators CSV pic writes: a signature comment line, then view,x_d,x_hg,x_lg,x_s rows
+    (read back by ``metric.calibration.read_indicators_csv``, which skips the comment)."""
+    import csv
+    import io
+
+    from ..outputs import signature_line
+
+    buf = io.StringIO()
+    buf.write(signature_line(command) + "\n")
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["view", "x_d", "x_hg", "x_lg", "x_s"])
+    for v, x in indicators.items():
+        writer.writerow([v, repr(float(x.x_d)), repr(float(x.x_hg)), repr(float(x.x_lg)), repr(float(x.x_s))])
+    return buf.getvalue()
+
+
+def relay_metric_warnings(command: str):
+    """Context manager: print each MetricWarning raised inside as one ``pic CMD: warning:`` line
+    when the block succeeds (an error stays the only line); the list of messages is the value
+    bound by ``as``."""
+    import contextlib
+    import warnings
+
+    from metric.errors import MetricWarning
+
+    @contextlib.contextmanager
+    def relay():
+        messages: list[str] = []
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MetricWarning)
+            yield messages
+        for w in caught:
+            if issubclass(w.category, MetricWarning):
+                messages.append(str(w.message))
+                print(f"pic {command}: warning: {w.message}", file=sys.stderr)
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+    return relay()
 
 
 def format_table(view: str, result, a_i: float = 0.0) -> str:
@@ -103,10 +140,12 @@ def format_table(view: str, result, a_i: float = 0.0) -> str:
         f"  r2_hat      {result.r2:.6f}  (eq 13 before clamping: {result.r2_raw:.6f})",
         f"  {'component':<10}{'importance':>12}{'eq 12 raw':>12}{'d/dx_d':>12}{'d/dx_hg':>12}{'d/dx_lg':>12}",
     ]
+    present = x.present()
     for j, comp in enumerate(COMPONENTS):
         g = result.gradient
         lines.append(f"  {comp:<10}{result.importance[j]:>12.6f}{result.importance_raw[j]:>12.6f}"
-                     f"{g[j, 0]:>12.4g}{g[j, 1]:>12.4g}{g[j, 2]:>12.4g}")
+                     f"{g[j, 0]:>12.4g}{g[j, 1]:>12.4g}{g[j, 2]:>12.4g}"
+                     + ("" if present[j] else "  (absent: no visible lobe, importance 0)"))
     quality = result.composite_qualities(a_i)
     lines.append(f"  quality     (a_i {a_i:g})  " + "  ".join(f"{k} {v:.4f}" for k, v in quality.items()))
     lines.append("  flags       " + (", ".join(result.flags) if result.flags else "none")
@@ -131,7 +170,11 @@ def run(args) -> int:
     from metric import Indicators, evaluate, load_params
     from metric.bench import bench_metric
 
+    from ..outputs import check_output_file, write_output_file
+
     check_finite_flags(args)
+    if args.indicators_csv is not None:  # before any work
+        check_output_file(args.indicators_csv, flag="--indicators-csv", force=args.force)
 
     if args.bench:
         if args.size < 1 or args.repeats < 1:
@@ -162,16 +205,16 @@ def run(args) -> int:
         indicators = scene_indicators(scene, args.view, parse_resolution(args.res),
                                       args.indicator or params.indicator)
         scene_name = scene.name
-    if args.indicators_csv is not None:
-        write_indicators_csv(args.indicators_csv, indicators)
     results = {v: evaluate(x, params) for v, x in indicators.items()}
+    if args.indicators_csv is not None:
+        write_output_file(args.indicators_csv, indicators_csv_text(indicators, "metric"),
+                          flag="--indicators-csv", force=args.force)
     if args.json:
-        doc = {"scene": scene_name, "params": params.name,
+        doc = {"written_by": "pic metric", "scene": scene_name, "params": params.name,
                "params_file": str(params.path) if params.path else None,
                "indicator": args.indicator or params.indicator,
                "views": {v: r.as_dict(args.a_i) for v, r in results.items()}}
-        json.dump(doc, sys.stdout, indent=2)
-        print()
+        print(json.dumps(doc, indent=2, allow_nan=False))
     else:
         print("\n".join(format_table(v, r, args.a_i) for v, r in results.items()))
     return 0

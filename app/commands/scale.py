@@ -24,27 +24,33 @@ def register(sub) -> None:
                    help="torgerson: z of proportions clipped at 1/(2N), least squares (default); "
                    "ml: maximum likelihood with a weak prior")
     p.add_argument("--out", type=Path, default=None, help="write the JSON here (default: stdout)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out file even if pic did not write it")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from metric.scaling import read_matrix_csv, read_ranks_csv, scale_all, scale_report
 
+    from ..outputs import check_output_file, write_output_file
+    from .metric import relay_metric_warnings
+
     if args.judgements is not None and args.matrix is None:
         raise UsageError("--judgements goes with --matrix")
-    if args.ranks is not None:
-        sets = read_ranks_csv(args.ranks)
-    else:
-        counts = read_matrix_csv(args.matrix, judgements=args.judgements, name=args.set_name)
-        sets = {counts.name: counts}
-    report = scale_report(scale_all(sets, method=args.method))
+    if args.out is not None:  # before any work
+        check_output_file(args.out, flag="--out", force=args.force)
+    with relay_metric_warnings("scale"):
+        if args.ranks is not None:
+            sets = read_ranks_csv(args.ranks)
+        else:
+            counts = read_matrix_csv(args.matrix, judgements=args.judgements, name=args.set_name)
+            sets = {counts.name: counts}
+        report = {"written_by": "pic scale", **scale_report(scale_all(sets, method=args.method))}
     report["source"] = str(args.ranks or args.matrix)
-    text = json.dumps(report, indent=2)
+    text = json.dumps(report, indent=2, allow_nan=False) + "\n"
     if args.out is None:
-        sys.stdout.write(text + "\n")
+        sys.stdout.write(text)
         return 0
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text + "\n", encoding="utf-8")
+    write_output_file(args.out, text, flag="--out", force=args.force)
     for name, entry in report["sets"].items():
         values = ", ".join(f"{k} {v:.3f}" for k, v in sorted(entry["scale"].items(), key=lambda kv: kv[1]))
         print(f"set {name}: {values}  (rms proportion error {entry['fit']['rms_proportion_error']:.4f})")

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -18,7 +16,10 @@ def register(sub) -> None:
     p.add_argument("--scene", required=True, help="scene name in assets/scenes or a scene file")
     p.add_argument("--views", nargs="+", default=None, metavar="V", help="views (default: all)")
     p.add_argument("--spp", type=int, required=True, help="samples per pixel per component")
-    p.add_argument("--out", type=Path, required=True, help="output directory (replaced atomically)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output directory: a new one, or one an earlier pic run wrote (replaced atomically)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out directory even if pic did not write it")
     p.add_argument("--res", default=None, help="resolution WxH (default: the views'; the paper used 512x512)")
     p.add_argument("--seed", type=int, default=0, help="RNG seed")
     p.add_argument("--no-equalise", dest="equalise", action="store_false", help="skip contrast equalisation")
@@ -33,24 +34,26 @@ def run(args) -> int:
 
     from metric import gbuffer_indicators
     from metric.stimuli import build_stimuli, display_exposure, to_srgb8
-    from tracer import load_scene
-    from tracer.render import render
 
-    from .metric import parse_resolution, write_indicators_csv
+    from ..outputs import OutputDir
+    from .metric import indicators_csv_text, parse_resolution
 
     if args.spp < 1:
         raise UsageError("--spp must be at least 1")
-    scene = load_scene(args.scene)
-    names = args.views or list(scene.views)
-    if not names:
-        raise UsageError(f"--scene {args.scene}: the scene has no views")
-    views = [scene.view(n) for n in names]  # unknown names fail before any rendering
     resolution = parse_resolution(args.res)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        manifest = {"scene": scene.name, "spp": args.spp, "seed": args.seed,
+    # The output is checked (and its staging folder made) before the scene is even loaded;
+    # leaving the block without commit() removes the staging folder.
+    with OutputDir(args.out, "stimuli", force=args.force) as out_dir:
+        from tracer import load_scene
+        from tracer.render import render
+
+        scene = load_scene(args.scene)
+        names = args.views or list(scene.views)
+        if not names:
+            raise UsageError(f"--scene {args.scene}: the scene has no views")
+        views = [scene.view(n) for n in names]  # unknown names fail before any rendering
+        tmp = out_dir.staging
+        manifest = {"written_by": "pic stimuli", "scene": scene.name, "spp": args.spp, "seed": args.seed,
                     "ranking_csv": "subject,set,image,rank with set = view name, image = stimulus name, "
                                    "rank 1 = lowest quality; read back by pic scale / pic calibrate",
                     "views": {}}
@@ -65,8 +68,7 @@ def run(args) -> int:
             images, info = build_stimuli(comps, albedo, equalise_contrast=args.equalise,
                                          shift_hue=args.hue_shift)
             exposure = display_exposure(images["gold"])
-            folder = tmp / view.name
-            folder.mkdir()
+            folder = out_dir.mkdir(view.name)
             for name, img in images.items():
                 if not np.all(np.isfinite(img)):
                     raise UsageError(f"view {view.name}: stimulus {name} has non-finite pixels")
@@ -79,14 +81,10 @@ def run(args) -> int:
             manifest["views"][view.name] = info
             if not args.quiet:
                 print(f"view {view.name}: {len(images)} stimuli ({info['render_seconds']:.1f} s)")
-        write_indicators_csv(tmp / "indicators.csv", indicators)
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        (tmp / "indicators.csv").write_text(indicators_csv_text(indicators, "stimuli"), encoding="utf-8")
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n",
+                                           encoding="utf-8")
+        out = out_dir.commit()
     if not args.quiet:
         print(f"wrote {out}/")
     return 0

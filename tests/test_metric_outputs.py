@@ -1,0 +1,194 @@
+"""Issue 6 item 8 (metric-side commands): every output path is checked before any work, with
+one line and exit 2; pic never replaces what it did not write (without --force)."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.outputs import MARKER, SIGNATURE
+from metric import load_params
+from metric.calibration import read_indicators_csv
+from test_metric_cli import write_experiment
+
+UNWRITABLE_DIR = "/proc/pic-no-such-dir"  # not writable even by root
+
+
+def one_error_line(capsys, argv, *fragments):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1, err
+    for fragment in fragments:
+        assert fragment in err, err
+    return err
+
+
+def snapshot(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def experiment(tmp_path):
+    ranks, ind, _, _ = write_experiment(tmp_path, 6, 20, seed=3)
+    return ranks, ind
+
+
+@pytest.fixture
+def no_rendering(monkeypatch):
+    import tracer.render
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("rendered before the output was checked")
+
+    monkeypatch.setattr(tracer.render, "render", refuse)
+    monkeypatch.setattr(tracer.render, "render_gbuffer", refuse)
+
+
+# --- pic stimuli: a directory -------------------------------------------------------------
+
+def stimuli(out, *extra):
+    return ["stimuli", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out), "--quiet", *extra]
+
+
+def test_stimuli_leaves_a_foreign_directory_alone(capsys, tmp_path, no_rendering):
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "thesis.txt").write_text("x")
+    before = snapshot(tmp_path)
+    one_error_line(capsys, stimuli(precious), "--out", "precious", "not written by pic", "--force")
+    assert snapshot(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["precious"]
+
+
+def test_stimuli_refuses_a_file_the_current_directory_and_unwritable_places(capsys, tmp_path, monkeypatch,
+                                                                              no_rendering):
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    one_error_line(capsys, stimuli(afile), "afile", "is a file")
+    assert afile.read_text() == "keep" and sorted(os.listdir(tmp_path)) == ["afile"]
+    monkeypatch.chdir(tmp_path)
+    one_error_line(capsys, stimuli("."), "current directory")
+    one_error_line(capsys, stimuli(f"{UNWRITABLE_DIR}/stim"), "--out", "cannot write there")
+    one_error_line(capsys, stimuli("/sys/pic-stim"), "--out", "cannot write there")
+
+
+def test_stimuli_replaces_its_own_output_and_force_replaces_a_foreign_one(capsys, tmp_path):
+    out = tmp_path / "stim"
+    assert main(stimuli(out)) == 0
+    assert (out / MARKER).is_file() and json.loads((out / "manifest.json").read_text())["written_by"] == \
+        "pic stimuli"
+    assert (out / "indicators.csv").read_text().startswith(f"# {SIGNATURE} stimuli")
+    assert read_indicators_csv(out / "indicators.csv")  # the comment line is skipped
+    (out / "stale.txt").write_text("from the first run")
+    assert main(stimuli(out)) == 0  # rerunning the same command works
+    assert not (out / "stale.txt").exists()
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("x")
+    assert main(stimuli(foreign, "--force")) == 0
+    assert not (foreign / "notes.txt").exists() and (foreign / MARKER).is_file()
+    capsys.readouterr()
+    leftovers = [p for p in os.listdir(tmp_path) if p.startswith(".")]
+    assert leftovers == []
+
+
+# --- pic scale ------------------------------------------------------------------------------
+
+def test_scale_checks_out_before_reading(capsys, tmp_path, experiment, monkeypatch):
+    ranks, _ = experiment
+    missing = tmp_path / "missing.csv"
+    # The output is checked first: the error names --out, not the missing input.
+    one_error_line(capsys, ["scale", "--ranks", str(missing), "--out", f"{UNWRITABLE_DIR}/s.json"],
+                   "--out", "cannot write there")
+    one_error_line(capsys, ["scale", "--ranks", str(ranks), "--out", "/sys/pic-s.json"], "cannot write there")
+    monkeypatch.chdir(tmp_path)
+    one_error_line(capsys, ["scale", "--ranks", str(ranks), "--out", "."], "--out .", "is a directory")
+    mine = tmp_path / "mine.json"
+    mine.write_text('{"my": "data"}')
+    one_error_line(capsys, ["scale", "--ranks", str(ranks), "--out", str(mine)], "not written by pic", "--force")
+    assert mine.read_text() == '{"my": "data"}'
+    assert main(["scale", "--ranks", str(ranks), "--out", str(mine), "--force"]) == 0
+    doc = json.loads(mine.read_text())
+    assert doc["written_by"] == "pic scale" and len(doc["sets"]) == 6
+    assert main(["scale", "--ranks", str(ranks), "--out", str(mine)]) == 0  # its own file: replaced
+
+
+def test_scale_inputs_that_are_directories_or_missing(capsys, tmp_path):
+    one_error_line(capsys, ["scale", "--ranks", str(tmp_path)], str(tmp_path), "is a directory")
+    one_error_line(capsys, ["scale", "--matrix", str(tmp_path)], "is a directory")
+    one_error_line(capsys, ["scale", "--ranks", str(tmp_path / "none.csv")], "none.csv", "no such file")
+
+
+# --- pic calibrate ---------------------------------------------------------------------------
+
+def test_calibrate_checks_out_and_report_before_any_work(capsys, tmp_path, experiment):
+    ranks, ind = experiment
+    missing = str(tmp_path / "missing.csv")
+    base = ["calibrate", "--ranks", missing, "--indicators", str(ind)]
+    one_error_line(capsys, base + ["--out", f"{UNWRITABLE_DIR}/fit.toml"], "--out", "cannot write there")
+    one_error_line(capsys, base + ["--out", str(tmp_path / "fit.json")], "--out", "should end in .toml")
+    one_error_line(capsys, base + ["--out", str(tmp_path / "fit.toml"), "--report", "/sys/pic-r.json"],
+                   "--report", "cannot write there")
+    one_error_line(capsys, base + ["--out", str(tmp_path / "f.toml"), "--report", str(tmp_path / "f.toml")],
+                   "--report", "same file as --out")
+    one_error_line(capsys, base + ["--out", str(tmp_path), "--report", str(tmp_path / "r.json")], "--out")
+    one_error_line(capsys, base + ["--out", str(tmp_path / "fit.toml"), "--report", str(tmp_path)],
+                   "--report", "is a directory")
+    mine = tmp_path / "mine.toml"
+    mine.write_text("# my notes\n")
+    one_error_line(capsys, base + ["--out", str(mine)], "not written by pic")
+    assert mine.read_text() == "# my notes\n"
+    assert not (tmp_path / "fit.toml").exists()
+
+
+def test_calibrate_writes_signed_files_that_read_back(capsys, tmp_path, experiment):
+    ranks, ind = experiment
+    out, report = tmp_path / "fit.toml", tmp_path / "report.json"
+    argv = ["calibrate", "--ranks", str(ranks), "--indicators", str(ind), "--c", "office", "--out", str(out),
+            "--report", str(report)]
+    assert main(argv) == 0
+    assert out.read_text().splitlines()[0].startswith(f"# {SIGNATURE} calibrate")
+    assert np.all(np.isfinite(load_params(out).w))
+    assert json.loads(report.read_text())["written_by"] == "pic calibrate"
+    assert main(argv) == 0  # both are pic's now: rerun replaces them
+    capsys.readouterr()
+
+
+def test_calibrate_inputs_that_are_directories(capsys, tmp_path, experiment):
+    ranks, ind = experiment
+    out = str(tmp_path / "fit.toml")
+    one_error_line(capsys, ["calibrate", "--ranks", str(tmp_path), "--indicators", str(ind), "--out", out],
+                   "is a directory")
+    one_error_line(capsys, ["calibrate", "--scale", str(tmp_path), "--indicators", str(ind), "--out", out],
+                   "is a directory")
+    one_error_line(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(tmp_path), "--out", out],
+                   "is a directory")
+    one_error_line(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(ind), "--c",
+                            str(tmp_path) + "/", "--out", out], "is a directory")
+
+
+# --- pic metric --indicators-csv ------------------------------------------------------------
+
+def test_metric_indicators_csv_is_checked_before_the_scene_is_loaded(capsys, tmp_path, no_rendering):
+    # A scene that does not exist: the error is about the CSV, so it was checked first.
+    scene = ["metric", "--scene", "no-such-scene"]
+    one_error_line(capsys, scene + ["--indicators-csv", f"{UNWRITABLE_DIR}/x.csv"], "--indicators-csv",
+                   "cannot write there")
+    one_error_line(capsys, scene + ["--indicators-csv", str(tmp_path)], "--indicators-csv", "is a directory")
+    mine = tmp_path / "mine.csv"
+    mine.write_text("a,b\n1,2\n")
+    one_error_line(capsys, scene + ["--indicators-csv", str(mine)], "not written by pic")
+    assert mine.read_text() == "a,b\n1,2\n"
+    one_error_line(capsys, ["metric", "--x-d", "1", "--x-hg", "0", "--x-lg", "0", "--params", str(tmp_path)],
+                   "is a directory")
+
+
+def test_metric_indicators_csv_round_trip_through_calibrate_reader(capsys, tmp_path):
+    csv = tmp_path / "ind.csv"
+    assert main(["metric", "--x-d", "0.6", "--x-hg", "0.1", "--x-lg", "0.2", "--indicators-csv", str(csv)]) == 0
+    assert csv.read_text().startswith(f"# {SIGNATURE} metric")
+    assert read_indicators_csv(csv)["cli"].x_lg == pytest.approx(0.2)
+    assert main(["metric", "--x-d", "0.5", "--x-hg", "0.1", "--x-lg", "0.2", "--indicators-csv", str(csv)]) == 0
+    assert read_indicators_csv(csv)["cli"].x_d == pytest.approx(0.5)
+    capsys.readouterr()
