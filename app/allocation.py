@@ -1,0 +1,190 @@
+"""Sample allocation across components by water-filling (DESIGN.md section 6).
+
+The engine traces *shared* camera paths: every path gives a D sample (next-event
+estimation and the BSDF-sampled ray at the visible point), and a path that arrives at its
+first indirect vertex with class j (ID, IG, IS) continues with probability q_j; a path
+that turns hybrid continues with probability q_H.  So a frame buys
+
+    n      new camera paths (each one D sample)               at t_D seconds each,
+    m_j    new samples of indirect component j, 0 <= m_j <= r_j n, at t_j seconds each,
+
+where r_j is the fraction of paths that reach component j's first vertex (the share of
+lobe j in the visible materials' lobe selection) and q_j = m_j / (r_j n).
+
+Quality model (eq 14 with a convergence measure): c_j(N) = 1 - k_j / sqrt(N + 1) after N
+samples in total (one pseudo-sample keeps c finite at N = 0), so the frame maximises
+
+    G(n, m) = a_D c_D(M_D + n) + sum_j a_j c_j(M_j + m_j)
+    subject to   n t_D + sum_j m_j t_j <= T,   0 <= m_j <= r_j n,
+
+with M the samples already taken.  G is concave and the constraints linear, so the
+optimum is the KKT point, found exactly (to floating-point tolerance) by water-filling:
+for a price lambda per second each component takes the samples whose marginal gain
+a_j k_j / (2 (M_j + m_j + 1)^1.5) exceeds lambda t_j; the caps m_j <= r_j n couple the
+indirect components to the number of paths, so for each lambda the best n is found on
+the concave profile phi(n) (bisection on its derivative), and lambda by bisection on the
+budget.  Components with a_j = 0, k_j = 0 or r_j = 0 get no samples (m_j = 0, q_j = 0);
+budget that no component can use goes to more paths (D is always rendered).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+INDIRECT = ("ID", "IG", "IS", "H")
+MIN_COST = 1e-12  # seconds; a zero measured cost is treated as this
+_ITER = 100  # bisection steps: halves a bracket of 2^100 -> far below float resolution
+
+
+@dataclass
+class ComponentModel:
+    """What the allocator knows of one component."""
+
+    weight: float  # a_j (importance; a_D for D)
+    noise: float  # k_j in c_j(N) = 1 - k_j / sqrt(N + 1)
+    cost: float  # t_j seconds per sample (D: per camera path)
+    samples: float = 0.0  # M_j, samples so far
+    rate: float = 1.0  # r_j, samples of j available per camera path (D: 1)
+
+
+@dataclass
+class Allocation:
+    """One frame's plan: n paths, m_j samples and the survival probabilities q_j = m_j/(r_j n)."""
+
+    paths: float
+    samples: dict[str, float] = field(default_factory=dict)  # m_j for each indirect component
+    keep: dict[str, float] = field(default_factory=dict)  # q_j in [0, 1]
+    seconds: dict[str, float] = field(default_factory=dict)  # planned seconds per component (D: paths)
+    gain: float = 0.0  # G(n, m) - G(0, 0)
+
+    def shares(self, by: str = "seconds") -> dict[str, float]:
+        """Fractions of the frame's planned seconds (or samples) per component, D included."""
+        if by == "seconds":
+            vals = dict(self.seconds)
+        else:
+            vals = {"D": self.paths, **self.samples}
+        total = sum(max(v, 0.0) for v in vals.values())
+        return {k: (max(v, 0.0) / total if total > 0 else 0.0) for k, v in vals.items()}
+
+
+def _value(c: ComponentModel, extra: float) -> float:
+    return -c.weight * c.noise / math.sqrt(c.samples + extra + 1.0)
+
+
+def _marginal(c: ComponentModel, extra: float) -> float:
+    return 0.5 * c.weight * c.noise / (c.samples + extra + 1.0) ** 1.5
+
+
+def _unconstrained(c: ComponentModel, lam: float) -> float:
+    """Samples of ``c`` whose marginal gain per second exceeds ``lam`` (no cap)."""
+    wk = c.weight * c.noise
+    if wk <= 0.0 or c.rate <= 0.0:
+        return 0.0
+    if lam <= 0.0:
+        return math.inf
+    return max(0.0, (wk / (2.0 * lam * max(c.cost, MIN_COST))) ** (2.0 / 3.0) - c.samples - 1.0)
+
+
+def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: float, n_max: float):
+    """Best (n, m) for price ``lam`` per second, n <= n_max (the path count the budget affords)."""
+    u = {j: _unconstrained(c, lam) for j, c in ind.items()}
+    t_d = max(d.cost, MIN_COST)
+
+    def dphi(n: float) -> float:
+        g = _marginal(d, n) - lam * t_d
+        for j, c in ind.items():
+            if c.rate > 0.0 and c.rate * n < u[j]:
+                g += c.rate * (_marginal(c, c.rate * n) - lam * max(c.cost, MIN_COST))
+        return g
+
+    if dphi(0.0) <= 0.0:
+        n = 0.0
+    elif dphi(n_max) >= 0.0:
+        n = n_max
+    else:
+        lo, hi = 0.0, n_max
+        for _ in range(_ITER):
+            mid = 0.5 * (lo + hi)
+            if dphi(mid) > 0.0:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo <= 1e-11 * max(1.0, hi):
+                break
+        n = 0.5 * (lo + hi)
+    m = {j: min(u[j], c.rate * n) for j, c in ind.items()}
+    return n, m
+
+
+def _cost(d: ComponentModel, ind: dict[str, ComponentModel], n: float, m: dict[str, float]) -> float:
+    return n * max(d.cost, MIN_COST) + sum(m[j] * max(c.cost, MIN_COST) for j, c in ind.items())
+
+
+def allocate(d: ComponentModel, indirect: dict[str, ComponentModel], budget: float) -> Allocation:
+    """Water-filling: the (n, m_j) that maximise predicted quality within ``budget`` seconds."""
+    ind = {j: c for j, c in indirect.items()}
+    for name, c in (("D", d), *ind.items()):
+        for attr in ("weight", "noise", "cost", "samples", "rate"):
+            v = getattr(c, attr)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"allocation: {name}.{attr} must be finite and >= 0, got {v!r}")
+    if not (math.isfinite(budget) and budget >= 0.0):
+        raise ValueError(f"allocation: budget must be finite and >= 0, got {budget!r}")
+    t_d = max(d.cost, MIN_COST)
+    n_max = budget / t_d
+    if budget == 0.0:
+        return _finish(d, ind, 0.0, {j: 0.0 for j in ind})
+    useful = (d.weight * d.noise > 0.0) or any(c.weight * c.noise > 0.0 and c.rate > 0.0 for c in ind.values())
+    if not useful:  # nothing to gain anywhere: D is always rendered, so spend it on paths
+        return _finish(d, ind, n_max, {j: 0.0 for j in ind})
+    # Bracket the price: at lam_hi nothing is worth buying; at lam_lo the budget is exceeded
+    # (or everything is capped and the rest goes to paths, handled below).
+    lam_hi = max([_marginal(d, 0.0) / t_d] + [_marginal(c, 0.0) / max(c.cost, MIN_COST) for c in ind.values()])
+    lam_hi = max(lam_hi, 1e-300) * 2.0
+    lam_lo = lam_hi
+    for _ in range(200):
+        lam_lo *= 1e-3
+        n, m = _plan_for_price(d, ind, lam_lo, n_max)
+        if _cost(d, ind, n, m) >= budget or lam_lo < 1e-300:
+            break
+    n, m = _plan_for_price(d, ind, lam_lo, n_max)
+    if _cost(d, ind, n, m) < budget:
+        # Even at a vanishing price the useful purchases do not fill the budget: every
+        # component is capped by the paths, so the rest buys more paths (D + capped j).
+        return _fill_with_paths(d, ind, budget, m)
+    lo, hi = lam_lo, lam_hi
+    for _ in range(_ITER):
+        mid = math.sqrt(lo * hi) if lo > 0.0 else 0.5 * hi
+        n_mid, m_mid = _plan_for_price(d, ind, mid, n_max)
+        if _cost(d, ind, n_mid, m_mid) > budget:
+            lo = mid
+        else:
+            hi = mid
+        if hi <= lo * (1.0 + 1e-11):
+            break
+    n, m = _plan_for_price(d, ind, hi, n_max)  # the feasible side of the bracket
+    return _finish(d, ind, n, m)
+
+
+def _fill_with_paths(d, ind, budget, m_useful) -> Allocation:
+    """Spend the whole budget on paths, keeping each component's useful samples as they are
+    (none of them may exceed r_j n, which only loosens as n grows)."""
+    per_path = max(d.cost, MIN_COST)
+    n = (budget - sum(m_useful[j] * max(c.cost, MIN_COST) for j, c in ind.items())) / per_path
+    n = max(n, max([m_useful[j] / c.rate for j, c in ind.items() if c.rate > 0.0], default=0.0))
+    return _finish(d, ind, n, m_useful)
+
+
+def _finish(d, ind, n, m) -> Allocation:
+    m = {j: (min(max(m[j], 0.0), c.rate * n) if c.rate > 0.0 else 0.0) for j, c in ind.items()}
+    keep = {j: (m[j] / (c.rate * n) if c.rate > 0.0 and n > 0.0 else 0.0) for j, c in ind.items()}
+    keep = {j: min(1.0, max(0.0, q)) for j, q in keep.items()}
+    seconds = {"D": n * max(d.cost, MIN_COST)}
+    seconds.update({j: m[j] * max(c.cost, MIN_COST) for j, c in ind.items()})
+    gain = (_value(d, n) - _value(d, 0.0)) + sum(_value(c, m[j]) - _value(c, 0.0) for j, c in ind.items())
+    return Allocation(n, m, keep, seconds, gain)
+
+
+def objective(d: ComponentModel, ind: dict[str, ComponentModel], n: float, m: dict[str, float]) -> float:
+    """G(n, m) (up to a constant): the quantity :func:`allocate` maximises."""
+    return _value(d, n) + sum(_value(c, m[j]) for j, c in ind.items())
