@@ -4,7 +4,10 @@ All functions are numba device functions in the local shading frame (normal
 +z).  ``materials`` is the (M, lobes.N_COLS) float64 table, ``m`` a row,
 ``rho_d`` the diffuse reflectance already multiplied by the texture (the
 RHO_D column is not read), ``mask`` a bit set of ``lobes.DIFFUSE | GLOSSY |
-SPECULAR`` allowed.  Conventions (binding for the integrator):
+SPECULAR`` allowed.  The ``*_rho`` variants also take ``rho_g``, the glossy
+reflectance at the hit (the RHO_G column times the glossy texture, if the
+material has one); the plain functions read it from the RHO_G column.
+Conventions (binding for the integrator):
 
 * Reflection lobes are zero unless wo.z > 0 and wi.z > 0; the integrator flips
   the frame of non-dielectric materials so that wo.z > 0.
@@ -28,6 +31,12 @@ def luminance(r, g, b):
     return LUM_R * r + LUM_G * g + LUM_B * b
 
 
+@njit(cache=True, inline="always")
+def table_rho_g(materials, m):
+    """The RHO_G column of row ``m`` as a 3-tuple (the glossy reflectance of an untextured material)."""
+    return materials[m, L.RHO_G], materials[m, L.RHO_G + 1], materials[m, L.RHO_G + 2]
+
+
 @njit(cache=True)
 def lobe_probabilities(materials, m, rho_d, mask):
     """``(p_d, p_g, p_s)``: lobe selection probabilities, proportional to reflectance luminance.
@@ -35,13 +44,19 @@ def lobe_probabilities(materials, m, rho_d, mask):
     Lobes that the material lacks or that ``mask`` excludes get 0; the three
     sum to 1, or are all 0 when no allowed lobe has reflectance.
     """
+    return lobe_probabilities_rho(materials, m, rho_d, table_rho_g(materials, m), mask)
+
+
+@njit(cache=True)
+def lobe_probabilities_rho(materials, m, rho_d, rho_g, mask):
+    """:func:`lobe_probabilities` with the glossy reflectance ``rho_g`` given."""
     a_d = 0.0
     a_g = 0.0
     a_s = 0.0
     if mask & L.DIFFUSE:
         a_d = luminance(rho_d[0], rho_d[1], rho_d[2])
     if mask & L.GLOSSY and materials[m, L.GLOSSY_MODEL] != 0.0:
-        a_g = luminance(materials[m, L.RHO_G], materials[m, L.RHO_G + 1], materials[m, L.RHO_G + 2])
+        a_g = luminance(rho_g[0], rho_g[1], rho_g[2])
     if mask & L.SPECULAR and materials[m, L.SPECULAR_MODEL] != 0.0:
         a_s = luminance(materials[m, L.RHO_S], materials[m, L.RHO_S + 1], materials[m, L.RHO_S + 2])
     total = a_d + a_g + a_s
@@ -97,9 +112,15 @@ def _non_delta_pdf(materials, m, p_d, p_g, wo, wi):
 def bsdf_eval(materials, m, rho_d, wo, wi, mask):
     """``(f_r, f_g, f_b, pdf)``: the non-delta lobes in ``mask`` summed (no cosine), and the
     solid-angle density with which ``bsdf_sample`` generates wi through a non-delta lobe."""
+    return bsdf_eval_rho(materials, m, rho_d, table_rho_g(materials, m), wo, wi, mask)
+
+
+@njit(cache=True)
+def bsdf_eval_rho(materials, m, rho_d, rho_g, wo, wi, mask):
+    """:func:`bsdf_eval` with the glossy reflectance ``rho_g`` given."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
         return 0.0, 0.0, 0.0, 0.0
-    p_d, p_g, p_s = lobe_probabilities(materials, m, rho_d, mask)
+    p_d, p_g, p_s = lobe_probabilities_rho(materials, m, rho_d, rho_g, mask)
     f_r = 0.0
     f_g = 0.0
     f_b = 0.0
@@ -112,15 +133,21 @@ def bsdf_eval(materials, m, rho_d, wo, wi, mask):
         density += p_d * lambert.pdf(wo, wi)
     if mask & L.GLOSSY:
         value, pdf_g = _glossy_value_pdf(materials, m, wo, wi)
-        f_r += materials[m, L.RHO_G] * value
-        f_g += materials[m, L.RHO_G + 1] * value
-        f_b += materials[m, L.RHO_G + 2] * value
+        f_r += rho_g[0] * value
+        f_g += rho_g[1] * value
+        f_b += rho_g[2] * value
         density += p_g * pdf_g
     return f_r, f_g, f_b, density
 
 
 @njit(cache=True)
 def bsdf_sample(materials, m, rho_d, wo, mask, u0, u1, u2):
+    """:func:`bsdf_sample_rho` with the glossy reflectance of the RHO_G column."""
+    return bsdf_sample_rho(materials, m, rho_d, table_rho_g(materials, m), wo, mask, u0, u1, u2)
+
+
+@njit(cache=True)
+def bsdf_sample_rho(materials, m, rho_d, rho_g, wo, mask, u0, u1, u2):
     """Sample one lobe, then a direction from it alone.
 
     Returns ``(wi, w_r, w_g, w_b, pdf_total, lobe, is_delta)``: the weight is
@@ -131,7 +158,7 @@ def bsdf_sample(materials, m, rho_d, wo, mask, u0, u1, u2):
     rescaled, the dielectric's reflect/refract choice.
     """
     fail_wi = (0.0, 0.0, 1.0)
-    p_d, p_g, p_s = lobe_probabilities(materials, m, rho_d, mask)
+    p_d, p_g, p_s = lobe_probabilities_rho(materials, m, rho_d, rho_g, mask)
     if p_d + p_g + p_s <= 0.0:
         return fail_wi, 0.0, 0.0, 0.0, 0.0, 0, False
     # The last lobe with p > 0 absorbs u0 values that rounding leaves past p_d + p_g + p_s.
@@ -148,15 +175,7 @@ def bsdf_sample(materials, m, rho_d, wo, mask, u0, u1, u2):
             return fail_wi, 0.0, 0.0, 0.0, 0.0, 0, False
         scale = weight / p_g
         pdf_total = _non_delta_pdf(materials, m, p_d, p_g, wo, wi)
-        return (
-            wi,
-            materials[m, L.RHO_G] * scale,
-            materials[m, L.RHO_G + 1] * scale,
-            materials[m, L.RHO_G + 2] * scale,
-            pdf_total,
-            L.GLOSSY,
-            False,
-        )
+        return wi, rho_g[0] * scale, rho_g[1] * scale, rho_g[2] * scale, pdf_total, L.GLOSSY, False
     model = int(materials[m, L.SPECULAR_MODEL])
     if model == L.MIRROR:
         wi, factor = specular.mirror_sample(wo)

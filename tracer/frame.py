@@ -79,3 +79,22 @@ def to_world(t, b, n, v_local):
         x * t[1] + y * b[1] + z * n[1],
         x * t[2] + y * b[2] + z * n[2],
     )
+
+
+@njit(cache=True)
+def tangent_frame(n, hint):
+    """``(t, b)`` with ``t`` the direction of ``hint`` projected onto the plane of the unit normal ``n``.
+
+    ``b = n x t``, so (t, b, n) is right-handed like :func:`make_frame`'s frame.  Anisotropic
+    lobes put ``alpha_x`` along ``t``.  A hint (nearly) parallel to ``n``, zero or non-finite
+    falls back to :func:`make_frame`.
+    """
+    d = dot(hint, n)
+    p = (hint[0] - d * n[0], hint[1] - d * n[1], hint[2] - d * n[2])
+    lp = length(p)
+    lh = length(hint)
+    if not (math.isfinite(lp) and math.isfinite(lh) and lp > 1e-6 * lh and lp > 0.0):
+        return make_frame(n)
+    inv = 1.0 / lp
+    t = (p[0] * inv, p[1] * inv, p[2] * inv)
+    return t, cross(n, t)

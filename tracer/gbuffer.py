@@ -1,7 +1,9 @@
 """The G-buffer of the visible surfaces: per-pixel lobe reflectances for the metric.
 
 One camera ray through each pixel centre.  rho_hg / rho_lg hold the glossy
-lobe's reflectance in the high- or low-gloss array by the paper's 5.4 split.
+lobe's reflectance (times its texture, if any) in the high- or low-gloss array
+by the paper's 5.4 split.  ``tangent`` is the direction anisotropic lobes put
+alpha_x along, from the same ``surface.shading_frame`` rule the shading kernel uses.
 """
 from __future__ import annotations
 
@@ -13,8 +15,9 @@ from numba import njit, prange
 from . import lobes as L
 from .bsdf import glossy_is_high
 from .camera import CameraBasis, generate_camera_rays
-from .surface import interpolate2, interpolate3
-from .texture_kernels import sample_texture
+from .frame import tangent_frame
+from .surface import interpolate2, interpolate3, triangle_tangent
+from .texture_kernels import texture_factor
 
 
 @dataclass
@@ -25,6 +28,8 @@ class GBuffer:
     material_id : (H, W) int32, -1 where the ray leaves the scene
     depth : (H, W) float64 distance along the camera ray, inf where nothing is hit
     normal : (H, W, 3) float64 unit shading normal facing the camera (0 where nothing is hit)
+    tangent : (H, W, 3) float64 unit tangent of the anisotropic-lobe frame, perpendicular to
+      ``normal`` (dp/du of the triangle, or the documented world-axis fallback; 0 where nothing is hit)
     """
 
     rho_d: np.ndarray
@@ -34,6 +39,7 @@ class GBuffer:
     material_id: np.ndarray
     depth: np.ndarray
     normal: np.ndarray
+    tangent: np.ndarray | None = None
 
     def lobe_mask(self, material_lobes: np.ndarray) -> np.ndarray:
         """(H, W) int32 lobes of the visible material, or 0 where nothing is hit."""
@@ -45,9 +51,9 @@ class GBuffer:
 
 
 @njit(cache=True, parallel=True)
-def _fill(tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_data, tex_offset,
+def _fill(tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_data, tex_offset,
           tex_width, tex_height, d64, hit_t, hit_prim, hit_u, hit_v,
-          rho_d, rho_hg, rho_lg, rho_s, material_id, depth, normal):
+          rho_d, rho_hg, rho_lg, rho_s, material_id, depth, normal, tangent):
     for i in prange(hit_prim.shape[0]):
         prim = hit_prim[i]
         for c in range(3):
@@ -56,6 +62,7 @@ def _fill(tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_dat
             rho_lg[i, c] = 0.0
             rho_s[i, c] = 0.0
             normal[i, c] = 0.0
+            tangent[i, c] = 0.0
         if prim < 0:
             material_id[i] = -1
             depth[i] = np.inf
@@ -75,21 +82,25 @@ def _fill(tri_normals, tri_uvs, tri_geo_normal, tri_material, materials, tex_dat
         normal[i, 0] = n0 / nl
         normal[i, 1] = n1 / nl
         normal[i, 2] = n2 / nl
-        cr, cg, cb = 1.0, 1.0, 1.0
-        tex = int(materials[m, L.TEX_D])
-        if tex >= 0:
-            tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
-            cr, cg, cb = sample_texture(tex_data, tex_offset, tex_width, tex_height, tex, tu, tv)
+        t_ax, _ = tangent_frame((normal[i, 0], normal[i, 1], normal[i, 2]),
+                                triangle_tangent(tri_vertices, tri_uvs, tri_geo_normal, prim))
+        for c in range(3):
+            tangent[i, c] = t_ax[c]
+        tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
+        cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height, int(materials[m, L.TEX_D]), tu, tv)
         rho_d[i, 0] = materials[m, L.RHO_D] * cr
         rho_d[i, 1] = materials[m, L.RHO_D + 1] * cg
         rho_d[i, 2] = materials[m, L.RHO_D + 2] * cb
         if materials[m, L.GLOSSY_MODEL] > 0:
             high = glossy_is_high(materials, m)
+            gr, gg, gb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                        int(materials[m, L.TEX_G]) - 1, tu, tv)
+            glossy = (materials[m, L.RHO_G] * gr, materials[m, L.RHO_G + 1] * gg, materials[m, L.RHO_G + 2] * gb)
             for c in range(3):
                 if high:
-                    rho_hg[i, c] = materials[m, L.RHO_G + c]
+                    rho_hg[i, c] = glossy[c]
                 else:
-                    rho_lg[i, c] = materials[m, L.RHO_G + c]
+                    rho_lg[i, c] = glossy[c]
         if materials[m, L.SPECULAR_MODEL] > 0:
             for c in range(3):
                 rho_s[i, c] = materials[m, L.RHO_S + c]
@@ -114,8 +125,10 @@ def render_gbuffer_with(scene, camera: CameraBasis) -> GBuffer:
     mat = np.zeros(n, np.int32)
     depth = np.zeros(n)
     normal = np.zeros((n, 3))
+    tangent = np.zeros((n, 3))
     tx = scene.textures
-    _fill(scene.tri_normals, scene.tri_uvs, scene.tri_geo_normal, scene.tri_material, scene.materials,
-          tx.data, tx.offset, tx.width, tx.height, d64, t, prim, u, v, *rho, mat, depth, normal)
+    _fill(scene.tri_vertices, scene.tri_normals, scene.tri_uvs, scene.tri_geo_normal, scene.tri_material,
+          scene.materials, tx.data, tx.offset, tx.width, tx.height, d64, t, prim, u, v, *rho, mat, depth,
+          normal, tangent)
     return GBuffer(*(r.reshape(h, w, 3) for r in rho), mat.reshape(h, w), depth.reshape(h, w),
-                   normal.reshape(h, w, 3))
+                   normal.reshape(h, w, 3), tangent.reshape(h, w, 3))

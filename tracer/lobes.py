@@ -51,9 +51,9 @@ DIELECTRIC = 2
 
 # Column layout of the material table (float64).
 RHO_D = 0  # 3 columns, linear RGB diffuse reflectance (multiplied by the texture if any)
-RHO_G = 3  # 3 columns, glossy lobe reflectance
+RHO_G = 3  # 3 columns, glossy lobe reflectance (multiplied by the glossy texture if any)
 RHO_S = 6  # 3 columns, specular reflectance (mirror) or transmission/reflection tint (dielectric)
-EMIT = 9  # 3 columns, emitted radiance
+EMIT = 9  # 3 columns, emitted radiance (multiplied by the emission texture if any)
 GLOSSY_MODEL = 12  # GlossyModel
 ALPHA_X = 13  # Ward / GGX roughness along the tangent
 ALPHA_Y = 14  # Ward / GGX roughness along the bitangent (= ALPHA_X when isotropic)
@@ -62,7 +62,10 @@ SPECULAR_MODEL = 16  # SpecularModel
 IOR = 17  # dielectric index of refraction (outside medium is 1)
 TWO_SIDED_EMIT = 18  # 1.0: emits from both faces; 0.0: only along the winding normal
 TEX_D = 19  # index of the diffuse texture, -1.0 for none
-N_COLS = 20
+# The two texture columns added later count from 1 so that a zero-initialised row has none:
+TEX_G = 20  # 1 + index of the glossy-reflectance texture (per-texel rho_g, e.g. glTF metals), 0.0 for none
+TEX_E = 21  # 1 + index of the emission texture (per-texel emitted radiance), 0.0 for none
+N_COLS = 22
 
 # Paper 5.4: high gloss = Ward alpha <= 0.05 or Phong n >= 320 (GGX: alpha <= 0.05).
 HIGH_GLOSS_MAX_ALPHA = 0.05

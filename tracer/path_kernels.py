@@ -18,12 +18,12 @@ import numpy as np
 from numba import njit, prange
 
 from . import lobes as L
-from .bsdf import bsdf_eval, bsdf_sample
-from .frame import make_frame, to_local, to_world
-from .surface import interpolate2, interpolate3
+from .bsdf import bsdf_eval_rho, bsdf_sample_rho
+from .frame import to_local, to_world
+from .surface import interpolate2, interpolate3, shading_frame
 from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
                   DIM_ROULETTE, uniform, vertex_dim)
-from .texture_kernels import sample_texture
+from .texture_kernels import texture_factor
 from .warp import square_to_uniform_triangle
 
 CLASS_D = 0
@@ -73,6 +73,28 @@ def reachable(label, record_mask, first_lobe_mode):
 @njit(cache=True, inline="always")
 def _dot(a0, a1, a2, b0, b1, b2):
     return a0 * b0 + a1 * b1 + a2 * b2
+
+
+@njit(cache=True, inline="always")
+def mis_power(p, other):
+    """Power-heuristic MIS weight p^2 / (p^2 + other^2) of the strategy with density ``p``.
+
+    Written as 1 / (1 + (other / p)^2) (or r^2 / (1 + r^2) with r = p / other) so that the
+    ratio of the two densities, never their squares, is formed: densities of 1e300 or more
+    (Ward or GGX peaks at extreme grazing) give the right weight instead of inf / inf = NaN.
+    p = inf against a finite ``other`` gives 1, p = 0 against a positive one 0; two equal
+    densities (both 0 or both inf included) share 1/2; a NaN or negative density gives 0.
+    """
+    if not (p >= 0.0 and other >= 0.0):
+        return 0.0
+    if p == other:
+        return 0.5
+    if p > other:
+        r = other / p
+        return 1.0 / (1.0 + r * r)
+    r = p / other
+    r2 = r * r
+    return r2 / (1.0 + r2)
 
 
 @njit(cache=True, inline="always")
@@ -140,19 +162,26 @@ def shade(
         woy = -dy
         woz = -dz
         cos_go = _dot(gx, gy, gz, wox, woy, woz)
+        tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
 
-        # Emission reaching the previous vertex (or the camera).
+        # Emission reaching the previous vertex (or the camera), times the emission texture there.
         er = materials[m, L.EMIT]
         eg = materials[m, L.EMIT + 1]
         eb = materials[m, L.EMIT + 2]
         if (er > 0.0 or eg > 0.0 or eb > 0.0) and recorded(ecls, record_mask):
             if cos_go > 0.0 or materials[m, L.TWO_SIDED_EMIT] > 0.5:
+                cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                            int(materials[m, L.TEX_E]) - 1, tu, tv)
+                er *= cr
+                eg *= cg
+                eb *= cb
                 w = 1.0
                 if v_idx > 1 and not prev_delta[pid]:
+                    # The light pmf is per triangle (its power with the texture averaged over it);
+                    # a triangle that is no emitter (tri_light_pdf 0) is found by BSDF sampling alone.
                     dist = hit_t[k]
                     p_light = tri_light_pdf[prim] / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
-                    pb = prev_pdf[pid]
-                    w = pb * pb / (pb * pb + p_light * p_light)
+                    w = mis_power(prev_pdf[pid], p_light)
                 acc[pid, ecls, 0] += tr * er * w
                 acc[pid, ecls, 1] += tg * eg * w
                 acc[pid, ecls, 2] += tb * eb * w
@@ -179,20 +208,15 @@ def shade(
         if not dielectric and _dot(nx, ny, nz, wox, woy, woz) <= 0.0:
             nx, ny, nz = gx, gy, gz  # wo below the shading hemisphere: fall back to flat shading
         n = (nx, ny, nz)
-        t_ax, b_ax = make_frame(n)
+        t_ax, b_ax = shading_frame(materials, m, n, tri_vertices, tri_uvs, tri_geo_normal, prim)
         wo_l = to_local(t_ax, b_ax, n, (wox, woy, woz))
 
-        rdr = materials[m, L.RHO_D]
-        rdg = materials[m, L.RHO_D + 1]
-        rdb = materials[m, L.RHO_D + 2]
-        tex = int(materials[m, L.TEX_D])
-        if tex >= 0:
-            tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
-            cr, cg, cb = sample_texture(tex_data, tex_offset, tex_width, tex_height, tex, tu, tv)
-            rdr *= cr
-            rdg *= cg
-            rdb *= cb
-        rho_d = (rdr, rdg, rdb)
+        cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                    int(materials[m, L.TEX_D]), tu, tv)
+        rho_d = (materials[m, L.RHO_D] * cr, materials[m, L.RHO_D + 1] * cg, materials[m, L.RHO_D + 2] * cb)
+        cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                    int(materials[m, L.TEX_G]) - 1, tu, tv)
+        rho_g = (materials[m, L.RHO_G] * cr, materials[m, L.RHO_G + 1] * cg, materials[m, L.RHO_G + 2] * cb)
         pkey = key[pid]
 
         # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted.
@@ -217,16 +241,21 @@ def shade(
                 if materials[lm, L.TWO_SIDED_EMIT] > 0.5:
                     cos_l = abs(cos_l)
                 cos_g = _dot(gx, gy, gz, lx, ly, lz)
-                if cos_l > 1e-9 and (dielectric or cos_g > 0.0):
+                # Emission of the texel actually sampled (the pdf is the triangle pmf's).
+                lu, lv = interpolate2(tri_uvs, lt, b0, b1, b2)
+                er, eg, eb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                            int(materials[lm, L.TEX_E]) - 1, lu, lv)
+                lit = er > 0.0 or eg > 0.0 or eb > 0.0
+                if lit and cos_l > 1e-9 and (dielectric or cos_g > 0.0):
                     wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
-                    fr, fg, fb, pdf_b = bsdf_eval(materials, m, rho_d, wo_l, wi_l, L.ALL_LOBES)
+                    fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
                     if fr > 0.0 or fg > 0.0 or fb > 0.0:
                         p_light = tri_light_pdf[lt] / tri_area[lt] * d2 / cos_l
-                        w = p_light * p_light / (p_light * p_light + pdf_b * pdf_b)
+                        w = mis_power(p_light, pdf_b)
                         c = abs(wi_l[2]) * w / p_light
-                        nee_val[k, 0] = tr * fr * materials[lm, L.EMIT] * c
-                        nee_val[k, 1] = tg * fg * materials[lm, L.EMIT + 1] * c
-                        nee_val[k, 2] = tb * fb * materials[lm, L.EMIT + 2] * c
+                        nee_val[k, 0] = tr * fr * materials[lm, L.EMIT] * er * c
+                        nee_val[k, 1] = tg * fg * materials[lm, L.EMIT + 1] * eg * c
+                        nee_val[k, 2] = tb * fb * materials[lm, L.EMIT + 2] * eb * c
                         nee_class[k] = lab
                         side = 1.0 if cos_g > 0.0 else -1.0
                         sh_o32[k, 0] = px + side * eps * gx
@@ -249,8 +278,8 @@ def shade(
 
         # BSDF sampling: only the first lobe is restricted (dedicated estimators).
         mask = first_mask if v_idx == 1 else L.ALL_LOBES
-        wi_l, wr, wg, wb, pdf_s, lobe, delta = bsdf_sample(
-            materials, m, rho_d, wo_l, mask,
+        wi_l, wr, wg, wb, pdf_s, lobe, delta = bsdf_sample_rho(
+            materials, m, rho_d, rho_g, wo_l, mask,
             uniform(pkey, vertex_dim(v_idx, DIM_LOBE)),
             uniform(pkey, vertex_dim(v_idx, DIM_DIR_U)),
             uniform(pkey, vertex_dim(v_idx, DIM_DIR_V)))

@@ -34,7 +34,7 @@ class View:
 
 @dataclass
 class Textures:
-    """All diffuse colour textures packed in one array, sRGB-decoded to linear RGB.
+    """All textures (diffuse, glossy-reflectance and emission) packed in one array, linear RGB.
 
     Texture k occupies rows ``offset[k] : offset[k] + width[k] * height[k]`` of
     ``data``, row-major with row 0 at the top of the image (v = 1).
@@ -81,6 +81,7 @@ class Scene:
     emitter_tri: np.ndarray | None = None  # (E,) int32 emissive triangles
     emitter_cdf: np.ndarray | None = None  # (E,) float64 CDF of the light-selection pmf (half power, half uniform)
     emitter_power: float = 0.0
+    emitter_tri_power: np.ndarray | None = None  # (E,) float64 luminance power of each emitter (texture averaged)
     epsilon: float = 1e-4
     extent: float = 1.0
     _bvh: object = None
@@ -133,28 +134,55 @@ class Scene:
             row = m[i]
             if not np.all(np.isfinite(row)):
                 raise SceneError(f"{where}: materials.{name}: non-finite parameter")
-            if np.any(row[:L.TEX_D] < 0):
+            if np.any(row[:L.TEX_D] < 0) or np.any(row[L.TEX_D + 1:] < 0):
                 raise SceneError(f"{where}: materials.{name}: negative parameter")
-            rho = row[L.RHO_D:L.RHO_D + 3] * (row[L.TEX_D] < 0)  # a texture's scale is checked by its loader
-            rho = rho + row[L.RHO_G:L.RHO_G + 3] * (row[L.GLOSSY_MODEL] > 0)
+            for column, first, label in ((L.TEX_D, 0, "diffuse"), (L.TEX_G, 1, "glossy"), (L.TEX_E, 1, "emission")):
+                index = row[column] - first
+                if index != int(index) or index < -1 or index >= self.textures.count:
+                    raise SceneError(f"{where}: materials.{name}: {label} texture {row[column]:g} does not exist "
+                                     f"({self.textures.count} textures)")
+            # A texture's scale is checked by its loader (per texel).
+            rho = row[L.RHO_D:L.RHO_D + 3] * (row[L.TEX_D] < 0)
+            rho = rho + row[L.RHO_G:L.RHO_G + 3] * (row[L.GLOSSY_MODEL] > 0) * (row[L.TEX_G] == 0)
             rho = rho + row[L.RHO_S:L.RHO_S + 3] * (row[L.SPECULAR_MODEL] > 0)
             if np.any(rho > 1.0 + 1e-9):
                 raise SceneError(f"{where}: materials.{name}: rho_d + rho_g + rho_s = {rho.max():.4g} > 1")
 
     def _build_emitters(self) -> None:
+        """Emissive triangles and the light-selection pmf.
+
+        A triangle's power is its emission times the mean of its emission texture over the
+        triangle's uv footprint (``texture_kernels.triangle_texture_means``), times its area
+        (and 2 when two-sided).  Triangles whose emission reads black everywhere are no emitters:
+        next-event estimation never picks them, and should one still glow somewhere between the
+        texture reads, BSDF sampling alone finds it (its MIS weight is 1 where the light pdf is 0),
+        so the estimate stays unbiased.
+        """
+        from .texture_kernels import triangle_texture_means
+
         emit = self.materials[self.tri_material, L.EMIT:L.EMIT + 3]
+        candidates = np.nonzero(np.any(emit > 0, axis=1))[0]
+        emit = emit[candidates]
+        tex = self.materials[self.tri_material[candidates], L.TEX_E].astype(np.int64) - 1
+        if np.any(tex >= 0):
+            tx = self.textures
+            emit = emit * triangle_texture_means(tx.data, tx.offset, tx.width, tx.height, tex, self.tri_uvs,
+                                                 candidates.astype(np.int64), 4, 64)
         lum = emit @ np.array([0.2126, 0.7152, 0.0722])
-        sides = np.where(self.materials[self.tri_material, L.TWO_SIDED_EMIT] > 0.5, 2.0, 1.0)
-        power = lum * self.tri_area * sides
-        idx = np.nonzero(power > 0)[0].astype(np.int32)
+        sides = np.where(self.materials[self.tri_material[candidates], L.TWO_SIDED_EMIT] > 0.5, 2.0, 1.0)
+        power = lum * self.tri_area[candidates] * sides
+        keep = power > 0
+        idx = candidates[keep].astype(np.int32)
+        power = power[keep]
         self.emitter_tri = idx
+        self.emitter_tri_power = power
         if idx.size:
             # Half by power, half uniform over emissive triangles: power alone starves the
             # dimmer lights of a room when one bright source (a sun through a window) is
             # mostly occluded.  Any positive pmf is unbiased; MIS uses the same one.
-            p = power[idx] / power[idx].sum()
+            p = power / power.sum()
             pmf = 0.5 * p + 0.5 / idx.size
-            self.emitter_power = float(power[idx].sum())
+            self.emitter_power = float(power.sum())
             cdf = np.cumsum(pmf)
             self.emitter_cdf = cdf / cdf[-1]
         else:

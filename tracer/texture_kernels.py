@@ -60,3 +60,65 @@ def sample_texture(data, offset, width, height, k, u, v):
     g = w00 * g00 + w10 * g10 + w01 * g01 + w11 * g11
     b = w00 * b00 + w10 * b10 + w01 * b01 + w11 * b11
     return r, g, b
+
+
+@njit(cache=True, inline="always")
+def texture_factor(data, offset, width, height, k, u, v):
+    """``sample_texture`` of texture ``k`` at (u, v), or (1, 1, 1) when ``k`` < 0 (no texture)."""
+    if k < 0:
+        return 1.0, 1.0, 1.0
+    return sample_texture(data, offset, width, height, k, u, v)
+
+
+@njit(cache=True)
+def triangle_texture_means(data, offset, width, height, tex, tri_uvs, tris, min_split, max_split):
+    """(len(tris), 3) mean colour of texture ``tex[i]`` over the uv footprint of triangle ``tris[i]``.
+
+    The triangle is split into s^2 equal sub-triangles (s per edge) and the texture is read,
+    bilinearly as the kernels read it, at each sub-triangle's centroid: uniform in area over
+    the triangle, so the mean estimates the area average of the texture over it.  s grows
+    with the footprint (about four reads per texel it covers), between ``min_split`` and
+    ``max_split``.  Rows with ``tex[i]`` < 0 get mean 1.
+    """
+    n = tris.shape[0]
+    means = np.ones((n, 3))
+    for i in range(n):
+        k = tex[i]
+        if k < 0:
+            continue
+        t = tris[i]
+        u0 = tri_uvs[t, 0, 0]
+        v0 = tri_uvs[t, 0, 1]
+        du1 = tri_uvs[t, 1, 0] - u0
+        dv1 = tri_uvs[t, 1, 1] - v0
+        du2 = tri_uvs[t, 2, 0] - u0
+        dv2 = tri_uvs[t, 2, 1] - v0
+        texels = 0.5 * abs(du1 * dv2 - du2 * dv1) * width[k] * height[k]
+        s = min_split
+        if math.isfinite(texels):
+            s = max(min_split, min(max_split, int(math.ceil(math.sqrt(4.0 * texels)))))
+        else:
+            s = max_split
+        sr = 0.0
+        sg = 0.0
+        sb = 0.0
+        count = 0
+        for a in range(s):
+            for b in range(s - a):
+                # Upward sub-triangle (a, b) and, where it exists, the downward one beside it.
+                for flip in range(2):
+                    if flip == 1 and a + b > s - 2:
+                        continue
+                    off = 1.0 / 3.0 if flip == 0 else 2.0 / 3.0
+                    x = (a + off) / s
+                    y = (b + off) / s
+                    r, g, bl = sample_texture(data, offset, width, height, k,
+                                              u0 + x * du1 + y * du2, v0 + x * dv1 + y * dv2)
+                    sr += r
+                    sg += g
+                    sb += bl
+                    count += 1
+        means[i, 0] = sr / count
+        means[i, 1] = sg / count
+        means[i, 2] = sb / count
+    return means
