@@ -481,9 +481,10 @@ def test_obj_mtl_mapping(tmp_path, caplog):
     np.testing.assert_array_equal(textured[L.RHO_D:L.RHO_D + 3], [0.5] * 3)  # Kd multiplies map_Kd
     np.testing.assert_allclose(scene.textures.data, [[1, 0, 0], [0, 1, 0]], atol=1e-15)
     assert row(scene, "m/fresnel")[L.SPECULAR_MODEL] == L.MIRROR
-    # Kd + Ks > 1 in red: scaled per channel to sum 1, with a warning; other channels untouched.
+    # Kd + Ks > 1 in red: every lobe and channel scaled by one factor so that red sums to 1
+    # (the hue and the diffuse/glossy balance are kept), with a warning.
     hot = row(scene, "m/hot")
-    np.testing.assert_allclose(hot[L.RHO_D:L.RHO_D + 3] + hot[L.RHO_G:L.RHO_G + 3], [1.0, 1.0, 0.8])
+    np.testing.assert_allclose(hot[L.RHO_D:L.RHO_D + 3] + hot[L.RHO_G:L.RHO_G + 3], np.array([1.2, 1.0, 0.8]) / 1.2)
     np.testing.assert_allclose(hot[L.RHO_D:L.RHO_D + 3] / hot[L.RHO_G:L.RHO_G + 3], [3, 7 / 3, 5 / 3])
     assert any("material hot" in r.message and "scaled down" in r.message for r in caplog.records)
     assert any("undefined" in r.message for r in caplog.records)

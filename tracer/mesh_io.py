@@ -58,13 +58,21 @@ class MaterialSpec:
     texture_path: Path | None = None  # an image file ...
     texture_image: np.ndarray | None = None  # ... or decoded linear texels (embedded in glTF)
     texture_where: str = ""  # file and field that named the texture, for errors
+    glossy_texture: np.ndarray | None = None  # decoded linear texels multiplying rho_g (glTF metals)
+    emission_texture: np.ndarray | None = None  # decoded linear texels multiplying the emission
+    uv_scale: np.ndarray | None = None  # (2,) MTL map_Kd -s: the texture is read at uv * scale + offset
+    uv_offset: np.ndarray | None = None  # (2,) MTL map_Kd -o
 
     @property
     def has_texture(self) -> bool:
         return self.texture_path is not None or self.texture_image is not None
 
-    def row(self, texture_index: int) -> np.ndarray:
-        """This material as one row of the (M, lobes.N_COLS) material table."""
+    def row(self, texture_index: int, glossy_index: int = -1, emission_index: int = -1) -> np.ndarray:
+        """This material as one row of the (M, lobes.N_COLS) material table.
+
+        The indices are those of the diffuse, glossy and emission textures in the scene's
+        texture table (-1: none).
+        """
         r = np.zeros(L.N_COLS)
         r[L.RHO_D:L.RHO_D + 3] = self.rho_d
         has_glossy = self.glossy_model != L.GlossyModel.NONE and np.any(self.rho_g > 0)
@@ -82,6 +90,8 @@ class MaterialSpec:
         r[L.IOR] = self.ior
         r[L.TWO_SIDED_EMIT] = 1.0 if self.two_sided else 0.0
         r[L.TEX_D] = float(texture_index)
+        r[L.TEX_G] = float(glossy_index + 1) if has_glossy else 0.0  # TEX_G and TEX_E count from 1
+        r[L.TEX_E] = float(emission_index + 1)
         return r
 
 
@@ -105,16 +115,27 @@ def face_normals(vertices: np.ndarray) -> np.ndarray:
 
 
 def conserve_energy(spec: MaterialSpec, where: str) -> MaterialSpec:
-    """Scale rho_d, rho_g and rho_s down per channel so that their sum is at most 1, with a warning.
+    """Scale rho_d, rho_g and rho_s down by one common factor so that their sum is at most 1
+    in every channel, with a warning.
 
-    For files from the wild (MTL, glTF) only; scene files must be right to begin with.
+    One factor for all lobes and channels keeps the material's hue and the balance of its
+    lobes (a per-channel clamp would turn a grey highlight on red plastic cyan).  Reflectances
+    that a texture multiplies are checked with its largest texel (per texel where the diffuse
+    and glossy textures share one grid; an image file not yet read counts as 1).  For files
+    from the wild (MTL, glTF) only; scene files must be right to begin with.
     """
-    total = spec.rho_d + spec.rho_g + spec.rho_s
-    if np.all(total <= 1.0):
+    diffuse = spec.rho_d * (spec.texture_image if spec.texture_image is not None else 1.0)
+    glossy = spec.rho_g * (spec.glossy_texture if spec.glossy_texture is not None else 1.0)
+    if np.shape(diffuse) == np.shape(glossy):  # per texel (or untextured)
+        total = (diffuse + glossy).reshape(-1, 3).max(axis=0) + spec.rho_s
+    else:
+        total = diffuse.reshape(-1, 3).max(axis=0) + glossy.reshape(-1, 3).max(axis=0) + spec.rho_s
+    peak = float(np.max(total))
+    if peak <= 1.0:
         return spec
-    scale = np.where(total > 1.0, 1.0 / np.where(total > 0, total, 1.0), 1.0)
-    log.warning("%s: material %s: rho_d + rho_g + rho_s = %s exceeds 1; lobes scaled down to sum 1",
-                where, spec.name, np.array2string(total, precision=4))
+    scale = 1.0 / peak
+    log.warning("%s: material %s: rho_d + rho_g + rho_s = %s exceeds 1; every lobe scaled down by one factor, %.4g",
+                where, spec.name, np.array2string(total, precision=4), scale)
     spec.rho_d = spec.rho_d * scale
     spec.rho_g = spec.rho_g * scale
     spec.rho_s = spec.rho_s * scale
@@ -171,26 +192,36 @@ def _read_text(path: Path, where: str) -> str:
         raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
 
 
-def _map_filename(rest: str) -> str:
-    """File name of an MTL map statement, skipping options such as ``-s 1 1 1`` or ``-clamp on``."""
+MAP_NUMERIC_OPTIONS = {"-bm": 1, "-boost": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1}
+MAP_WORD_OPTIONS = {"-blendu", "-blendv", "-cc", "-clamp", "-imfchan", "-type"}
+
+
+def _map_statement(rest: str) -> tuple[str, dict[str, list[str]]]:
+    """File name and options (``{"-s": ["2", "2"], ...}``) of an MTL map statement."""
     tokens = rest.split()
-    numeric_args = {"-bm": 1, "-boost": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1}
-    word_args = {"-blendu", "-blendv", "-cc", "-clamp", "-imfchan", "-type"}
+    options: dict[str, list[str]] = {}
     i = 0
     while i < len(tokens) - 1:
         option = tokens[i].lower()
-        if option in word_args:
+        if option in MAP_WORD_OPTIONS:
+            options[option] = tokens[i + 1:i + 2]
             i += 2
-        elif option in numeric_args:
+        elif option in MAP_NUMERIC_OPTIONS:
             i += 1
-            taken = 0
+            args = []
             # -o/-s/-t take one to three numbers; never swallow the file name itself.
-            while taken < numeric_args[option] and i < len(tokens) - 1 and _is_number(tokens[i]):
+            while len(args) < MAP_NUMERIC_OPTIONS[option] and i < len(tokens) - 1 and _is_number(tokens[i]):
+                args.append(tokens[i])
                 i += 1
-                taken += 1
+            options[option] = args
         else:
             break
-    return " ".join(tokens[i:])
+    return " ".join(tokens[i:]), options
+
+
+def _map_filename(rest: str) -> str:
+    """File name of an MTL map statement, skipping options such as ``-s 1 1 1`` or ``-clamp on``."""
+    return _map_statement(rest)[0]
 
 
 def _is_number(token: str) -> bool:
@@ -201,20 +232,36 @@ def _is_number(token: str) -> bool:
     return True
 
 
+def _written_by_blender(text: str) -> bool:
+    """True when the MTL file's header comment says Blender's OBJ exporter wrote it
+    (``# Blender 4.1.0 MTL File: 'x.blend'``, or the legacy ``# Blender MTL File: 'x.blend'``)."""
+    for raw in text.splitlines()[:5]:
+        line = raw.strip()
+        if line.startswith("#") and "blender" in line.lower() and "mtl file" in line.lower():
+            return True
+    return False
+
+
 def parse_mtl(path: Path) -> dict[str, dict[str, object]]:
-    """Raw statements of an MTL file: {material name: {lower-case key: value}}."""
+    """Raw statements of an MTL file: {material name: {lower-case key: value}}.
+
+    Every material also gets ``_blender``: whether Blender's exporter wrote the file (its header
+    comment), which selects the reading of Ks/Ns/illum (assets/README.md, "OBJ and MTL").
+    """
     where = str(path)
+    text = _read_text(path, where)
+    blender = _written_by_blender(text)
     materials: dict[str, dict[str, object]] = {}
     current: dict[str, object] | None = None
-    for number, line in _logical_lines(_read_text(path, where)):
+    for number, line in _logical_lines(text):
         key, rest = _statement(line)
         key = key.lower()
         at = f"{where}: line {number}: {key}"
         if key == "newmtl":
-            current = materials.setdefault(rest, {"_line": number})
+            current = materials.setdefault(rest, {"_line": number, "_blender": blender})
         elif current is None:
             continue  # statements before the first newmtl have no material to belong to
-        elif key in ("kd", "ks", "ke", "tf"):
+        elif key in ("kd", "ks", "ke", "ka", "tf"):
             tokens = rest.split()
             if tokens and tokens[0] in ("spectral", "xyz"):
                 log.warning("%s: %s %s is not supported; ignored", where, key, tokens[0])
@@ -223,12 +270,15 @@ def parse_mtl(path: Path) -> dict[str, dict[str, object]]:
                 tokens = tokens * 3
             values = _floats(tokens, 3, at)
             current[key] = np.array(values)
-        elif key in ("ns", "ni", "d", "tr"):
+        elif key in ("ns", "ni", "d", "tr", "pr", "pm"):
             current[key] = _floats(rest.split(), 1, at)[0]
         elif key == "illum":
             current[key] = int(_floats(rest.split(), 1, at)[0])
         elif key == "map_kd":
-            current[key] = _map_filename(rest)
+            filename, options = _map_statement(rest)
+            current[key] = filename
+            current["map_kd_options"] = options
+            current["map_kd_line"] = number
     return materials
 
 
@@ -244,26 +294,102 @@ def _mtl_rgb(raw: dict[str, object], key: str, where: str) -> np.ndarray | None:
     return rgb
 
 
+# Blender's importer (io/wavefront_obj/importer/obj_import_mtl.cc) turns Ns into a Principled
+# roughness r = 1 - sqrt(Ns / 1000), the inverse of its exporter's Ns = 1000 (1 - r)^2.
+BLENDER_MAX_NS = 1000.0
+# Principled BSDF: the dielectric F0 is 0.08 * "Specular" (0.5, Blender's default, is F0 = 0.04).
+PRINCIPLED_F0_PER_SPECULAR = 0.08
+# illum modes whose reflection is ray traced ("do_reflection" in Blender's importer), glass aside.
+MTL_REFLECTION_ILLUM = (3, 5, 8)
+MTL_GLASS_ILLUM = (4, 6, 7, 9)
+
+
+def ns_roughness(ns: float) -> float:
+    """Blender's roughness of an MTL exponent: 1 - sqrt(clamp(Ns, 0, 1000) / 1000)."""
+    return 1.0 - math.sqrt(min(max(ns, 0.0), BLENDER_MAX_NS) / BLENDER_MAX_NS)
+
+
+def _ggx_alpha(roughness: float) -> float:
+    return max(roughness * roughness, GLTF_MIN_ALPHA)
+
+
+def _mtl_number(raw: dict[str, object], key: str, where: str, upper: float | None = None) -> float | None:
+    value = raw.get(key)
+    if value is None:
+        return None
+    label = {"ns": "Ns", "ni": "Ni", "d": "d", "tr": "Tr", "pr": "Pr", "pm": "Pm"}[key]
+    if not math.isfinite(value) or value < 0 or (upper is not None and value > upper):
+        bound = f" (expected 0 to {upper:g})" if upper is not None else ""
+        raise SceneError(f"{where}.{label}: invalid value {value}{bound}")
+    return float(value)
+
+
+def _mtl_map_kd(spec: MaterialSpec, raw: dict[str, object], mtl_path: Path, where: str) -> None:
+    """map_Kd: the texture file, with -s / -o applied to the uvs and other options warned about."""
+    texture = raw.get("map_kd")
+    if not texture:
+        return
+    spec.texture_path = (mtl_path.parent / str(texture).replace("\\", "/"))
+    spec.texture_where = f"{where}.map_Kd"
+    if not spec.texture_path.is_file():
+        log.warning("%s.map_Kd: file not found: %s; using Kd without texture", where, texture)
+        spec.texture_path = None
+        return
+    options = dict(raw.get("map_kd_options") or {})
+    for option, attribute, neutral in (("-s", "uv_scale", 1.0), ("-o", "uv_offset", 0.0)):
+        args = options.pop(option, None)
+        if args is None:
+            continue
+        values = [float(a) for a in args] or [neutral]
+        # One number applies to u and v alike (the MTL default of the missing ones is the first);
+        # w (the third) has no meaning for a 2D image.
+        uv = np.array([values[0], values[1] if len(values) > 1 else values[0]])
+        if not np.all(np.isfinite(uv)) or (option == "-s" and np.any(uv == 0)):
+            raise SceneError(f"{where}.map_Kd: {option}: invalid value {' '.join(args)}")
+        if np.any(uv != neutral):
+            setattr(spec, attribute, uv)
+    ignored = {k: v for k, v in options.items()
+               if not (k in ("-blendu", "-blendv") and [a.lower() for a in v] == ["on"])}
+    if ignored:
+        shown = ", ".join(f"{k} {' '.join(v)}".strip() for k, v in ignored.items())
+        log.warning("%s.map_Kd: option%s %s not supported; ignored", where, "s" if len(ignored) > 1 else "",
+                    shown)
+
+
 def mtl_material(name: str, raw: dict[str, object], mtl_path: Path) -> MaterialSpec:
-    """Map one MTL material to lobes (see the module docstring and assets/README.md)."""
+    """Map one MTL material to lobes (assets/README.md, "OBJ and MTL").
+
+    Two readings, chosen by who wrote the file:
+
+    * **Blender's exporter** (its header comment): the inverse of that exporter, as Blender's
+      own importer reads it back: Kd = base colour, Ns -> roughness r = 1 - sqrt(Ns / 1000),
+      Ks = the Principled "Specular" level (F0 = 0.08 mean(Ks)), metallic = mean(Ka) for the
+      reflection modes (illum 3, 5, 8), Pr/Pm override; then the same Lambert + GGX lobes as
+      glTF (alpha = r^2).
+    * **Any other file**, the classic Phong reading: Kd -> rho_d; illum 2: Ks + Ns -> Phong;
+      illum 3/5/8: a metal reflecting Ks, an ideal mirror when Ns is absent or so high that
+      Blender's roughness gives GGX alpha <= 1e-3 (Ns >= 938), else GGX with that roughness.
+
+    Both: illum 4/6/7/9 -> smooth dielectric; Ke -> emission; map_Kd -> diffuse texture with -s/-o
+    applied to the uvs; d/Tr below opaque warned about (not rendered); a lobe sum above 1
+    scaled down by one common factor (:func:`conserve_energy`).
+    """
     where = f"{mtl_path}: materials.{name}"
     kd = _mtl_rgb(raw, "kd", where)
     ks = _mtl_rgb(raw, "ks", where)
     ke = _mtl_rgb(raw, "ke", where)
+    ka = _mtl_rgb(raw, "ka", where)
     tf = _mtl_rgb(raw, "tf", where)
-    for key in ("ns", "ni"):
-        value = raw.get(key)
-        if value is not None and (not math.isfinite(value) or value < 0):
-            raise SceneError(f"{where}.{key.capitalize()}: invalid value {value}")
+    ns = _mtl_number(raw, "ns", where)
+    ni = _mtl_number(raw, "ni", where)
+    dissolve = _mtl_number(raw, "d", where, upper=1.0)
+    tr = _mtl_number(raw, "tr", where, upper=1.0)
+    pr = _mtl_number(raw, "pr", where, upper=1.0)
+    pm = _mtl_number(raw, "pm", where, upper=1.0)
     illum = int(raw.get("illum", 2))
+    blender = bool(raw.get("_blender", False))
     spec = MaterialSpec(name=name)
-    texture = raw.get("map_kd")
-    if texture:
-        spec.texture_path = (mtl_path.parent / str(texture).replace("\\", "/"))
-        spec.texture_where = f"{where}.map_Kd"
-        if not spec.texture_path.is_file():
-            log.warning("%s.map_Kd: file not found: %s; using Kd without texture", where, texture)
-            spec.texture_path = None
+    _mtl_map_kd(spec, raw, mtl_path, where)
     if kd is not None:
         spec.rho_d = kd
     elif spec.has_texture:
@@ -272,25 +398,66 @@ def mtl_material(name: str, raw: dict[str, object], mtl_path: Path) -> MaterialS
         spec.rho_d = np.full(3, 0.8)  # the MTL default Kd
     if ke is not None:
         spec.emission = ke
-    ks = ks if ks is not None else np.zeros(3)
-    if illum in (3, 5, 8):
-        # 5 (Fresnel mirror) and 8 (no ray tracing) are treated as a plain mirror.
-        spec.specular_model = L.SpecularModel.MIRROR
-        spec.rho_s = ks
-    elif illum in (4, 6, 7, 9):
+    glass = illum in MTL_GLASS_ILLUM
+    opacity = dissolve if dissolve is not None else (1.0 - tr if tr is not None else 1.0)
+    if opacity < 1.0 and not glass:
+        given = f"d {dissolve:g}" if dissolve is not None else f"Tr {tr:g}"
+        log.warning("%s: %s (partly transparent) is not supported: rendered opaque", where, given)
+    if glass:
         if np.any(spec.rho_d > 0) or spec.has_texture:
             log.warning("%s: illum %d is glass: its diffuse Kd is dropped (glass has only the dielectric lobe)",
                         where, illum)
         spec.rho_d = np.zeros(3)
         spec.texture_path = None
+        spec.uv_scale = spec.uv_offset = None
         spec.specular_model = L.SpecularModel.DIELECTRIC
         spec.rho_s = tf if tf is not None else np.ones(3)
-        spec.ior = float(raw.get("ni", 1.5)) or 1.5
-    elif illum >= 2 and np.any(ks > 0):
-        spec.glossy_model = L.GlossyModel.PHONG
-        spec.rho_g = ks
-        spec.phong_n = float(raw.get("ns", 1.0))
+        spec.ior = ni or 1.5
+    elif blender:
+        _blender_principled(spec, illum, ks, ns, ka, pr, pm)
+    else:
+        ks = ks if ks is not None else np.zeros(3)
+        if illum in MTL_REFLECTION_ILLUM:
+            # 5 (Fresnel mirror) and 8 (no ray tracing) are treated like 3.
+            if ns is None or _ggx_alpha(ns_roughness(ns)) <= GLTF_MIN_ALPHA:
+                spec.specular_model = L.SpecularModel.MIRROR
+                spec.rho_s = ks
+            else:
+                spec.glossy_model = L.GlossyModel.GGX
+                spec.rho_g = ks
+                spec.alpha_x = spec.alpha_y = _ggx_alpha(ns_roughness(ns))
+        elif illum >= 2 and np.any(ks > 0):
+            spec.glossy_model = L.GlossyModel.PHONG
+            spec.rho_g = ks
+            spec.phong_n = ns if ns is not None else 1.0
     return conserve_energy(spec, str(mtl_path))
+
+
+def _blender_principled(spec: MaterialSpec, illum: int, ks, ns, ka, pr, pm) -> None:
+    """Lobes of a Blender-written MTL material, read back as Blender's importer does."""
+    highlight = illum == 2
+    roughness = pr if pr is not None else ns_roughness(ns) if ns is not None else (0.0 if highlight else 1.0)
+    if pm is not None:
+        metallic = pm
+    elif illum in MTL_REFLECTION_ILLUM:
+        metallic = float(np.mean(ka)) if ka is not None else 1.0
+    else:
+        metallic = 0.0
+    metallic = min(max(metallic, 0.0), 1.0)
+    level = float(np.mean(ks)) if ks is not None else (1.0 if highlight else 0.0)
+    f0 = PRINCIPLED_F0_PER_SPECULAR * level
+    base = spec.rho_d
+    spec.rho_d = base * (1.0 - metallic) * (1.0 - f0)
+    spec.rho_g = metallic * base + (1.0 - metallic) * f0
+    if spec.has_texture and metallic > 0:
+        # A metal reflects its base colour, which map_Kd varies per texel: bake the glossy tint.
+        from .textures import load_texture
+
+        texels = load_texture(spec.texture_path, spec.texture_where)
+        spec.glossy_texture = metallic * base * texels + (1.0 - metallic) * f0
+        spec.rho_g = np.ones(3)
+    spec.glossy_model = L.GlossyModel.GGX
+    spec.alpha_x = spec.alpha_y = _ggx_alpha(roughness)
 
 
 def load_obj(path: Path) -> MeshData:
@@ -392,6 +559,12 @@ def load_obj(path: Path) -> MeshData:
     if np.any(local < 0):  # faces before any usemtl
         local = np.where(local < 0, len(specs), local)
         specs.append(default_material())
+    for k, spec in enumerate(specs):  # map_Kd -s / -o: the texture is read at uv * scale + offset
+        if spec.uv_scale is not None or spec.uv_offset is not None:
+            faces = local == k
+            scale = spec.uv_scale if spec.uv_scale is not None else np.ones(2)
+            offset = spec.uv_offset if spec.uv_offset is not None else np.zeros(2)
+            uvs[faces] = uvs[faces] * scale + offset
     return MeshData(vertices, tri_normals, uvs, local, specs)
 
 

@@ -308,7 +308,11 @@ class _Builder:
                 tex = textures.add_file(spec.texture_path, spec.texture_where)
             else:
                 tex = -1
-            rows.append(spec.row(tex))
+            glossy = -1 if spec.glossy_texture is None else textures.add_image(("glossy", id(spec)),
+                                                                                spec.glossy_texture)
+            emission = -1 if spec.emission_texture is None else textures.add_image(("emission", id(spec)),
+                                                                                    spec.emission_texture)
+            rows.append(spec.row(tex, glossy, emission))
         scene = Scene(name=name, tri_vertices=vertices, tri_normals=normals, tri_uvs=uvs, tri_material=material,
                       materials=np.array(rows).reshape(-1, L.N_COLS), material_names=list(self.names),
                       views=views, environment=environment, textures=textures.pack(), metric_params=metric,
