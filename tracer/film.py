@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, prange
 
 
 @dataclass
@@ -62,3 +63,35 @@ class Film:
 
     def samples(self, name: str) -> np.ndarray:
         return self.count[self.slot(name)].reshape(self.height, self.width)
+
+
+@njit(cache=True, parallel=True)
+def _film_stats(fsum, fsumsq, count, mean_out, var_out):
+    """Per-pixel mean and variance of the mean (float32 outputs) for every slot at once."""
+    slots, pixels = count.shape
+    for p in prange(pixels):
+        for s in range(slots):
+            n = count[s, p]
+            for c in range(3):
+                if n > 0:
+                    m = fsum[s, p, c] / n
+                    mean_out[s, p, c] = m
+                    if n > 1:
+                        v = (fsumsq[s, p, c] - n * m * m) / (n - 1.0)
+                        var_out[s, p, c] = max(v, 0.0) / n
+                    else:
+                        var_out[s, p, c] = 0.0
+                else:
+                    mean_out[s, p, c] = 0.0
+                    var_out[s, p, c] = 0.0
+
+
+def film_stats(film: "Film") -> tuple[np.ndarray, np.ndarray]:
+    """(slots, H, W, 3) float32 mean and variance of the mean of every slot of ``film`` in one
+    parallel pass (what a progressive display needs each frame)."""
+    s = len(film.names)
+    mean = np.empty((s, film.width * film.height, 3), np.float32)
+    var = np.empty_like(mean)
+    _film_stats(film.sum, film.sumsq, film.count, mean, var)
+    shape = (s, film.height, film.width, 3)
+    return mean.reshape(shape), var.reshape(shape)

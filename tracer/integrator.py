@@ -49,6 +49,41 @@ class TraceStats:
         self.discarded += other.discarded
 
 
+class ClassCounts:
+    """Rays and first-vertex arrivals per component class, for online cost measurement.
+
+    rays[c] : closest-hit and shadow rays spent on class c, where class D (slot 0) holds the
+      rays every path needs whatever its class: the camera ray, the ray from the visible
+      point (it also finds the emission that D's MIS needs) and the visible point's shadow ray.
+    arrivals[c] : paths that reached the first vertex of class c (ID/IG/IS: the first indirect
+      vertex; H: the first vertex after the lobes mixed), i.e. where a per-class survival
+      probability applies.
+    """
+
+    def __init__(self):
+        self.rays = np.zeros(N_CLASSES, np.int64)
+        self.arrivals = np.zeros(N_CLASSES, np.int64)
+
+    def count_hits(self, label, emit_class, vertex, active, hit_prim) -> None:
+        lab = label[active]
+        vtx = vertex[active]
+        base = vtx <= 2
+        self.rays[0] += int(base.sum())
+        self.rays += np.bincount(lab[~base], minlength=N_CLASSES)[:N_CLASSES]
+        hit = hit_prim >= 0
+        first = hit & (vtx == 2) & (lab != 0)
+        self.arrivals += np.bincount(lab[first], minlength=N_CLASSES)[:N_CLASSES]
+        first_h = hit & (lab == N_CLASSES - 1) & (emit_class[active] != N_CLASSES - 1)
+        self.arrivals[N_CLASSES - 1] += int(first_h.sum())
+
+    def count_shadows(self, nee_class, slots) -> None:
+        self.rays += np.bincount(nee_class[slots], minlength=N_CLASSES)[:N_CLASSES]
+
+    def reset(self) -> None:
+        self.rays[:] = 0
+        self.arrivals[:] = 0
+
+
 class Integrator:
     """Wavefront path tracer over one scene.
 
@@ -71,6 +106,8 @@ class Integrator:
         self.ray_log: list | None = None
         # Set to a dict to accumulate wall seconds per stage of the loop (keys from STAGES).
         self.stage_seconds: dict[str, float] | None = None
+        # Set to a ClassCounts to count rays and first-vertex arrivals per component class.
+        self.class_counts: ClassCounts | None = None
         t = scene.triangle_count
         light_pdf = np.zeros(t)
         if scene.emitter_tri.size:
@@ -164,6 +201,9 @@ class Integrator:
                 self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
                                    self.hit_u[:k], self.hit_v[:k])
                 clock.mark("intersect")
+                if self.class_counts is not None:
+                    self.class_counts.count_hits(self.label, self.emit_class, self.vertex, active[:k],
+                                                 self.hit_prim[:k])
                 shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
                       sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
                       sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
@@ -181,6 +221,8 @@ class Integrator:
                 ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
                                      self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
                 clock.mark("compact_shadows")
+                if self.class_counts is not None and ns:
+                    self.class_counts.count_shadows(self.nee_class, self.sh_slot[:ns])
                 if ns:
                     if self.ray_log is not None:
                         self.ray_log.append(("shadow", self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
