@@ -13,7 +13,7 @@ import numpy as np
 from .camera import CameraBasis, generate_camera_rays
 from .estimators import Estimator
 from .film import Film
-from .path_kernels import N_CLASSES, compact_rays, compact_shadows, flush_paths, resolve_shadows, shade
+from .path_kernels import CLASS_NAMES, N_CLASSES, compact_rays, compact_shadows, flush_paths, resolve_shadows, shade
 from .scene import Scene
 
 DEFAULT_BATCH = 1 << 17
@@ -151,12 +151,16 @@ class Integrator:
         self.sh_blocked = np.zeros(b, np.bool_)
 
     def trace(self, estimator: Estimator, camera: CameraBasis, pixel: np.ndarray, sample: np.ndarray,
-              film: Film, *, seed: int = 0, progress=None, weight: np.ndarray | None = None) -> TraceStats:
+              film: Film, *, seed: int = 0, progress=None, weight: np.ndarray | None = None,
+              class_keep: np.ndarray | None = None) -> TraceStats:
         """Trace one path per (pixel[i], sample[i]) with ``estimator``; add them to ``film``.
 
         pixel, sample : (n,) int64.  ``film`` must have a slot per recorded class.
         weight : optional (n,) float64 initial throughput of each path (default 1), e.g. the
           1 / probability of a sample traced with that probability (``tracer.render``'s probes).
+        class_keep : optional (5,) survival probability per class (D, ID, IG, IS, H) at the first
+          vertex of that class, weighted by its inverse (default all 1: the plain estimator).
+          A class with probability 0 must not be recorded by ``estimator`` (it would be biased).
         ``progress`` is called with the number of paths finished after each batch.
         """
         pixel = np.ascontiguousarray(pixel, np.int64)
@@ -165,6 +169,12 @@ class Integrator:
             weight = np.ascontiguousarray(weight, np.float64)
             if weight.shape != pixel.shape:
                 raise ValueError(f"weight has shape {weight.shape}, expected {pixel.shape}")
+        keep = np.ones(N_CLASSES) if class_keep is None else np.ascontiguousarray(class_keep, np.float64)
+        if keep.shape != (N_CLASSES,) or not np.all((keep >= 0.0) & (keep <= 1.0)):
+            raise ValueError(f"class_keep must be {N_CLASSES} probabilities in [0, 1], got {keep}")
+        for c in estimator.records:
+            if keep[CLASS_NAMES.index(c)] <= 0.0 and c != "D":
+                raise ValueError(f"class {c} is recorded with survival probability 0 (biased)")
         slots = np.full(N_CLASSES, -1, np.int32)
         for c, s in zip(estimator.records, range(len(estimator.records))):
             slots[list(("D", "ID", "IG", "IS", "H")).index(c)] = film.slot(c)
@@ -209,7 +219,7 @@ class Integrator:
                       sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
                       sc.environment, sc.epsilon,
                       estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
-                      self.rr_start,
+                      self.rr_start, keep,
                       self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
                       self.prev_delta, self.vertex, self.acc,
                       active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],

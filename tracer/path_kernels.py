@@ -22,7 +22,7 @@ from .bsdf import bsdf_eval_rho, bsdf_sample_rho
 from .frame import to_local, to_world
 from .surface import interpolate2, interpolate3, shading_frame
 from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
-                  DIM_ROULETTE, uniform, vertex_dim)
+                  DIM_ROULETTE, DIM_CLASS_KEEP, uniform, vertex_dim)
 from .texture_kernels import texture_factor
 from .warp import square_to_uniform_triangle
 
@@ -118,7 +118,7 @@ def shade(
     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf, environment,
     eps,
     # estimator parameters
-    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start,
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
     # per-path state (indexed by path id)
     key, throughput, label, emit_class, prev_pdf, prev_delta, vertex, acc,
     # current rays and their hits (indexed by active slot k)
@@ -189,6 +189,20 @@ def shade(
         lab = label[pid]
         if v_idx > max_vertex or not reachable(lab, record_mask, first_lobe_mode):
             continue
+
+        # Per-class survival (a progressive session's allocation): a path at the first vertex
+        # of its class (ID/IG/IS: the first indirect vertex; H: the first vertex after its
+        # lobes mixed) goes on with probability class_keep[class], weighted by the inverse.
+        # Everything before that vertex (D, the emission found from the visible point) is
+        # unaffected; a class that is not recorded has no roulette (the path may serve H).
+        if recorded(lab, record_mask) and (v_idx == 2 or (lab == CLASS_H and ecls != CLASS_H)):
+            qk = class_keep[lab]
+            if qk < 1.0:
+                if qk <= 0.0 or uniform(key[pid], vertex_dim(v_idx, DIM_CLASS_KEEP)) >= qk:
+                    continue
+                tr /= qk
+                tg /= qk
+                tb /= qk
 
         # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
         dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC

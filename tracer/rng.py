@@ -24,6 +24,7 @@ DIM_LOBE = 3
 DIM_DIR_U = 4
 DIM_DIR_V = 5
 DIM_ROULETTE = 6
+DIM_CLASS_KEEP = 7  # per-class survival of the session's allocation
 
 
 @njit(cache=True, inline="always")
