@@ -573,12 +573,16 @@ def test_gltf_metallic_roughness_mapping(tmp_path, suffix):
     base = np.round(np.array([0.8, 0.6, 0.4]) * 255) / 255  # trimesh keeps colour factors as 8 bits
     metallic, roughness = 0.25, 0.5
     np.testing.assert_allclose(m[L.RHO_D:L.RHO_D + 3], base * (1 - metallic) * 0.96, rtol=1e-12)
-    texture_mean = srgb_to_linear(np.array([1.0, 0.0])).mean()  # white and black texels
-    np.testing.assert_allclose(m[L.RHO_G:L.RHO_G + 3], metallic * base * texture_mean + (1 - metallic) * 0.04,
-                               rtol=1e-12)
+    # The metal's glossy tint follows the base colour texture per texel (a glossy texture).
+    texels = srgb_to_linear(np.array([[1.0] * 3, [0.0] * 3]))  # white and black texels
+    np.testing.assert_allclose(m[L.RHO_G:L.RHO_G + 3], 1.0)
+    assert m[L.TEX_G] == 2  # texture 1, counted from 1
+    tex = scene.textures
+    glossy = tex.data[tex.offset[1]:tex.offset[1] + tex.width[1] * tex.height[1]]
+    np.testing.assert_allclose(glossy, metallic * base * texels + (1 - metallic) * 0.04, rtol=1e-12)
     assert m[L.GLOSSY_MODEL] == L.GGX and m[L.ALPHA_X] == m[L.ALPHA_Y] == pytest.approx(roughness**2)
     np.testing.assert_allclose(m[L.EMIT:L.EMIT + 3], [0.0, 0.5, 1.0])
-    assert m[L.TEX_D] == 0 and scene.textures.count == 1
+    assert m[L.TEX_D] == 0 and m[L.TEX_E] == 0 and scene.textures.count == 2
     np.testing.assert_allclose(scene.tri_uvs[0], [[0, 0], [1, 0], [0, 1]], atol=1e-7)
 
 

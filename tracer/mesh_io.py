@@ -17,8 +17,10 @@ UVs use one convention: (0, 0) is the bottom-left of the image.
 """
 from __future__ import annotations
 
+import json
 import logging
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -579,62 +581,199 @@ def _gltf_factor(value, count: int, default: float) -> np.ndarray:
     return arr[:count].astype(np.float64)
 
 
-def gltf_material(material, index: int, path: Path) -> MaterialSpec:
-    """Map a glTF metallic-roughness material to Lambert + GGX (assets/README.md, 'glTF')."""
+# glTF's texture-info fields of a metallic-roughness material and where they live.
+_GLTF_TEXTURES = (("baseColorTexture", True), ("metallicRoughnessTexture", True),
+                  ("emissiveTexture", False), ("normalTexture", False), ("occlusionTexture", False))
+# Material extensions applied here; any other is named in a warning.
+_GLTF_APPLIED_EXTENSIONS = {"KHR_materials_emissive_strength"}
+# Roughness texels spread over more than this (about two 8-bit steps) count as varying.
+GLTF_ROUGHNESS_SPREAD = 2.0 / 255.0
+
+
+def _gltf_json_factor(doc: dict, key: str, count: int, default: float, where: str) -> np.ndarray | None:
+    """A factor straight from the file's JSON (exact, unlike trimesh's 8-bit colours); None if absent."""
+    if key not in doc:
+        return None
+    value = np.asarray(doc[key], dtype=np.float64).reshape(-1) if isinstance(doc[key], (list, int, float)) \
+        else None
+    if value is None or value.size < count:
+        raise SceneError(f"{where}.{key}: expected {count} numbers, got {doc[key]!r}")
+    return value[:count]
+
+
+def _gltf_checks(header: dict, where: str, name: str) -> float:
+    """Warnings for what the loader cannot apply; returns KHR_materials_emissive_strength (default 1)."""
+    pbr = header.get("pbrMetallicRoughness", {}) or {}
+    for key, in_pbr in _GLTF_TEXTURES:
+        info = (pbr if in_pbr else header).get(key)
+        if not isinstance(info, dict):
+            continue
+        if info.get("texCoord", 0) != 0:
+            log.warning("%s (%s).%s: texCoord %s is not supported; TEXCOORD_0 is used", where, name, key,
+                        info["texCoord"])
+        if "KHR_texture_transform" in (info.get("extensions") or {}):
+            log.warning("%s (%s).%s: KHR_texture_transform is not supported; ignored", where, name, key)
+    extensions = header.get("extensions") or {}
+    unknown = sorted(set(extensions) - _GLTF_APPLIED_EXTENSIONS)
+    if unknown:
+        log.warning("%s (%s): extension%s %s not supported; ignored", where, name, "s" if len(unknown) > 1 else "",
+                    ", ".join(unknown))
+    strength = (extensions.get("KHR_materials_emissive_strength") or {}).get("emissiveStrength", 1.0)
+    try:
+        strength = float(strength)
+    except (TypeError, ValueError):
+        strength = math.nan
+    if not math.isfinite(strength) or strength < 0:
+        raise SceneError(f"{where}.extensions.KHR_materials_emissive_strength.emissiveStrength: "
+                         f"invalid value {strength}")
+    return strength
+
+
+def gltf_material(material, index: int, path: Path, header: dict | None = None) -> MaterialSpec:
+    """Map a glTF metallic-roughness material to Lambert + GGX (assets/README.md, 'glTF').
+
+    ``material`` is trimesh's (for the decoded images), ``header`` the material's own JSON
+    object (for exact factors and the extensions trimesh drops).  Metallic and the base colour
+    are applied per texel: the diffuse texture is baked to base (1 - metallic) (1 - F0) and the
+    glossy-reflectance texture to metallic base + (1 - metallic) F0.  Roughness is one GGX alpha
+    per material: the median of the texture's roughness, with a warning when it varies.  The
+    emission texture is kept per texel (times emissiveFactor and KHR_materials_emissive_strength).
+    """
     from trimesh.visual.material import PBRMaterial
 
-    from .textures import image_to_linear
+    from .textures import image_to_linear, image_values, resample
 
-    name = getattr(material, "name", None) or f"material{index}"
+    header = header or {}
+    name = header.get("name") or getattr(material, "name", None) or f"material{index}"
     where = f"{path}: materials[{index}]"
     spec = MaterialSpec(name=name)
     if not isinstance(material, PBRMaterial):
         material = material.to_pbr() if hasattr(material, "to_pbr") else None
     if material is None:
         return default_material(name)
-    base = _gltf_factor(material.baseColorFactor, 3, 1.0)
-    metallic = float(material.metallicFactor) if material.metallicFactor is not None else 1.0
-    roughness = float(material.roughnessFactor) if material.roughnessFactor is not None else 1.0
+    pbr = header.get("pbrMetallicRoughness", {}) or {}
+    pwhere = f"{where}.pbrMetallicRoughness"
+    base = _gltf_json_factor(pbr, "baseColorFactor", 3, 1.0, pwhere)
+    base = base if base is not None else _gltf_factor(material.baseColorFactor, 3, 1.0)
+    metallic = _gltf_json_factor(pbr, "metallicFactor", 1, 1.0, pwhere)
+    metallic = float(metallic[0]) if metallic is not None else \
+        float(material.metallicFactor) if material.metallicFactor is not None else 1.0
+    roughness = _gltf_json_factor(pbr, "roughnessFactor", 1, 1.0, pwhere)
+    roughness = float(roughness[0]) if roughness is not None else \
+        float(material.roughnessFactor) if material.roughnessFactor is not None else 1.0
     for label, value in (("metallicFactor", metallic), ("roughnessFactor", roughness)):
         if not math.isfinite(value) or not 0.0 <= value <= 1.0:
             raise SceneError(f"{where}.{label}: {value} outside [0, 1]")
     if not np.all(np.isfinite(base)) or np.any(base < 0):
         raise SceneError(f"{where}.baseColorFactor: invalid value {base.tolist()}")
-    base_mean = base
-    if material.baseColorTexture is not None:
-        texels = image_to_linear(material.baseColorTexture)
-        spec.texture_image = texels
-        spec.texture_where = f"{where}.baseColorTexture"
-        base_mean = base * texels.reshape(-1, 3).mean(axis=0)
+    strength = _gltf_checks(header, where, name)
+
+    base_texels = image_to_linear(material.baseColorTexture) if material.baseColorTexture is not None else None
+    mr_image = getattr(material, "metallicRoughnessTexture", None)
+    f0 = GLTF_DIELECTRIC_F0
     # Fresnel-free lobe weights: the dielectric base reflects F0 glossily and the rest diffusely;
     # metal reflects its base colour glossily.  rho_d + rho_g <= 1 whenever base <= 1.
-    spec.rho_d = base * (1.0 - metallic) * (1.0 - GLTF_DIELECTRIC_F0)
-    spec.rho_g = metallic * base_mean + (1.0 - metallic) * GLTF_DIELECTRIC_F0
+    if mr_image is None:
+        spec.rho_d = base * (1.0 - metallic) * (1.0 - f0)
+        if base_texels is not None:
+            spec.texture_image = base_texels
+            spec.texture_where = f"{where}.baseColorTexture"
+        if base_texels is not None and metallic > 0.0:
+            spec.glossy_texture = metallic * base * base_texels + (1.0 - metallic) * f0
+            spec.rho_g = np.ones(3)
+        else:
+            spec.rho_g = metallic * base + (1.0 - metallic) * f0
+        alpha_roughness = roughness
+    else:
+        mr = image_values(mr_image)  # linear data: G = roughness, B = metallic
+        if base_texels is not None:  # one grid for both, the finer of the two in each direction
+            h = max(mr.shape[0], base_texels.shape[0])
+            w = max(mr.shape[1], base_texels.shape[1])
+            mr, colour = resample(mr, h, w), resample(base_texels, h, w) * base
+        else:
+            colour = np.broadcast_to(base, mr.shape)
+        metal = (metallic * mr[..., 2])[..., None]
+        spec.texture_image = colour * (1.0 - metal) * (1.0 - f0)
+        spec.texture_where = f"{where}.baseColorTexture"
+        spec.rho_d = np.ones(3)
+        spec.glossy_texture = metal * colour + (1.0 - metal) * f0
+        spec.rho_g = np.ones(3)
+        rough = roughness * mr[..., 1]
+        alpha_roughness = float(np.median(rough))
+        if np.ptp(rough) > GLTF_ROUGHNESS_SPREAD:
+            log.warning("%s (%s).pbrMetallicRoughness.metallicRoughnessTexture: roughness varies from %.3g "
+                        "to %.3g; one GGX alpha for the whole material, from the median roughness %.3g",
+                        where, name, float(rough.min()), float(rough.max()), alpha_roughness)
     spec.glossy_model = L.GlossyModel.GGX
-    spec.alpha_x = spec.alpha_y = max(roughness * roughness, GLTF_MIN_ALPHA)
-    emission = _gltf_factor(material.emissiveFactor, 3, 0.0)
-    if getattr(material, "emissiveTexture", None) is not None:
-        emission = emission * image_to_linear(material.emissiveTexture).reshape(-1, 3).mean(axis=0)
+    spec.alpha_x = spec.alpha_y = max(alpha_roughness * alpha_roughness, GLTF_MIN_ALPHA)
+
+    emission = _gltf_json_factor(header, "emissiveFactor", 3, 0.0, where)
+    emission = emission if emission is not None else _gltf_factor(material.emissiveFactor, 3, 0.0)
     if not np.all(np.isfinite(emission)) or np.any(emission < 0):
         raise SceneError(f"{where}.emissiveFactor: invalid value {emission.tolist()}")
-    spec.emission = emission
-    spec.two_sided = bool(getattr(material, "doubleSided", False))
+    spec.emission = emission * strength
+    if getattr(material, "emissiveTexture", None) is not None and np.any(spec.emission > 0):
+        spec.emission_texture = image_to_linear(material.emissiveTexture)
+    spec.two_sided = bool(header.get("doubleSided", getattr(material, "doubleSided", False)))
     return conserve_energy(spec, str(path))
+
+
+_GLB_MAGIC = b"glTF"
+_GLB_JSON = 0x4E4F534A
+_MATERIAL_TAG = "__tracer_material_{}__"
+
+
+def _gltf_header(path: Path, data: bytes) -> tuple[dict, bytes | None]:
+    """The JSON document of a .gltf/.glb file and, for .glb, the bytes after its JSON chunk."""
+    where = str(path)
+    try:
+        if data[:4] == _GLB_MAGIC:
+            version, total = struct.unpack_from("<II", data, 4)
+            length, kind = struct.unpack_from("<II", data, 12)
+            if kind != _GLB_JSON:
+                raise ValueError("first chunk is not JSON")
+            return json.loads(data[20:20 + length].decode("utf-8")), data[20 + length:]
+        return json.loads(data.decode("utf-8")), None
+    except (ValueError, struct.error, UnicodeDecodeError) as exc:
+        raise SceneError(f"{where}: cannot read glTF: {exc}") from None
+
+
+def _tagged_copy(doc: dict, rest: bytes | None) -> bytes:
+    """The file with every material renamed to a tag of its index, so that trimesh's material
+    objects can be matched to the JSON objects exactly (names may be missing or repeated)."""
+    doc = dict(doc)
+    doc["materials"] = [dict(m, name=_MATERIAL_TAG.format(i)) for i, m in enumerate(doc.get("materials", []))]
+    text = json.dumps(doc).encode("utf-8")
+    if rest is None:
+        return text
+    text += b" " * (-len(text) % 4)
+    return (_GLB_MAGIC + struct.pack("<II", 2, 12 + 8 + len(text) + len(rest))
+            + struct.pack("<II", len(text), _GLB_JSON) + text + rest)
 
 
 def load_gltf(path: Path) -> MeshData:
     """Read a .gltf or .glb file (all scene nodes, transforms applied) as a triangle soup."""
+    import io
+
     import trimesh
+    from trimesh.resolvers import FilePathResolver
 
     path = Path(path)
     where = str(path)
     try:
-        loaded = trimesh.load(str(path), force="scene", process=False)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
+    doc, rest = _gltf_header(path, data)
+    header_materials = doc.get("materials", []) if isinstance(doc.get("materials"), list) else []
+    try:
+        loaded = trimesh.load(io.BytesIO(_tagged_copy(doc, rest)), file_type="glb" if rest is not None else "gltf",
+                              resolver=FilePathResolver(str(path)), force="scene", process=False)
     except Exception as exc:  # trimesh raises many types for broken files
         raise SceneError(f"{where}: cannot read glTF: {exc}") from None
     verts_parts, normal_parts, uv_parts, mat_parts = [], [], [], []
     specs: list[MaterialSpec] = []
-    spec_of: dict[int, int] = {}
+    spec_of: dict[object, int] = {}
     for node in loaded.graph.nodes_geometry:
         transform, geom_name = loaded.graph[node]
         geom = loaded.geometry[geom_name]
@@ -662,11 +801,17 @@ def load_gltf(path: Path) -> MeshData:
         if np.linalg.det(m[:3, :3]) < 0:  # a mirroring node flips the winding; restore it
             tri, tri_n, tri_uv = tri[:, ::-1], tri_n[:, ::-1], tri_uv[:, ::-1]
         material = getattr(geom.visual, "material", None)
-        key = id(material)
+        tag = getattr(material, "name", None)
+        index = next((i for i in range(len(header_materials)) if tag == _MATERIAL_TAG.format(i)), None)
+        key = ("json", index) if index is not None else id(material)
         if key not in spec_of:
             spec_of[key] = len(specs)
-            specs.append(gltf_material(material, len(specs), path) if material is not None
-                         else default_material())
+            if material is None:
+                specs.append(default_material())
+            elif index is not None:
+                specs.append(gltf_material(material, index, path, header_materials[index]))
+            else:
+                specs.append(gltf_material(material, len(specs), path))
         verts_parts.append(tri)
         normal_parts.append(tri_n)
         uv_parts.append(tri_uv)

@@ -1,7 +1,9 @@
-"""Diffuse colour textures: load sRGB images, decode to linear RGB, pack for the kernels.
+"""Textures: load sRGB images, decode to linear RGB, pack for the kernels.
 
-Images are decoded once at load time with the exact sRGB EOTF (IEC 61966-2-1),
-so kernels only ever see linear float64 texels.  All textures of a scene live in
+Colour images are decoded once at load time with the exact sRGB EOTF (IEC 61966-2-1),
+so kernels only ever see linear float64 texels (diffuse, glossy-reflectance and
+emission textures alike; data textures such as glTF's metallic-roughness are read
+without the transfer function).  All textures of a scene live in
 one :class:`tracer.scene.Textures`; row 0 of each image is its top (v = 1).
 """
 from __future__ import annotations
@@ -21,15 +23,43 @@ def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def image_to_linear(image: Image.Image) -> np.ndarray:
-    """(h, w, 3) float64 linear RGB of an sRGB-encoded Pillow image; alpha is ignored."""
+def image_values(image: Image.Image) -> np.ndarray:
+    """(h, w, 3) float64 stored values in [0, 1] of a Pillow image, no transfer function; alpha is
+    ignored.  For data textures such as glTF's metallicRoughnessTexture, which are linear."""
     if image.mode in ("I;16", "I;16B", "I;16L", "I"):
         # 16-bit greyscale PNGs: keep the precision instead of truncating to 8 bits.
         grey = np.asarray(image, dtype=np.float64) / 65535.0
         encoded = np.repeat(grey[..., None], 3, axis=2)
     else:
         encoded = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
-    return srgb_to_linear(np.clip(encoded, 0.0, 1.0))
+    return np.clip(encoded, 0.0, 1.0)
+
+
+def image_to_linear(image: Image.Image) -> np.ndarray:
+    """(h, w, 3) float64 linear RGB of an sRGB-encoded Pillow image; alpha is ignored."""
+    return srgb_to_linear(image_values(image))
+
+
+def resample(texels: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(height, width, 3) bilinear resampling of (h, w, 3) texels at the new texel centres, with
+    the lookup kernel's conventions (texel centres at (i + 0.5) / w, wrap addressing).
+
+    Same size: the texels themselves.  Used to bake textures of different sizes that one material
+    reads at the same uv onto one grid.
+    """
+    texels = np.asarray(texels, dtype=np.float64)
+    h, w = texels.shape[:2]
+    if (h, w) == (height, width):
+        return texels.copy()
+    y = (np.arange(height) + 0.5) * h / height - 0.5  # rows from the top; the flip is symmetric
+    x = (np.arange(width) + 0.5) * w / width - 0.5
+    y0, x0 = np.floor(y).astype(np.int64), np.floor(x).astype(np.int64)
+    fy, fx = (y - y0)[:, None, None], (x - x0)[None, :, None]
+    r0, r1 = y0 % h, (y0 + 1) % h
+    c0, c1 = x0 % w, (x0 + 1) % w
+    top = texels[r0][:, c0] * (1 - fx) + texels[r0][:, c1] * fx
+    bottom = texels[r1][:, c0] * (1 - fx) + texels[r1][:, c1] * fx
+    return top * (1 - fy) + bottom * fy
 
 
 def load_texture(path: Path, where: str) -> np.ndarray:
