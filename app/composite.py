@@ -121,7 +121,7 @@ def srgb_thresholds() -> np.ndarray:
 
     Found by bisection over float32 bit patterns (ordered like the values for
     x >= 0). The PNG mapping is non-decreasing and steps by one code at a time
-    over all float32 in [0, 1] (checked exhaustively once), so for every float32
+    over all float32 in [0, 1] (checked once over all 1,065,353,217 of them), so for every float32
     x, ``tonemap(x) == #{k >= 1: x >= t_k}``.
     """
     k = np.arange(1, 256)
@@ -358,6 +358,8 @@ class Compositor:
 
     def clear(self, name: str | None = None) -> None:
         """Mark one component (or all) absent (drawn as 0) and free its texture."""
+        if name is not None and name not in COMPONENTS:
+            raise ValueError(f"unknown component {name!r}; expected one of {', '.join(COMPONENTS)}")
         names = COMPONENTS if name is None else (name,)
         for n in names:
             texture = self._textures.pop(n, None)

@@ -27,6 +27,7 @@ WEIGHT_SETS = [
     *(preset_weights(p) for p in PRESETS),
     {"D": 0.3, "ID": 1.7, "IG": 0.0, "IS": 2.5, "H": -0.25},
     {"IS": 1.0},
+    {"D": 2.0, "ID": 2.0, "H": 1.0},                 # +Inf + -Inf at texel (2, 3): NaN -> 0
     {},
 ]
 EXPOSURES = [0.0, -2.0, 1.37, 6.0]
@@ -44,7 +45,7 @@ def hdr_images(rng: np.random.Generator, h: int = H, w: int = W) -> dict[str, np
     d, i = images["D"], images["ID"]
     d[0, 0] = [np.nan, np.inf, -np.inf]
     i[1, 2] = [np.nan, np.nan, np.nan]
-    d[2, 3], i[2, 3] = 3e38, -3e38             # weighted by 1.7 and 2.5: Inf - Inf
+    d[2, 3], i[2, 3] = 3e38, -3e38             # weighted by 2 and 2: Inf - Inf
     d[3, 4], i[3, 4] = 3e38, 3e38              # overflow to +Inf
     d[4, 5] = [1e-40, -1e-40, 1e-39]           # denormals
     i[h - 1, w - 1] = 1e300                    # float64 beyond float32: Inf after the cast
@@ -262,6 +263,8 @@ def test_gl_refuses_bad_input(compositor):
         compositor.render({"D": 1.0})                 # nothing uploaded
     with pytest.raises(ValueError):
         compositor.upload("X", np.zeros((2, 2, 3)))
+    with pytest.raises(ValueError):
+        compositor.clear("X")
     with pytest.raises(ValueError):
         compositor.upload("D", np.zeros((2, 2)))
     with pytest.raises(ValueError):
