@@ -1,0 +1,244 @@
+"""Progressive films of one view: the tracer-side state a session refines (no threads here).
+
+Two ways to spend samples:
+
+* ``shared`` (every policy but uniform): one camera path per sample.  Every path gives a
+  D sample (next-event estimation and the BSDF-sampled ray at the visible point), and at
+  the first vertex of its class (the first indirect vertex for ID/IG/IS, the first vertex
+  after the lobes mixed for H) it survives with the allocation's probability q_j,
+  weighted 1/q_j (``Integrator.trace(class_keep=...)``).  Each path is one sample of every
+  class it records, so a class's film is an ordinary unbiased Monte Carlo estimate.  A
+  class with q_j = 0 in a frame is not recorded in that frame (its count does not grow).
+* ``separate`` (the uniform policy, ``render()``'s scheme): dedicated D/ID/IG/IS estimators
+  with their own camera paths plus the full tracer for H, at equal samples per pixel.
+  The full tracer's routed D/ID/IG/IS samples are pooled with the dedicated estimator's
+  samples of the same component: both are unbiased per-sample estimates of the same pixel
+  value, so the pooled mean (S_a + S_b) / (n_a + n_b) is unbiased, and its variance is
+  (n_a v_a + n_b v_b) / (n_a + n_b)^2 with each estimator's own sample variance v.  Nothing
+  traced is discarded.
+
+Pixels are visited in a fixed random order (a permutation per view), so a frame that
+traces a fraction of a sample per pixel spreads it over the whole image.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracer import lobes as L
+from tracer.camera import camera_basis
+from tracer.estimators import COMPONENTS, LOBE_OF_COMPONENT, Estimator, make_estimator, scene_components
+from tracer.film import Film, film_stats
+from tracer.gbuffer import render_gbuffer_with
+from tracer.integrator import ClassCounts, Integrator
+from tracer.path_kernels import CLASS_NAMES
+
+CHUNK = 1 << 15  # paths per trace call: small enough to stop near a frame deadline
+
+
+@dataclass
+class FrameTrace:
+    """What one frame of tracing did."""
+
+    paths: int = 0  # camera paths (per estimator, summed)
+    seconds: float = 0.0
+    rays: dict[str, int] = field(default_factory=dict)  # by class; "D" = rays every path needs
+    arrivals: dict[str, int] = field(default_factory=dict)  # paths at the first vertex of a class
+    keep: dict[str, float] = field(default_factory=dict)  # survival probabilities used
+    discarded: int = 0
+
+    @property
+    def total_rays(self) -> int:
+        return int(sum(self.rays.values()))
+
+
+class ViewFilms:
+    """Films, G-buffer and pixel order of one view of one scene."""
+
+    def __init__(self, scene, view, integrator: Integrator, *, seed: int = 0, classification: str = "pure",
+                 separate: bool = False):
+        self.scene = scene
+        self.view = view
+        self.integrator = integrator
+        self.seed = int(seed)
+        self.camera = camera_basis(view)
+        self.width, self.height = view.width, view.height
+        self.n_pix = view.width * view.height
+        self.components = scene_components(scene.lobes_present(), classification)
+        self.gbuffer = render_gbuffer_with(scene, self.camera)
+        self.order = np.random.default_rng(self.seed + 7919).permutation(self.n_pix).astype(np.int64)
+        self.separate = separate
+        self.full = Film.empty(self.components, self.width, self.height)
+        self.cursor = {"full": 0}
+        self.dedicated: dict[str, Film] = {}
+        if separate:
+            for c in self.components:
+                if c != "H":
+                    self.dedicated[c] = Film.empty((c,), self.width, self.height)
+                    self.cursor[c] = 0
+        # Samples so far per component, in samples per pixel (D: camera paths; j: expected
+        # paths that survived into class j), and tracing seconds attributed to each.
+        self.samples = {c: 0.0 for c in self.components}
+        self.seconds = {c: 0.0 for c in self.components}
+        self.rays = {c: 0 for c in self.components}
+        self.discarded = 0
+
+    # ------------------------------------------------------------------ tracing
+    def _chunks(self, name: str, n_paths: int, deadline: float | None, interrupt=None):
+        """(pixel, sample) chunks continuing estimator ``name``'s walk over the pixel order;
+        stops after the chunk that passes ``deadline`` or once ``interrupt`` (an Event) is set."""
+        done = 0
+        while done < n_paths:
+            if interrupt is not None and interrupt.is_set() and done > 0:
+                return
+            m = min(CHUNK, n_paths - done)
+            i = np.arange(self.cursor[name], self.cursor[name] + m, dtype=np.int64)
+            yield self.order[i % self.n_pix], i // self.n_pix
+            self.cursor[name] += m
+            done += m
+            if deadline is not None and time.perf_counter() >= deadline:
+                return
+
+    def trace_shared(self, n_paths: int, keep: dict[str, float], deadline: float | None = None,
+                     interrupt=None) -> FrameTrace:
+        """Trace up to ``n_paths`` shared camera paths with survival probabilities ``keep``
+        (ID, IG, IS, H; missing = 0), stopping early at ``deadline`` (perf_counter seconds)."""
+        q = np.zeros(len(CLASS_NAMES))
+        q[0] = 1.0
+        for c, v in keep.items():
+            q[CLASS_NAMES.index(c)] = min(1.0, max(0.0, float(v)))
+        records = tuple(c for c in self.components if c == "D" or q[CLASS_NAMES.index(c)] > 0.0)
+        est = Estimator("full", records, L.ALL_LOBES, 5)
+        counts = ClassCounts()
+        self.integrator.class_counts = counts
+        t0 = time.perf_counter()
+        paths = discarded = 0
+        try:
+            for pix, smp in self._chunks("full", int(n_paths), deadline, interrupt):
+                st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=q)
+                paths += st.paths
+                discarded += st.discarded
+        finally:
+            self.integrator.class_counts = None
+        secs = time.perf_counter() - t0
+        ft = FrameTrace(paths, secs, {c: int(counts.rays[CLASS_NAMES.index(c)]) for c in self.components},
+                        {c: int(counts.arrivals[CLASS_NAMES.index(c)]) for c in self.components},
+                        {c: float(q[CLASS_NAMES.index(c)]) for c in self.components}, discarded)
+        self._account(ft, records)
+        return ft
+
+    def _account(self, ft: FrameTrace, records) -> None:
+        total = max(ft.total_rays, 1)
+        for c in self.components:
+            self.rays[c] += ft.rays.get(c, 0)
+            self.seconds[c] += ft.seconds * ft.rays.get(c, 0) / total
+        self.samples["D"] += ft.paths / self.n_pix
+        for c in records:
+            if c != "D":
+                self.samples[c] += ft.arrivals.get(c, 0) * ft.keep.get(c, 0.0) / self.n_pix
+        self.discarded += ft.discarded
+
+    def trace_separate(self, spp: float, deadline: float | None = None, interrupt=None,
+                       only: tuple[str, ...] | None = None) -> FrameTrace:
+        """The uniform policy: ``spp`` samples per pixel of every estimator (or those in
+        ``only``), in turn."""
+        n = max(1, int(round(spp * self.n_pix)))
+        t0 = time.perf_counter()
+        ft = FrameTrace()
+        ft.rays = {c: 0 for c in self.components}
+        names = [c for c in self.dedicated] + (["full"] if "H" in self.components else [])
+        if only is not None:
+            names = [c for c in names if c in only]
+        for name in names:
+            est = make_estimator(name, self.components)
+            film = self.full if name == "full" else self.dedicated[name]
+            t1 = time.perf_counter()
+            traced = 0
+            for pix, smp in self._chunks(name, n, deadline, interrupt):
+                st = self.integrator.trace(est, self.camera, pix, smp, film, seed=self.seed)
+                traced += st.paths
+                ft.paths += st.paths
+                ft.discarded += st.discarded
+                rays = st.rays + st.shadow_rays
+                ft.rays["H" if name == "full" else name] += rays
+            dt = time.perf_counter() - t1
+            key = "H" if name == "full" else name
+            self.seconds[key] += dt
+            self.rays[key] += ft.rays[key]
+            if name == "full":
+                for c in self.components:
+                    self.samples[c] += traced / self.n_pix  # the full tracer's routed samples count too
+            else:
+                self.samples[name] += traced / self.n_pix
+        ft.seconds = time.perf_counter() - t0
+        self.discarded += ft.discarded
+        return ft
+
+    # ------------------------------------------------------------------ reading
+    def stats(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Per component: (H, W, 3) float32 mean, variance of the mean, and (H, W) sample count."""
+        mean_all, var_all = film_stats(self.full)
+        mean = {c: mean_all[i] for i, c in enumerate(self.full.names)}
+        var = {c: var_all[i] for i, c in enumerate(self.full.names)}
+        count = {c: self.full.count[i].reshape(self.height, self.width) for i, c in enumerate(self.full.names)}
+        for c, film in self.dedicated.items():
+            m_d, v_d = film_stats(film)
+            n_d = film.count[0].reshape(self.height, self.width)[..., None].astype(np.float64)
+            n_f = count[c][..., None].astype(np.float64)
+            tot = n_d + n_f
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pooled = np.where(tot > 0, (n_d * m_d[0] + n_f * mean[c]) / tot, 0.0)
+                # variance of the mean: (n_a v_a + n_b v_b) / (n_a + n_b)^2 with per-sample v = n * var_mean
+                pv = np.where(tot > 0, (n_d * n_d * v_d[0] + n_f * n_f * var[c]) / (tot * tot), 0.0)
+            mean[c] = pooled.astype(np.float32)
+            var[c] = pv.astype(np.float32)
+            count[c] = (n_d + n_f)[..., 0].astype(np.int64)
+        return mean, var, count
+
+    def sample_pixels(self, k: int = 16384) -> np.ndarray:
+        """A fixed subset of pixels for cheap per-frame noise estimates."""
+        return self.order[: min(k, self.n_pix)]
+
+    def stats_at(self, pixels: np.ndarray):
+        """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each."""
+        out_m, out_v = {}, {}
+        f = self.full
+        for i, c in enumerate(f.names):
+            n = f.count[i, pixels][:, None].astype(np.float64)
+            s = f.sum[i, pixels]
+            q = f.sumsq[i, pixels]
+            m = np.divide(s, n, out=np.zeros_like(s), where=n > 0)
+            v = np.divide(q - n * m * m, n * (n - 1.0), out=np.zeros_like(s), where=n > 1)
+            if c in self.dedicated:
+                d = self.dedicated[c]
+                nd = d.count[0, pixels][:, None].astype(np.float64)
+                md = np.divide(d.sum[0, pixels], nd, out=np.zeros_like(s), where=nd > 0)
+                vd = np.divide(d.sumsq[0, pixels] - nd * md * md, nd * (nd - 1.0), out=np.zeros_like(s),
+                               where=nd > 1)
+                tot = n + nd
+                m = np.divide(n * m + nd * md, tot, out=np.zeros_like(s), where=tot > 0)
+                v = np.divide(n * n * v + nd * nd * vd, tot * tot, out=np.zeros_like(s), where=tot > 0)
+            out_m[c] = m
+            out_v[c] = np.maximum(v, 0.0)
+        return out_m, out_v
+
+    def lobe_rates(self) -> dict[str, float]:
+        """Share of pixels whose visible material has each component's lobe (a first guess of
+        r_j before any path is measured)."""
+        lobes = self.gbuffer.lobe_mask(L.material_lobes(self.scene.materials))
+        out = {}
+        for c in self.components:
+            if c in LOBE_OF_COMPONENT:
+                out[c] = float(np.mean((lobes & LOBE_OF_COMPONENT[c]) != 0))
+        if "H" in self.components:
+            out["H"] = 0.1
+        return out
+
+
+def components_of(scene, classification: str = "pure") -> tuple[str, ...]:
+    return scene_components(scene.lobes_present(), classification)
+
+
+__all__ = ["COMPONENTS", "FrameTrace", "ViewFilms", "components_of"]

@@ -1,0 +1,505 @@
+"""The progressive session: the per-frame loop of paper Figure 8 (DESIGN.md sections 6, 7).
+
+Each frame: the view's G-buffer -> indicators -> smoothed (``metric.IndicatorSmoother``)
+-> importances (``app.importance``) -> convergence of each component on the displayed
+image (``app.noise``) -> allocation (``app.allocation``: water-filling under the frame's
+time budget) -> tracing (``app.progressive``) -> a consistent :class:`Snapshot`.
+
+A background thread runs the loop (:meth:`Session.start`); a display reads
+:meth:`Session.snapshot` whenever it likes and never waits for the tracer.  Commands
+(view, camera, policy, mode, target...) are queued and applied by the tracer thread
+between frames; a command also interrupts the frame in progress at its next chunk, so the
+first snapshot after a change (a low-sample D image) arrives within about one frame time.
+:meth:`Session.step` runs the same loop synchronously, for tests and the bench.
+
+Policies: ``perceptual`` (the importance model, default ``paper``), ``balanced`` (equal
+weights), ``oracle`` (equal weights, noise from the true error against a reference),
+``full`` (the plain full path tracer, every class from the same paths: the baseline) and
+``uniform`` (separate estimators at equal samples per pixel, as ``pic render`` does).
+Modes: ``fps`` (each frame gets 1 / fps seconds) and ``quality`` (frames of
+``QUALITY_FRAME_SECONDS`` until the quality fraction reaches the target, then idle).
+
+Weights of the allocation come from :mod:`app.importance` (D and H included); the quality
+fraction is sum_j w_j c_j / sum_j w_j over the components the view has, with c_j the
+measured convergence.  The metric's own prediction, eq 14 over ID/IG/IS, is reported too.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .allocation import Allocation, ComponentModel, allocate
+from .importance import ImportanceModel, Weights, predicted_quality
+from .noise import convergence, display_slope, relative_noise, true_relative_error
+from .progressive import FrameTrace, ViewFilms
+
+POLICIES = ("perceptual", "balanced", "uniform", "full", "oracle")
+MODES = ("fps", "quality")
+QUALITY_FRAME_SECONDS = 0.1
+MIN_FPS, MAX_FPS = 0.01, 1000.0
+NOISE_PRIOR = 1.0  # k_j before a component has two samples per pixel
+COST_PRIOR_PATH = 1.5e-6  # seconds per camera path before anything is measured
+COST_PRIOR_INDIRECT = 3e-6  # seconds per indirect sample before anything is measured
+COST_SMOOTHING = 0.3  # weight of a new cost measurement in the running estimate
+FIRST_FRAME_FRACTION = 0.5  # of the frame budget, for the D-only first frame after a change
+
+
+class SessionError(RuntimeError):
+    """An exception raised in the session's tracer thread, re-raised for the caller."""
+
+
+@dataclass
+class Settings:
+    policy: str = "perceptual"
+    mode: str = "fps"
+    fps: float = 10.0
+    target: float = 0.9
+    importance: str = "paper"  # paper | equal | a .toml parameter file
+    exposure: float | None = None  # display exposure in stops; None: automatic
+
+    def validate(self) -> "Settings":
+        from .cli import UsageError
+
+        if self.policy not in POLICIES:
+            raise UsageError(f"--policy: unknown {self.policy!r} (choose from {', '.join(POLICIES)})")
+        if self.mode not in MODES:
+            raise UsageError(f"--mode: unknown {self.mode!r} (choose from {', '.join(MODES)})")
+        if not (isinstance(self.fps, (int, float)) and math.isfinite(self.fps) and self.fps > 0):
+            raise UsageError(f"--fps must be a positive number, got {self.fps}")
+        if not (MIN_FPS <= self.fps <= MAX_FPS):
+            raise UsageError(f"--fps must lie in [{MIN_FPS:g}, {MAX_FPS:g}], got {self.fps:g}")
+        if not (isinstance(self.target, (int, float)) and math.isfinite(self.target) and 0 < self.target <= 1):
+            raise UsageError(f"--target must lie in (0, 1], got {self.target}")
+        if self.exposure is not None and not math.isfinite(self.exposure):
+            raise UsageError(f"--exposure must be finite, got {self.exposure}")
+        return self
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A consistent state of the films, never modified after it is published.
+
+    mean, variance : per component (H, W, 3) float32 linear radiance and variance of the mean
+    samples : per component (H, W) sample counts (for H and the shared policies: camera paths)
+    spp : per component samples per pixel so far (D: camera paths; ID/IG/IS/H: expected paths
+      that continued into the class)
+    """
+
+    frame: int
+    view: object
+    components: tuple[str, ...]
+    mean: dict
+    variance: dict
+    samples: dict
+    spp: dict
+    gbuffer: object
+    weights: Weights
+    convergence: dict
+    allocation: Allocation | None
+    shares: dict  # measured share of this frame's tracing seconds per component
+    seconds: dict  # tracing seconds per component since the last change
+    quality: float  # the quality fraction (module docstring)
+    predicted_quality: float  # eq 14 (a_i = 0) with the measured c_j
+    converged_quality: float
+    converged: bool  # constant quality: target reached, refinement stopped
+    exposure_scale: float
+    elapsed: float  # session seconds (frames' wall time) since the last change
+    frame_seconds: float
+    trace_seconds: float
+    metric_ms: float
+    rays_per_second: float
+    discarded: int
+    settings: Settings
+
+    def image(self, name: str) -> np.ndarray:
+        """(H, W, 3) float32 of a component, gold (all) or silver (all but H)."""
+        if name == "gold":
+            return sum(self.mean[c] for c in self.components).astype(np.float32)
+        if name == "silver":
+            return sum(self.mean[c] for c in self.components if c != "H").astype(np.float32)
+        if name in self.mean:
+            return self.mean[name]
+        h, w = self.gbuffer.depth.shape
+        return np.zeros((h, w, 3), np.float32)
+
+
+class Session:
+    """Progressive rendering of one view with per-component allocation."""
+
+    def __init__(self, scene, view, settings: Settings | None = None, *, seed: int = 0, max_bounces: int = 4,
+                 classification: str = "pure", integrator=None, reference: dict | None = None):
+        from tracer.integrator import Integrator
+
+        self.scene = scene
+        self.settings = (settings or Settings()).validate()
+        self.seed = int(seed)
+        self.classification = classification
+        self.integrator = integrator or Integrator(scene, max_bounces=max_bounces, classification=classification)
+        self.reference = reference  # component -> (H, W, 3) linear, for the oracle
+        self._lock = threading.Condition()
+        self._pending: dict = {}
+        self._interrupt = threading.Event()
+        self._stop = False
+        self._paused = False
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._snapshot: Snapshot | None = None
+        self._frames = 0
+        self._cost = {"D": None}  # seconds per spp (D: per camera path pass), smoothed
+        self._rate: dict[str, float] = {}
+        self._overhead = 0.0  # non-tracing seconds per frame, smoothed
+        self._reset(view)
+
+    # ------------------------------------------------------------------ public control
+    def start(self) -> "Session":
+        with self._lock:
+            if self._thread is not None and self._thread.is_alive():
+                return self
+            self._stop = False
+            self._error = None
+            self._thread = threading.Thread(target=self._run, name="pic-session", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Stop the tracer thread (waits for the frame in progress); re-raises its error."""
+        with self._lock:
+            self._stop = True
+            self._interrupt.set()
+            self._lock.notify_all()
+            thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+            if thread.is_alive():
+                raise SessionError("the tracer thread did not stop")
+        with self._lock:
+            self._thread = None
+        self._raise_error()
+
+    close = stop
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def pause(self) -> None:
+        with self._lock:
+            self._paused = True
+            self._interrupt.set()
+
+    def resume(self) -> None:
+        with self._lock:
+            self._paused = False
+            self._lock.notify_all()
+
+    @property
+    def running(self) -> bool:
+        t = self._thread
+        return t is not None and t.is_alive()
+
+    def snapshot(self) -> Snapshot | None:
+        """The latest consistent snapshot (None before the first frame); never blocks on tracing."""
+        with self._lock:
+            self._raise_error_locked()
+            return self._snapshot
+
+    def set_view(self, view) -> None:
+        """Change the camera or view: refinement restarts."""
+        self._command("view", view)
+
+    def set_scene(self, scene, view) -> None:
+        self._command("scene", (scene, view))
+
+    def update(self, **settings) -> None:
+        """Change settings (policy, mode, fps, target, importance, exposure); validated now."""
+        new = replace(self.settings, **settings).validate()
+        if new.importance != self.settings.importance and new.importance not in ("paper", "equal"):
+            from .importance import check_model
+
+            check_model(new.importance)
+        self._command("settings", new)
+
+    def step(self, seconds: float) -> Snapshot:
+        """Run frames synchronously (no thread) until ``seconds`` of session time have passed;
+        the last frame is shortened to end on time.  Returns the latest snapshot."""
+        if self.running:
+            raise SessionError("step() while the tracer thread runs")
+        end = self._elapsed + max(0.0, float(seconds))
+        while True:
+            self._apply_pending()
+            left = end - self._elapsed
+            if left <= 1e-9 or (self._converged and not self._pending):
+                break
+            self._frame(limit=left)
+        self._raise_error()
+        return self._snapshot
+
+    # ------------------------------------------------------------------ internals
+    def _command(self, kind: str, value) -> None:
+        with self._lock:
+            self._raise_error_locked()
+            self._pending[kind] = value
+            self._interrupt.set()
+            self._lock.notify_all()
+
+    def _raise_error_locked(self) -> None:
+        if self._error is not None:
+            err = self._error
+            raise SessionError(f"tracer thread failed: {type(err).__name__}: {err}") from err
+
+    def _raise_error(self) -> None:
+        with self._lock:
+            self._raise_error_locked()
+
+    def _reset(self, view) -> None:
+        """New view (or scene or policy): fresh films, smoother and statistics."""
+        from metric import IndicatorSmoother
+
+        separate = self.settings.policy == "uniform"
+        self.view = view
+        self.films = ViewFilms(self.scene, view, self.integrator, seed=self.seed,
+                               classification=self.classification, separate=separate)
+        self.components = self.films.components
+        self.smoother = IndicatorSmoother()
+        model = {"balanced": "equal", "oracle": "equal", "full": "equal", "uniform": "equal"}.get(
+            self.settings.policy, self.settings.importance)
+        self.model = ImportanceModel(model, self.scene.metric_params, self.components)
+        self._noise_pixels = self.films.sample_pixels()
+        for c, r in self.films.lobe_rates().items():
+            self._rate.setdefault(c, r)
+        self._elapsed = 0.0
+        self._first = True
+        self._converged = False
+        self._last_t = None
+        self._exposure = None
+        self._frame_index = 0
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, {}
+            self._interrupt.clear()
+        if not pending:
+            return
+        if "scene" in pending:
+            from tracer.integrator import Integrator
+
+            scene, view = pending["scene"]
+            self.scene = scene
+            self.integrator = Integrator(scene, max_bounces=self.integrator.max_vertex - 1,
+                                         classification=self.classification)
+            self._rate = {}
+            self._reset(view)
+        if "settings" in pending:
+            old = self.settings
+            self.settings = pending["settings"]
+            if (old.policy, old.importance) != (self.settings.policy, self.settings.importance):
+                self._reset(self.view)
+            elif (old.mode, old.target) != (self.settings.mode, self.settings.target):
+                self._converged = False
+        if "view" in pending:
+            self._reset(pending["view"])
+
+    def _run(self) -> None:
+        try:
+            while True:
+                with self._lock:
+                    while not self._stop and not self._pending and (self._paused or self._converged):
+                        self._lock.wait(0.5)
+                    if self._stop:
+                        return
+                self._apply_pending()
+                if self._paused or self._converged:
+                    continue
+                self._frame()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            with self._lock:
+                self._error = exc
+                self._lock.notify_all()
+
+    def _budget(self) -> float:
+        if self.settings.mode == "quality":
+            return QUALITY_FRAME_SECONDS
+        return 1.0 / self.settings.fps
+
+    # ------------------------------------------------------------------ one frame
+    def _frame(self, limit: float | None = None) -> None:
+        t0 = time.perf_counter()
+        period = self._budget() if limit is None else min(self._budget(), limit)
+        trace_budget = max(period - self._overhead, 0.25 * period)
+        weights, metric_ms = self._weights(t0)
+        conv, ratio = self._convergence()
+        policy = self.settings.policy
+        alloc = None
+        deadline = t0 + trace_budget
+        films = self.films
+        if self._first:
+            # The first frame after a change: a low-sample D image, quickly.
+            first = FIRST_FRAME_FRACTION * trace_budget
+            n = self._paths_for(first)
+            if films.separate:
+                ft = films.trace_separate(n / films.n_pix, deadline=t0 + first, interrupt=self._interrupt,
+                                          only=("D",))
+            else:
+                ft = films.trace_shared(n, {}, deadline=t0 + first, interrupt=self._interrupt)
+            self._first = False
+        elif policy == "uniform":
+            per_spp = sum(self._cost.get(f"sep:{c}") or COST_PRIOR_PATH * films.n_pix * 2
+                          for c in films.dedicated) + (self._cost.get("sep:H") or 0.0)
+            spp = max(trace_budget / max(per_spp, 1e-12), 1.0 / films.n_pix)
+            ft = films.trace_separate(spp, deadline=deadline, interrupt=self._interrupt)
+        elif policy == "full":
+            keep = {c: 1.0 for c in self.components if c != "D"}
+            per_path = self._path_cost(keep)
+            ft = films.trace_shared(self._count(trace_budget / per_path), keep, deadline=deadline,
+                                    interrupt=self._interrupt)
+        else:
+            alloc = self._allocate(weights, ratio, trace_budget)
+            keep = {c: q for c, q in alloc.keep.items() if q > 0.0}
+            ft = films.trace_shared(self._count(alloc.paths * films.n_pix), keep, deadline=deadline,
+                                    interrupt=self._interrupt)
+        self._learn(ft, policy)
+        t1 = time.perf_counter()
+        snap = self._publish(t0, t1, ft, weights, metric_ms, conv, alloc)
+        frame_seconds = time.perf_counter() - t0
+        self._overhead = 0.7 * self._overhead + 0.3 * max(0.0, frame_seconds - ft.seconds)
+        self._elapsed += frame_seconds
+        with self._lock:
+            self._snapshot = replace(snap, elapsed=self._elapsed, frame_seconds=frame_seconds)
+            self._lock.notify_all()
+
+    def _paths_for(self, seconds: float) -> int:
+        return self._count(seconds / self._path_cost({}))
+
+    def _count(self, paths: float) -> int:
+        """Paths to request: at least one small batch so every frame makes progress."""
+        if not math.isfinite(paths):
+            paths = 1 << 22
+        return int(min(max(paths, 256), 1 << 24))
+
+    def _path_cost(self, keep: dict) -> float:
+        """Seconds per camera path with survival ``keep`` (measured, else a prior)."""
+        t_d = self._cost.get("D")
+        per = (t_d / self.films.n_pix) if t_d else COST_PRIOR_PATH
+        for c, q in keep.items():
+            t = self._cost.get(c)
+            per += q * self._rate.get(c, 0.5) * ((t / self.films.n_pix) if t else COST_PRIOR_INDIRECT)
+        return max(per, 1e-12)
+
+    def _weights(self, t0: float) -> tuple[Weights, float]:
+        from metric import gbuffer_indicators
+
+        tm = time.perf_counter()
+        dt = 0.0 if self._last_t is None else t0 - self._last_t
+        self._last_t = t0
+        ind = self.smoother.update(gbuffer_indicators(self.films.gbuffer), dt)
+        weights = self.model.weights(ind)
+        return weights, 1e3 * (time.perf_counter() - tm)
+
+    def _convergence(self) -> tuple[dict, dict]:
+        """c_j and noise/signal per component on the displayed image (noise-pixel subset)."""
+        m, v = self.films.stats_at(self._noise_pixels)
+        gold = sum(m.values())
+        slope = display_slope(gold, self._exposure_scale(gold))
+        conv, ratio = {}, {}
+        for c in self.components:
+            if self.settings.policy == "oracle" and self.reference is not None:
+                ref = self.reference[c].reshape(-1, 3)[self._noise_pixels]
+                r = true_relative_error(m[c], ref, slope)
+            else:
+                r = relative_noise(m[c], v[c], slope)[2]
+            if self.films.samples.get(c, 0.0) <= 0.0:
+                r = math.inf
+            ratio[c] = r
+            conv[c] = convergence(r)
+        return conv, ratio
+
+    def _exposure_scale(self, gold_sub: np.ndarray) -> float:
+        if self.settings.exposure is not None:
+            return 2.0 ** self.settings.exposure
+        from .imageio import auto_exposure
+
+        scale = auto_exposure(gold_sub.reshape(-1, 1, 3))
+        self._exposure = scale if self._exposure is None else 0.8 * self._exposure + 0.2 * scale
+        return self._exposure
+
+    def _allocate(self, weights: Weights, ratio: dict, budget: float) -> Allocation:
+        s = self.films.samples
+
+        def noise(c):
+            r = ratio.get(c, math.inf)
+            if s.get(c, 0.0) < 2.0 or not math.isfinite(r):
+                return NOISE_PRIOR
+            return r * math.sqrt(s[c] + 1.0)
+
+        n_pix = self.films.n_pix
+        t_d = self._cost.get("D") or COST_PRIOR_PATH * n_pix
+        d = ComponentModel(weights.weight.get("D", 1.0), noise("D"), t_d, s.get("D", 0.0), 1.0)
+        ind = {}
+        for c in self.components:
+            if c == "D":
+                continue
+            ind[c] = ComponentModel(weights.weight.get(c, 0.0), noise(c),
+                                    self._cost.get(c) or COST_PRIOR_INDIRECT * n_pix, s.get(c, 0.0),
+                                    min(1.0, self._rate.get(c, 0.5)))
+        return allocate(d, ind, budget)
+
+    def _learn(self, ft: FrameTrace, policy: str) -> None:
+        """Update the running per-sample costs and first-vertex rates from a frame."""
+        if ft.paths <= 0 or ft.seconds <= 0:
+            return
+        n_pix = self.films.n_pix
+        per_ray = ft.seconds / max(ft.total_rays, 1)
+
+        def smooth(key, value):
+            old = self._cost.get(key)
+            self._cost[key] = value if old is None else (1 - COST_SMOOTHING) * old + COST_SMOOTHING * value
+
+        if self.films.separate:
+            for c, rays in ft.rays.items():
+                if rays > 0:
+                    # seconds per sample per pixel of that estimator
+                    paths = ft.paths / max(len(self.films.dedicated) + ("H" in self.components), 1)
+                    smooth(f"sep:{c}", per_ray * rays / (paths / n_pix))
+            return
+        smooth("D", per_ray * ft.rays.get("D", 0) / (ft.paths / n_pix))
+        for c in self.components:
+            if c == "D":
+                continue
+            arrivals = ft.arrivals.get(c, 0)
+            self._rate[c] = (0.7 * self._rate[c] + 0.3 * arrivals / ft.paths) if c in self._rate \
+                else arrivals / ft.paths
+            survivors = arrivals * ft.keep.get(c, 0.0)
+            if survivors > 0 and ft.rays.get(c, 0) > 0:
+                smooth(c, per_ray * ft.rays[c] / (survivors / n_pix))
+
+    def _publish(self, t0, t1, ft, weights, metric_ms, conv, alloc) -> Snapshot:
+        mean, var, count = self.films.stats()
+        present = [c for c in self.components if weights.weight.get(c, 0.0) > 0.0] or ["D"]
+        wsum = sum(weights.weight.get(c, 0.0) for c in present)
+        if wsum > 0:
+            quality = sum(weights.weight.get(c, 0.0) * conv.get(c, 0.0) for c in present) / wsum
+        else:
+            quality = conv.get("D", 0.0)
+        q, q_max = predicted_quality(weights, conv)
+        if self.settings.mode == "quality" and quality >= self.settings.target and \
+                self.films.samples.get("D", 0) >= 2:
+            self._converged = True
+        total = sum(ft.rays.values())
+        shares = {c: (ft.rays.get(c, 0) / total if total else 0.0) for c in self.components}
+        self._frame_index += 1
+        self._frames += 1
+        return Snapshot(
+            frame=self._frame_index, view=self.view, components=self.components, mean=mean, variance=var,
+            samples=count, spp=dict(self.films.samples), gbuffer=self.films.gbuffer, weights=weights,
+            convergence=conv, allocation=alloc, shares=shares, seconds=dict(self.films.seconds),
+            quality=float(quality), predicted_quality=float(q), converged_quality=float(q_max),
+            converged=self._converged, exposure_scale=float(self._exposure or 1.0), elapsed=0.0,
+            frame_seconds=0.0, trace_seconds=ft.seconds, metric_ms=metric_ms,
+            rays_per_second=(total / ft.seconds if ft.seconds > 0 else 0.0), discarded=self.films.discarded,
+            settings=self.settings)
