@@ -16,7 +16,8 @@ class UsageError(ValueError):
 def user_errors() -> tuple[type[BaseException], ...]:
     """Exception types whose message is meant for the user (one line, exit 2)."""
     types: list[type[BaseException]] = [UsageError]
-    for mod, name in (("tracer.errors", "SceneError"), ("metric.errors", "MetricInputError")):
+    for mod, name in (("tracer.errors", "SceneError"), ("metric.errors", "MetricInputError"),
+                      ("app.composite", "GLUnavailable")):
         try:
             types.append(getattr(importlib.import_module(mod), name))
         except (ImportError, AttributeError):

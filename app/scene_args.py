@@ -15,9 +15,9 @@ DEFAULT_FOV = 45.0
 CLI_RESOLUTION = (512, 512)
 
 
-def add_scene_arguments(p, *, views: bool = True) -> None:
+def add_scene_arguments(p, *, views: bool = True, required: bool = True) -> None:
     """--scene/--view plus the camera flags of the bare-mesh form."""
-    p.add_argument("--scene", required=True,
+    p.add_argument("--scene", required=required,
                    help="scene name in assets/scenes (see `pic scenes`), a .toml scene file, or a bare "
                    ".obj/.gltf/.glb mesh")
     if views:

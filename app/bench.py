@@ -1,0 +1,405 @@
+"""Error against run time (DESIGN.md section 7): ``pic bench``'s machinery.
+
+A converged reference of the view is rendered once with the plain full tracer and cached
+(``reference_path``): two independent halves (seeds A and B, ``spp / 2`` each), so the
+reference's own noise is known: with r = (A + B) / 2, E[(x - r)^2] = E[(x - truth)^2] +
+Var(r) and Var(r) is estimated per pixel by (A - B)^2 / 4, which is subtracted from the
+MSE and the relative MSE (never below 0).  FLIP cannot be corrected that way; the FLIP of
+half A against half B is reported as the reference's own floor.
+
+Each policy then runs a :class:`app.session.Session` synchronously (``step``) for the
+same wall-clock budget; at geometric checkpoints in time the session is paused (the
+scoring is not timed) and the composite of its snapshot (all components, weight 1) is
+read back from the GL composite shader in linear mode (EGL; numpy's identical reference
+mapping when no GL context can be made) and scored against the reference: RMSE, relative
+MSE = mean((x - r)^2 / (r^2 + 0.01)) over pixels and channels, and HDR-FLIP
+(``flip-evaluator``).
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REFERENCE_VERSION = 1
+RELMSE_EPS = 0.01
+CHECKPOINTS_PER_OCTAVE = 1
+MIN_CHECKPOINT = 0.05  # seconds
+
+
+def cache_dir() -> Path:
+    """Where references are cached: $PIC_CACHE_DIR, else $XDG_CACHE_HOME/pic, else ~/.cache/pic."""
+    if os.environ.get("PIC_CACHE_DIR"):
+        return Path(os.environ["PIC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "pic" / "references"
+
+
+def scene_digest(scene, view, *, spp: int, max_bounces: int, classification: str) -> str:
+    h = hashlib.sha256()
+    for a in (scene.tri_vertices, scene.tri_normals, scene.tri_uvs, scene.tri_material, scene.materials,
+              scene.environment, scene.textures.data):
+        h.update(np.ascontiguousarray(a).tobytes())
+    meta = {"v": REFERENCE_VERSION, "eye": list(map(float, view.eye)), "look_at": list(map(float, view.look_at)),
+            "up": list(map(float, view.up)), "fov": float(view.fov_deg), "res": [view.width, view.height],
+            "spp": int(spp), "max_bounces": int(max_bounces), "classification": classification}
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    return h.hexdigest()[:24]
+
+
+@dataclass
+class Reference:
+    """Per-component reference halves: a[c], b[c] (H, W, 3) float32."""
+
+    a: dict
+    b: dict
+    spp: int
+    path: Path | None
+    seconds: float = 0.0
+    cached: bool = False
+
+    @property
+    def components(self) -> tuple[str, ...]:
+        return tuple(self.a)
+
+    def component(self, c: str) -> np.ndarray:
+        return 0.5 * (self.a[c].astype(np.float64) + self.b[c].astype(np.float64))
+
+    @property
+    def gold(self) -> np.ndarray:
+        return sum(self.component(c) for c in self.components)
+
+    @property
+    def gold_halves(self) -> tuple[np.ndarray, np.ndarray]:
+        return (sum(self.a[c].astype(np.float64) for c in self.components),
+                sum(self.b[c].astype(np.float64) for c in self.components))
+
+
+def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classification: str = "pure",
+                     progress=None, cache: Path | None = None) -> Reference:
+    """The converged reference (cached under ``cache``, default :func:`cache_dir`)."""
+    from tracer.camera import camera_basis
+    from tracer.estimators import make_estimator, scene_components
+    from tracer.film import Film
+    from tracer.integrator import Integrator
+    from tracer.render import sample_batches, warm_up
+
+    cache = cache_dir() if cache is None else Path(cache)
+    key = scene_digest(scene, view, spp=spp, max_bounces=max_bounces, classification=classification)
+    path = cache / f"{scene.name}-{view.name}-{view.width}x{view.height}-{spp}spp-{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                comps = [str(c) for c in z["components"]]
+                return Reference({c: z[f"a_{c}"] for c in comps}, {c: z[f"b_{c}"] for c in comps}, spp, path,
+                                 float(z["seconds"]), True)
+        except (OSError, KeyError, ValueError):
+            pass  # unreadable cache entry: render again and replace it
+    comps = scene_components(scene.lobes_present(), classification)
+    integ = Integrator(scene, max_bounces=max_bounces, classification=classification)
+    cam = camera_basis(view)
+    est = make_estimator("full", comps)
+    warm_up(integ, est, cam)
+    halves = []
+    t0 = time.perf_counter()
+    n = view.width * view.height
+    for half in range(2):
+        film = Film.empty(comps, view.width, view.height)
+        for pix, smp in sample_batches(np.arange(n), 0, spp // 2, integ.batch):
+            integ.trace(est, cam, pix, smp, film, seed=1_000_003 + 7 * half,
+                        progress=progress)
+        halves.append({c: film.mean(c).astype(np.float32) for c in comps})
+    seconds = time.perf_counter() - t0
+    ref = Reference(halves[0], halves[1], spp, path, seconds, False)
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".partial.npz")
+        np.savez_compressed(tmp, components=np.array(comps), seconds=seconds,
+                            **{f"a_{c}": ref.a[c] for c in comps}, **{f"b_{c}": ref.b[c] for c in comps})
+        os.replace(tmp, path)
+    except OSError:
+        ref.path = None  # cache not writable: the reference is used but not kept
+    return ref
+
+
+# ---------------------------------------------------------------------- scoring
+class Scorer:
+    """Scores composites against a reference (error measures of DESIGN.md section 7)."""
+
+    def __init__(self, reference: Reference, *, use_gl: bool = True):
+        self.ref = reference
+        self.gold = reference.gold
+        a, b = reference.gold_halves
+        self._var_ref = (a - b) ** 2 / 4.0  # per-pixel Var(r) estimate
+        self._den = self.gold ** 2 + RELMSE_EPS
+        self.compositor = None
+        self.gl_error = None
+        if use_gl:
+            try:
+                from .composite import Compositor, create_headless_context
+
+                self._ctx = create_headless_context()
+                self.compositor = Compositor(self._ctx)
+            except Exception as exc:  # noqa: BLE001 - GL is optional for scoring; numpy is identical
+                self.gl_error = f"{type(exc).__name__}: {exc}"
+        self.floor_flip = self.flip(a.astype(np.float32), b.astype(np.float32))
+
+    @property
+    def backend(self) -> str:
+        return "gl" if self.compositor is not None else "numpy"
+
+    def composite(self, snapshot) -> np.ndarray:
+        """The linear gold composite of a snapshot, through the GL composite shader."""
+        from .composite import composite_reference
+
+        weights = {c: 1.0 for c in snapshot.components}
+        if self.compositor is not None:
+            self.compositor.clear()
+            for c in snapshot.components:
+                self.compositor.upload(c, snapshot.mean[c])
+            return self.compositor.render(weights, 0.0, "clip", mode="linear")
+        return composite_reference({c: snapshot.mean[c] for c in snapshot.components}, weights, 0.0, "clip",
+                                   mode="linear")
+
+    def flip(self, image: np.ndarray, reference: np.ndarray | None = None) -> float:
+        import flip_evaluator
+
+        ref = self.gold if reference is None else reference
+        _, mean, _ = flip_evaluator.evaluate(np.ascontiguousarray(ref, np.float32),
+                                             np.ascontiguousarray(image, np.float32), "HDR")
+        return float(mean)
+
+    def score(self, image: np.ndarray) -> dict:
+        x = np.asarray(image, np.float64)
+        err2 = (x - self.gold) ** 2
+        mse = max(float(np.mean(err2 - self._var_ref)), 0.0)
+        rel = max(float(np.mean((err2 - self._var_ref) / self._den)), 0.0)
+        return {"flip": self.flip(image), "rmse": math.sqrt(mse), "relmse": rel,
+                "rmse_raw": math.sqrt(float(np.mean(err2))), "relmse_raw": float(np.mean(err2 / self._den))}
+
+    def close(self) -> None:
+        if self.compositor is not None:
+            self.compositor.release()
+            self._ctx.release()
+            self.compositor = None
+
+
+def checkpoints(budget: float) -> list[float]:
+    """Geometric checkpoints: budget, budget/2, ... down to MIN_CHECKPOINT (ascending)."""
+    out = [budget]
+    while out[-1] / 2.0 >= MIN_CHECKPOINT:
+        out.append(out[-1] / 2.0)
+    return sorted(out)
+
+
+# ---------------------------------------------------------------------- runs
+ROW_FIELDS = ("scene", "view", "policy", "repeat", "checkpoint", "seconds", "flip", "rmse", "relmse",
+              "rmse_raw", "relmse_raw", "quality", "predicted_q", "frames", "rays_per_s",
+              "spp_D", "spp_ID", "spp_IG", "spp_IS", "spp_H",
+              "sec_D", "sec_ID", "sec_IG", "sec_IS", "sec_H", "flags")
+
+
+def warm_kernels(scene, view, integrator, *, max_bounces: int, classification: str) -> float:
+    """Compile (or load) every kernel a session uses, outside any timed run; returns seconds."""
+    from .session import Session, Settings
+
+    t0 = time.perf_counter()
+    tiny = view.with_resolution(8, 8)
+    for policy in ("perceptual", "uniform"):
+        Session(scene, tiny, Settings(policy=policy, fps=100.0, importance="equal"), max_bounces=max_bounces,
+                classification=classification, integrator=integrator).step(0.05)
+    return time.perf_counter() - t0
+
+
+def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Scorer, *, fps: float,
+               importance: str, max_bounces: int, classification: str, reference: Reference,
+               integrator=None, on_checkpoint=None) -> list[dict]:
+    """One policy, one repeat: rows at every checkpoint."""
+    from .session import Session, Settings
+
+    settings = Settings(policy=policy, mode="fps", fps=fps, importance=importance)
+    ref = {c: reference.component(c) for c in reference.components}
+    session = Session(scene, view, settings, seed=1 + repeat, max_bounces=max_bounces,
+                      classification=classification, integrator=integrator, reference=ref)
+    rows = []
+    done = 0.0
+    for i, cp in enumerate(checkpoints(budget)):
+        snap = session.step(cp - done)
+        done = snap.elapsed
+        s = scorer.score(scorer.composite(snap))
+        row = {"scene": scene.name, "view": view.name, "policy": policy, "repeat": repeat, "checkpoint": i,
+               "seconds": round(snap.elapsed, 6), **{k: round(v, 8) for k, v in s.items()},
+               "quality": round(snap.quality, 6), "predicted_q": round(snap.predicted_quality, 6),
+               "frames": snap.frame, "rays_per_s": round(snap.rays_per_second, 1),
+               "flags": " ".join(snap.weights.flags)}
+        for c in ("D", "ID", "IG", "IS", "H"):
+            row[f"spp_{c}"] = round(snap.spp.get(c, 0.0), 4)
+            row[f"sec_{c}"] = round(snap.seconds.get(c, 0.0), 5)
+        rows.append(row)
+        if on_checkpoint is not None:
+            on_checkpoint(row)
+    return rows
+
+
+def time_to_reach(rows: list[dict], level: float) -> float | None:
+    """Seconds a run (rows of one policy and repeat, ascending) needs to reach FLIP <= level:
+    log-log interpolation between checkpoints; None if never reached."""
+    prev = None
+    for r in rows:
+        if r["flip"] <= level:
+            if prev is None or prev["flip"] <= level:
+                return r["seconds"]
+            t0, t1 = math.log(prev["seconds"]), math.log(r["seconds"])
+            f0, f1 = math.log(prev["flip"]), math.log(max(r["flip"], 1e-12))
+            if f1 == f0:
+                return r["seconds"]
+            return math.exp(t0 + (math.log(level) - f0) * (t1 - t0) / (f1 - f0))
+        prev = r
+    return None
+
+
+def runs_of(rows, scene, view, policy):
+    out = {}
+    for r in rows:
+        if (r["scene"], r["view"], r["policy"]) == (scene, view, policy):
+            out.setdefault(r["repeat"], []).append(r)
+    return [sorted(v, key=lambda r: r["seconds"]) for _, v in sorted(out.items())]
+
+
+def summarise(rows: list[dict], policies: list[str], budget: float) -> dict:
+    """Per view: the full tracer's median FLIP at the budget, and each policy's median time to
+    reach it, as seconds and as a ratio of the budget (< 1: faster than the full tracer)."""
+    views = sorted({(r["scene"], r["view"]) for r in rows}, key=lambda sv: (sv[0], str(sv[1])))
+    out = {}
+    for scene, view in views:
+        entry = {}
+        full_runs = runs_of(rows, scene, view, "full")
+        finals = [run[-1]["flip"] for run in full_runs if run]
+        target = statistics.median(finals) if finals else None
+        entry["full_flip_at_budget"] = target
+        for p in policies:
+            runs = runs_of(rows, scene, view, p)
+            if not runs:
+                continue
+            final = [run[-1]["flip"] for run in runs]
+            times = [time_to_reach(run, target) for run in runs] if target is not None else []
+            reached = [t for t in times if t is not None]
+            med = statistics.median(reached) if len(reached) * 2 > len(times) else None
+            entry[p] = {"flip_at_budget": statistics.median(final),
+                        "time_to_full_flip": med,
+                        "ratio_to_budget": (med / budget) if med is not None else None,
+                        "reached": f"{len(reached)}/{len(times)}"}
+        out[f"{scene}:{view}"] = entry
+    return out
+
+
+def levels_table(rows, policies, levels) -> dict:
+    """Median time (over repeats) each policy needs to reach each FLIP level, per view."""
+    views = sorted({(r["scene"], r["view"]) for r in rows}, key=lambda sv: (sv[0], str(sv[1])))
+    out = {}
+    for scene, view in views:
+        out[f"{scene}:{view}"] = {}
+        for p in policies:
+            runs = runs_of(rows, scene, view, p)
+            if not runs:
+                continue
+            cells = {}
+            for lv in levels:
+                ts = [time_to_reach(run, lv) for run in runs]
+                ok = [t for t in ts if t is not None]
+                cells[f"{lv:g}"] = statistics.median(ok) if len(ok) * 2 > len(ts) else None
+            out[f"{scene}:{view}"][p] = cells
+    return out
+
+
+def rows_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=ROW_FIELDS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
+
+
+POLICY_COLOURS = {"perceptual": "#d62728", "balanced": "#1f77b4", "uniform": "#7f7f7f", "full": "#2ca02c",
+                  "oracle": "#9467bd"}
+
+
+def plot(rows: list[dict], policies: list[str], path: Path, title: str, floor: float | None = None) -> None:
+    """Log-log FLIP against seconds: median over repeats per policy, min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+    for p in policies:
+        runs = [r for r in (runs_of(rows, rows[0]["scene"], rows[0]["view"], p) if rows else []) if r]
+        if not runs:
+            continue
+        k = min(len(r) for r in runs)
+        t = np.array([[r[i]["seconds"] for i in range(k)] for r in runs])
+        f = np.array([[r[i]["flip"] for i in range(k)] for r in runs])
+        ts = np.median(t, axis=0)
+        ax.plot(ts, np.median(f, axis=0), "-o", ms=3, color=POLICY_COLOURS.get(p), label=p)
+        if len(runs) > 1:
+            ax.fill_between(ts, f.min(axis=0), f.max(axis=0), color=POLICY_COLOURS.get(p), alpha=0.15, lw=0)
+    if floor is not None and floor > 0:
+        ax.axhline(floor, color="k", lw=0.8, ls=":", label="reference's own FLIP")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds (wall clock, 2 cores)")
+    ax.set_ylabel("HDR-FLIP against the reference")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------- constant frame rate
+def frame_rate_run(scene, view, *, fps: float, seconds: float, policy: str, importance: str,
+                   max_bounces: int, classification: str, integrator=None) -> dict:
+    """Achieved frame times of the constant-frame-rate controller (synchronous frames)."""
+    from .session import Session, Settings
+
+    session = Session(scene, view, Settings(policy=policy, mode="fps", fps=fps, importance=importance),
+                      max_bounces=max_bounces, classification=classification, integrator=integrator)
+    times = []
+    metric = []
+    while sum(times) < seconds:
+        before = session.snapshot().frame if session.snapshot() else 0
+        snap = session.step(1.0 / fps)
+        if snap.frame == before:
+            break
+        times.append(snap.frame_seconds)
+        metric.append(snap.metric_ms)
+    times = times[1:] or times  # the first frame after a change is deliberately short
+    target = 1.0 / fps
+    return {"scene": scene.name, "view": view.name, "res": f"{view.width}x{view.height}", "fps": fps,
+            "policy": policy, "frames": len(times), "target_ms": 1e3 * target,
+            "median_ms": 1e3 * statistics.median(times), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+            "within_10pct": float(np.mean(np.abs(np.array(times) - target) <= 0.1 * target)),
+            "metric_ms_median": statistics.median(metric)}
+
+
+def write_json(path: Path, doc: dict) -> None:
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False, default=_json_default) + "\n", encoding="utf-8")
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,313 @@
+"""`pic bench`: error against run time per allocation policy, and achieved frame times."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from ..cli import UsageError
+from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
+
+ALL_SCENES = ("office", "kitchen")
+DEFAULT_POLICIES = "perceptual,balanced,uniform,full,oracle"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="error against run time per allocation policy (and frame times)",
+                       description="Render a converged reference once (cached), run each allocation policy "
+                       "for the same wall-clock budget, and record at geometric checkpoints HDR-FLIP, RMSE "
+                       "and relative MSE of the composite against the reference, the predicted quality, "
+                       "samples and seconds per component and rays/s. Writes bench.json, bench.csv, a log-log "
+                       "plot per view and a table of the time each policy needs to reach FLIP levels. "
+                       "--frame-rate measures the constant-frame-rate controller instead.")
+    add_scene_arguments(p, required=False)
+    p.add_argument("--all", action="store_true", help="every view of office and kitchen, with a summary table")
+    p.add_argument("--budget", type=float, default=4.0, help="seconds per policy run")
+    p.add_argument("--policies", default=DEFAULT_POLICIES, help="comma-separated policies")
+    p.add_argument("--repeats", type=int, default=3, help="independent runs per policy (seeds 1..R)")
+    p.add_argument("--importance", default="paper",
+                   help="importance model of the perceptual policy: paper, equal or a .toml parameter file")
+    p.add_argument("--fps", type=float, default=10.0,
+                   help="frame rate of the sessions (frames are the unit of re-allocation)")
+    p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
+                   help="samples per pixel of the cached reference (two independent halves)")
+    p.add_argument("--levels", default=None,
+                   help="FLIP levels of the time-to-reach table [default: 0.4,0.3,0.2,0.15,0.1,0.07,0.05]")
+    p.add_argument("--frame-rate", dest="frame_rate", default=None, metavar="FPS[,FPS]",
+                   help="measure achieved frame times at these targets instead (with --res, comma-separated "
+                   "resolutions allowed)")
+    p.add_argument("--seconds", type=float, default=5.0, help="--frame-rate: seconds per measurement")
+    p.add_argument("--max-bounces", type=int, default=4, help="indirect bounces")
+    p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
+    p.add_argument("--out", type=Path, required=True, help="output directory (replaced only if pic wrote it)")
+    p.add_argument("--force", action="store_true", help="replace --out even if pic did not write it")
+    p.add_argument("--json", action="store_true", help="also print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _positive(value: float, flag: str) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{flag} must be a positive number of seconds, got {value}")
+    return value
+
+
+def parse_policies(text: str) -> list[str]:
+    from ..session import POLICIES
+
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [p for p in names if p not in POLICIES]
+    if bad or not names:
+        raise UsageError(f"--policies: unknown {', '.join(bad) or '(none)'} (choose from {', '.join(POLICIES)})")
+    return list(dict.fromkeys(names))
+
+
+def parse_levels(text: str | None) -> list[float]:
+    if text is None:
+        return [0.4, 0.3, 0.2, 0.15, 0.1, 0.07, 0.05]
+    try:
+        levels = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise UsageError(f"--levels: expected comma-separated FLIP values, got {text!r}") from None
+    if not levels or not all(0 < v < 1 for v in levels):
+        raise UsageError(f"--levels: FLIP levels lie in (0, 1), got {text!r}")
+    return levels
+
+
+def run(args) -> int:
+    from ..importance import check_model
+    from ..outputs import OutputDir
+    from ..session import Settings
+
+    _positive(args.budget, "--budget")
+    _positive(args.seconds, "--seconds")
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
+    if args.reference_spp < 2:
+        raise UsageError(f"--reference-spp must be >= 2, got {args.reference_spp}")
+    if args.max_bounces < 0:
+        raise UsageError("--max-bounces must be >= 0")
+    policies = parse_policies(args.policies)
+    levels = parse_levels(args.levels)
+    check_model(args.importance)
+    Settings(fps=args.fps).validate()
+    fps_targets = None
+    if args.frame_rate is not None:
+        try:
+            fps_targets = [float(t) for t in args.frame_rate.split(",") if t.strip()]
+        except ValueError:
+            raise UsageError(f"--frame-rate: expected comma-separated numbers, got {args.frame_rate!r}") from None
+        for f in fps_targets:
+            Settings(fps=f).validate()
+    resolutions = [parse_resolution(r) for r in (args.res or "128x128").split(",") if r.strip()]
+    if fps_targets is None and len(resolutions) != 1:
+        raise UsageError("--res: one resolution (several only with --frame-rate)")
+    if args.all and args.scene:
+        raise UsageError("--all runs office and kitchen; leave out --scene")
+    if not args.all and not args.scene:
+        raise UsageError("give --scene S (and --view V), or --all")
+    views = _views(args, resolutions[0])
+    from ..scene_args import load_from_args as _unused  # noqa: F401  (views are validated above)
+
+    with OutputDir(args.out, "bench", force=args.force) as out:
+        if fps_targets is not None:
+            code = _frame_rates(args, views, fps_targets, resolutions, out)
+        else:
+            code = _error_vs_time(args, views, policies, levels, out)
+        out.commit()
+    return code
+
+
+def _views(args, res):
+    """[(scene, view)] for --scene/--view or --all (validated before any work)."""
+    from tracer.scene_file import load_scene
+
+    if not args.all:
+        if args.res is None:
+            args.res = f"{res[0]}x{res[1]}"
+        scene, view = load_from_args(args)
+        return [(scene, view.with_resolution(*res))]
+    out = []
+    for name in ALL_SCENES:
+        scene = load_scene(name)
+        for v in scene.views.values():
+            out.append((scene, v.with_resolution(*res)))
+    return out
+
+
+def _bar(total: float, quiet: bool, desc: str):
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=round(total, 2), unit="s", desc=desc, mininterval=0.5,
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+
+
+def _error_vs_time(args, views, policies, levels, out) -> int:
+    from tracer.integrator import Integrator
+
+    from .. import bench
+
+    rows, references = [], {}
+    interrupted = False
+    t_start = time.perf_counter()
+    bar = _bar(len(views) * len(policies) * args.repeats * args.budget, args.quiet, "bench")
+    try:
+        for scene, view in views:
+            key = f"{scene.name}:{view.name}"
+            if bar is not None:
+                bar.set_description(f"{key} reference")
+            ref = bench.render_reference(scene, view, spp=args.reference_spp, max_bounces=args.max_bounces,
+                                         classification=args.classification, cache=args.cache)
+            scorer = bench.Scorer(ref)
+            references[key] = {"path": str(ref.path) if ref.path else None, "spp": ref.spp,
+                               "seconds": round(ref.seconds, 2), "cached": ref.cached,
+                               "own_flip": scorer.floor_flip, "scoring": scorer.backend,
+                               "gl_error": scorer.gl_error}
+            integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification)
+            bench.warm_kernels(scene, view, integ, max_bounces=args.max_bounces,
+                               classification=args.classification)
+            view_rows = []
+            try:
+                for policy in policies:
+                    for rep in range(args.repeats):
+                        if bar is not None:
+                            bar.set_description(f"{key} {policy} {rep + 1}/{args.repeats}")
+                        last = [0.0]
+
+                        def tick(row, last=last):
+                            if bar is not None:
+                                now = min(row["seconds"], args.budget)
+                                bar.update(round(max(now - last[0], 0.0), 3))
+                                last[0] = now
+
+                        r = bench.run_policy(scene, view, policy, rep, args.budget, scorer, fps=args.fps,
+                                             importance=args.importance, max_bounces=args.max_bounces,
+                                             classification=args.classification, reference=ref,
+                                             integrator=integ, on_checkpoint=tick)
+                        view_rows.extend(r)
+            finally:
+                rows.extend(view_rows)
+                scorer.close()
+                if view_rows:
+                    bench.plot(view_rows, policies, out.staging / f"{scene.name}-{view.name}.png",
+                               f"{key} {view.width}x{view.height}, budget {args.budget:g} s, "
+                               f"{args.repeats} repeats", floor=references[key]["own_flip"])
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+    summary = bench.summarise(rows, policies, args.budget)
+    table = bench.levels_table(rows, policies, levels)
+    doc = {"written_by": "pic bench", "interrupted": interrupted,
+           "config": {"policies": policies, "budget": args.budget, "repeats": args.repeats, "fps": args.fps,
+                      "importance": args.importance, "reference_spp": args.reference_spp,
+                      "max_bounces": args.max_bounces, "classification": args.classification,
+                      "views": [f"{s.name}:{v.name}" for s, v in views],
+                      "resolution": [views[0][1].width, views[0][1].height]},
+           "references": references, "seconds": round(time.perf_counter() - t_start, 1),
+           "summary": summary, "time_to_flip": table, "rows": rows}
+    bench.write_json(out.staging / "bench.json", doc)
+    (out.staging / "bench.csv").write_text(bench.rows_csv(rows), encoding="utf-8")
+    text = format_summary(summary, table, policies, args.budget)
+    (out.staging / "summary.txt").write_text(text + "\n", encoding="utf-8")
+    print(text)
+    if args.json:
+        import json
+
+        print(json.dumps({"summary": summary, "time_to_flip": table}, indent=2))
+    if interrupted:
+        print(f"pic bench: interrupted; {len(rows)} rows kept in {args.out}/", file=sys.stderr)
+        return 130
+    print(f"wrote {args.out}/ (bench.json, bench.csv, summary.txt, {len(views)} plot(s))")
+    return 0
+
+
+def _fmt(x, spec=".2f"):
+    return "-" if x is None else format(x, spec)
+
+
+def format_summary(summary, table, policies, budget) -> str:
+    lines = [f"time to reach the full tracer's FLIP at {budget:g} s, as a fraction of the budget "
+             "(< 1: faster than the full tracer)"]
+    others = [p for p in policies if p != "full"]
+    vw = max([14] + [len(v) + 2 for v in summary])
+    head = f"{'view':<{vw}}{'full FLIP':>10}" + "".join(f"{p:>12}" for p in others)
+    lines += [head, "-" * len(head)]
+    for view, e in summary.items():
+        lines.append(f"{view:<{vw}}{_fmt(e.get('full_flip_at_budget'), '.4f'):>10}"
+                     + "".join(f"{_fmt((e.get(p) or {}).get('ratio_to_budget')):>12}" for p in others))
+    lines += ["", "FLIP at the budget (median over repeats)"]
+    head = f"{'view':<{vw}}" + "".join(f"{p:>12}" for p in policies)
+    lines += [head, "-" * len(head)]
+    for view, e in summary.items():
+        lines.append(f"{view:<{vw}}" + "".join(f"{_fmt((e.get(p) or {}).get('flip_at_budget'), '.4f'):>12}"
+                                            for p in policies))
+    lines += ["", "seconds to reach FLIP levels (median over repeats; - = not reached)"]
+    for view, per in table.items():
+        levels = list(next(iter(per.values())).keys()) if per else []
+        lines.append(f"{view}: " + "  ".join(f"{lv:>6}" for lv in levels))
+        for p, cells in per.items():
+            lines.append(f"  {p:<11}" + "  ".join(f"{_fmt(cells[lv]):>6}" for lv in levels))
+    return "\n".join(lines)
+
+
+def _frame_rates(args, views, fps_targets, resolutions, out) -> int:
+    import csv
+    import io
+
+    from tracer.integrator import Integrator
+
+    from .. import bench
+
+    policy = parse_policies(args.policies)[0] if args.policies != DEFAULT_POLICIES else "perceptual"
+    rows = []
+    interrupted = False
+    bar = _bar(len(views) * len(resolutions) * len(fps_targets) * args.seconds, args.quiet, "frame rate")
+    try:
+        for scene, view in views:
+            integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification)
+            bench.warm_kernels(scene, view, integ, max_bounces=args.max_bounces,
+                               classification=args.classification)
+            for res in resolutions:
+                for fps in fps_targets:
+                    if bar is not None:
+                        bar.set_description(f"{scene.name}:{view.name} {res[0]}x{res[1]} {fps:g} fps")
+                    rows.append(bench.frame_rate_run(scene, view.with_resolution(*res), fps=fps,
+                                                     seconds=args.seconds, policy=policy,
+                                                     importance=args.importance, max_bounces=args.max_bounces,
+                                                     classification=args.classification, integrator=integ))
+                    if bar is not None:
+                        bar.update(args.seconds)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+    bench.write_json(out.staging / "frame_rate.json", {"written_by": "pic bench --frame-rate",
+                                                       "interrupted": interrupted, "policy": policy,
+                                                       "rows": rows})
+    buf = io.StringIO()
+    fields = ["scene", "view", "res", "fps", "policy", "frames", "target_ms", "median_ms", "p95_ms",
+              "within_10pct", "metric_ms_median"]
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()})
+    (out.staging / "frame_rate.csv").write_text(buf.getvalue(), encoding="utf-8")
+    head = f"{'view':<14}{'res':>9}{'target ms':>11}{'median ms':>11}{'p95 ms':>9}{'within 10%':>12}{'metric ms':>11}"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(f"{r['scene'] + ':' + str(r['view']):<14}{r['res']:>9}{r['target_ms']:>11.1f}{r['median_ms']:>11.1f}"
+              f"{r['p95_ms']:>9.1f}{100 * r['within_10pct']:>11.0f}%{r['metric_ms_median']:>11.2f}")
+    if interrupted:
+        print(f"pic bench: interrupted; {len(rows)} rows kept in {args.out}/", file=sys.stderr)
+        return 130
+    print(f"wrote {args.out}/ (frame_rate.json, frame_rate.csv)")
+    return 0
