@@ -6,13 +6,17 @@ normals and uvs, a local material index per triangle and a list of
 from each file format's material model to our lobes is documented in
 ``assets/README.md``; in short:
 
-* MTL: Kd -> rho_d, Ks + Ns -> Phong glossy, illum 3/5/8 -> mirror (rho_s = Ks),
-  illum 4/6/7/9 -> smooth dielectric (ior = Ni, tint = Tf), Ke -> emission,
-  map_Kd -> diffuse texture (multiplied by Kd when given).
-* glTF metallic-roughness -> Lambert + GGX, alpha = roughness^2.
+* MTL written by Blender: read back as Blender's importer does (Kd base colour, Ns ->
+  roughness 1 - sqrt(Ns / 1000), Ks specular level, Ka metallic for illum 3/5/8) into the
+  glTF lobes below.  Other MTL: Kd -> rho_d, Ks + Ns -> Phong glossy, illum 3/5/8 -> a metal
+  reflecting Ks (a mirror only for high or absent Ns, else GGX), illum 4/6/7/9 -> smooth
+  dielectric (ior = Ni, tint = Tf), Ke -> emission, map_Kd -> diffuse texture (multiplied by
+  Kd when given, -s/-o applied to the uvs).
+* glTF metallic-roughness -> Lambert + GGX, alpha = roughness^2, metallic and base colour
+  per texel (baked diffuse and glossy textures), emission texture per texel.
 
 Files from the wild often break energy conservation; :func:`conserve_energy`
-scales their lobes down to a per-channel sum of 1 and logs a warning.
+scales their lobes down by one common factor to a largest channel sum of 1 and logs a warning.
 UVs use one convention: (0, 0) is the bottom-left of the image.
 """
 from __future__ import annotations
