@@ -45,6 +45,7 @@ class ComponentModel:
     cost: float  # t_j seconds per sample (D: per camera path)
     samples: float = 0.0  # M_j, samples so far
     rate: float = 1.0  # r_j, samples of j available per camera path (D: 1)
+    power: float = 1.0  # p in c_j(N) = 1 - (k_j / sqrt(N + 1))^p: 1 noise, 2 variance
 
 
 @dataclass
@@ -68,21 +69,23 @@ class Allocation:
 
 
 def _value(c: ComponentModel, extra: float) -> float:
-    return -c.weight * c.noise / math.sqrt(c.samples + extra + 1.0)
+    return -c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (0.5 * c.power)
 
 
 def _marginal(c: ComponentModel, extra: float) -> float:
-    return 0.5 * c.weight * c.noise / (c.samples + extra + 1.0) ** 1.5
+    h = 0.5 * c.power
+    return h * c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (h + 1.0)
 
 
 def _unconstrained(c: ComponentModel, lam: float) -> float:
     """Samples of ``c`` whose marginal gain per second exceeds ``lam`` (no cap)."""
-    wk = c.weight * c.noise
+    h = 0.5 * c.power
+    wk = c.weight * c.noise ** c.power
     if wk <= 0.0 or c.rate <= 0.0:
         return 0.0
     if lam <= 0.0:
         return math.inf
-    return max(0.0, (wk / (2.0 * lam * max(c.cost, MIN_COST))) ** (2.0 / 3.0) - c.samples - 1.0)
+    return max(0.0, (h * wk / (lam * max(c.cost, MIN_COST))) ** (1.0 / (h + 1.0)) - c.samples - 1.0)
 
 
 def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: float, n_max: float):
@@ -124,6 +127,8 @@ def allocate(d: ComponentModel, indirect: dict[str, ComponentModel], budget: flo
     """Water-filling: the (n, m_j) that maximise predicted quality within ``budget`` seconds."""
     ind = {j: c for j, c in indirect.items()}
     for name, c in (("D", d), *ind.items()):
+        if not (isinstance(c.power, (int, float)) and math.isfinite(c.power) and c.power > 0.0):
+            raise ValueError(f"allocation: {name}.power must be positive, got {c.power!r}")
         for attr in ("weight", "noise", "cost", "samples", "rate"):
             v = getattr(c, attr)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):

@@ -70,7 +70,10 @@ class ViewFilms:
         self.gbuffer = render_gbuffer_with(scene, self.camera)
         self.order = np.random.default_rng(self.seed + 7919).permutation(self.n_pix).astype(np.int64)
         self.separate = separate
-        self.full = Film.empty(self.components, self.width, self.height)
+        # Shared paths change their survival probabilities from frame to frame, so the shared
+        # film weights each class's samples by that frame's probability (tracer.film).
+        self.full = Film.empty(self.components, self.width, self.height, weighted=not separate)
+        self._arrivals = {c: 1.0 for c in self.components}  # last frame's, for the H weight
         self.cursor = {"full": 0}
         self.dedicated: dict[str, Film] = {}
         if separate:
@@ -111,13 +114,15 @@ class ViewFilms:
             q[CLASS_NAMES.index(c)] = min(1.0, max(0.0, float(v)))
         records = tuple(c for c in self.components if c == "D" or q[CLASS_NAMES.index(c)] > 0.0)
         est = Estimator("full", records, L.ALL_LOBES, 5)
+        weight = self.class_weights(q, records)
         counts = ClassCounts()
         self.integrator.class_counts = counts
         t0 = time.perf_counter()
         paths = discarded = 0
         try:
             for pix, smp in self._chunks("full", int(n_paths), deadline, interrupt):
-                st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=q)
+                st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=q,
+                                           class_weight=weight)
                 paths += st.paths
                 discarded += st.discarded
         finally:
@@ -127,7 +132,31 @@ class ViewFilms:
                         {c: int(counts.arrivals[CLASS_NAMES.index(c)]) for c in self.components},
                         {c: float(q[CLASS_NAMES.index(c)]) for c in self.components}, discarded)
         self._account(ft, records)
+        for c in ("ID", "IG", "IS"):
+            if c in self.components and ft.arrivals.get(c, 0) > 0:
+                self._arrivals[c] = float(ft.arrivals[c])
         return ft
+
+    def class_weights(self, q: np.ndarray, records) -> np.ndarray:
+        """Sample weight per class for a frame with survival probabilities ``q``: D 1; ID/IG/IS
+        their q; H its q times the mean survival of the first classes it passes through
+        (weighted by the last frame's arrivals; a class not recorded has no roulette).  Fixed
+        before the frame's samples are drawn, so the weighted means stay unbiased."""
+        w = np.ones(len(CLASS_NAMES))
+        through, total = 0.0, 0.0
+        for c in ("ID", "IG", "IS"):
+            if c in self.components:
+                i = CLASS_NAMES.index(c)
+                rec = c in records
+                if rec:
+                    w[i] = q[i]
+                a = max(self._arrivals.get(c, 0.0), 1e-9)
+                through += a * (q[i] if rec else 1.0)
+                total += a
+        if "H" in self.components:
+            i = CLASS_NAMES.index("H")
+            w[i] = max(q[i] * (through / total if total > 0 else 1.0), 1e-6)
+        return w
 
     def _account(self, ft: FrameTrace, records) -> None:
         total = max(ft.total_rays, 1)
@@ -202,27 +231,31 @@ class ViewFilms:
         return self.order[: min(k, self.n_pix)]
 
     def stats_at(self, pixels: np.ndarray):
-        """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each."""
+        """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each
+        (the same estimates as :meth:`stats`, on a subset)."""
         out_m, out_v = {}, {}
-        f = self.full
-        for i, c in enumerate(f.names):
-            n = f.count[i, pixels][:, None].astype(np.float64)
-            s = f.sum[i, pixels]
-            q = f.sumsq[i, pixels]
-            m = np.divide(s, n, out=np.zeros_like(s), where=n > 0)
-            v = np.divide(q - n * m * m, n * (n - 1.0), out=np.zeros_like(s), where=n > 1)
+        for c in self.full.names:
+            m, v, q1 = self._moments(self.full, c, pixels)
             if c in self.dedicated:
-                d = self.dedicated[c]
-                nd = d.count[0, pixels][:, None].astype(np.float64)
-                md = np.divide(d.sum[0, pixels], nd, out=np.zeros_like(s), where=nd > 0)
-                vd = np.divide(d.sumsq[0, pixels] - nd * md * md, nd * (nd - 1.0), out=np.zeros_like(s),
-                               where=nd > 1)
-                tot = n + nd
-                m = np.divide(n * m + nd * md, tot, out=np.zeros_like(s), where=tot > 0)
-                v = np.divide(n * n * v + nd * nd * vd, tot * tot, out=np.zeros_like(s), where=tot > 0)
+                md, vd, q1d = self._moments(self.dedicated[c], c, pixels)
+                tot = q1 + q1d
+                m = np.divide(q1 * m + q1d * md, tot, out=np.zeros_like(m), where=tot > 0)
+                v = np.divide(q1 * q1 * v + q1d * q1d * vd, tot * tot, out=np.zeros_like(m), where=tot > 0)
             out_m[c] = m
-            out_v[c] = np.maximum(v, 0.0)
+            out_v[c] = v
         return out_m, out_v
+
+    @staticmethod
+    def _moments(film: Film, name: str, pixels: np.ndarray):
+        s = film.slot(name)
+        q1, q2 = (a[pixels][:, None] for a in film.weights(name))
+        s1 = film.sum[s, pixels]
+        s2 = film.sumsq[s, pixels]
+        m = np.divide(s1, q1, out=np.zeros_like(s1), where=q1 > 0)
+        den = q1 * q1 - q2
+        ok = (den > 1e-12 * q1 * q1) & (film.count[s, pixels][:, None] > 1)
+        v = np.divide(s2 - q2 * m * m, den, out=np.zeros_like(s1), where=ok)
+        return m, np.maximum(v, 0.0), q1
 
     def lobe_rates(self) -> dict[str, float]:
         """Share of pixels whose visible material has each component's lobe (a first guess of

@@ -41,7 +41,8 @@ POLICIES = ("perceptual", "balanced", "uniform", "full", "oracle")
 MODES = ("fps", "quality")
 QUALITY_FRAME_SECONDS = 0.1
 MIN_FPS, MAX_FPS = 0.01, 1000.0
-NOISE_PRIOR = 1.0  # k_j before a component has two samples per pixel
+NOISE_PRIOR = 1.0  # k_D before D has been measured
+MIN_MEASURED_SAMPLES = 256  # samples (over the whole image) before a noise constant is measured
 COST_PRIOR_PATH = 1.5e-6  # seconds per camera path before anything is measured
 COST_PRIOR_INDIRECT = 3e-6  # seconds per indirect sample before anything is measured
 COST_SMOOTHING = 0.3  # weight of a new cost measurement in the running estimate
@@ -140,6 +141,7 @@ class Session:
         self.classification = classification
         self.integrator = integrator or Integrator(scene, max_bounces=max_bounces, classification=classification)
         self.reference = reference  # component -> (H, W, 3) linear, for the oracle
+        self.power = 1.0
         self._lock = threading.Condition()
         self._pending: dict = {}
         self._interrupt = threading.Event()
@@ -402,21 +404,25 @@ class Session:
         return weights, 1e3 * (time.perf_counter() - tm)
 
     def _convergence(self) -> tuple[dict, dict]:
-        """c_j and noise/signal per component on the displayed image (noise-pixel subset)."""
+        """Per component on the displayed image (noise-pixel subset): the convergence c_j (noise
+        over the component's own signal) and the allocation's noise ratio (noise over the
+        displayed composite's signal: what the viewer sees of that component's noise)."""
         m, v = self.films.stats_at(self._noise_pixels)
         gold = sum(m.values())
         slope = display_slope(gold, self._exposure_scale(gold))
+        image_signal = float(np.sqrt(np.mean((slope * gold) ** 2))) if gold.size else 0.0
         conv, ratio = {}, {}
         for c in self.components:
             if self.settings.policy == "oracle" and self.reference is not None:
                 ref = self.reference[c].reshape(-1, 3)[self._noise_pixels]
-                r = true_relative_error(m[c], ref, slope)
+                own = true_relative_error(m[c], ref, slope)
+                noise = float(np.sqrt(np.mean((slope * (m[c] - ref)) ** 2)))
             else:
-                r = relative_noise(m[c], v[c], slope)[2]
+                noise, _, own = relative_noise(m[c], v[c], slope)
             if self.films.samples.get(c, 0.0) <= 0.0:
-                r = math.inf
-            ratio[c] = r
-            conv[c] = convergence(r)
+                own = math.inf
+            conv[c] = convergence(own)
+            ratio[c] = noise / image_signal if image_signal > 0 and math.isfinite(own) else math.inf
         return conv, ratio
 
     def _exposure_scale(self, gold_sub: np.ndarray) -> float:
@@ -430,23 +436,31 @@ class Session:
 
     def _allocate(self, weights: Weights, ratio: dict, budget: float) -> Allocation:
         s = self.films.samples
+        n_pix = self.films.n_pix
+
+        def measured(c):
+            r = ratio.get(c, math.inf)
+            return s.get(c, 0.0) * n_pix >= MIN_MEASURED_SAMPLES and math.isfinite(r)
+
+        k_d = ratio["D"] * math.sqrt(s["D"] + 1.0) if measured("D") else NOISE_PRIOR
 
         def noise(c):
-            r = ratio.get(c, math.inf)
-            if s.get(c, 0.0) < 2.0 or not math.isfinite(r):
-                return NOISE_PRIOR
-            return r * math.sqrt(s[c] + 1.0)
+            if measured(c):
+                return ratio[c] * math.sqrt(s[c] + 1.0)
+            # Before a component has samples enough to measure: D's noise constant (optimistic
+            # enough that every component is explored within its first few frames).
+            return k_d
 
-        n_pix = self.films.n_pix
         t_d = self._cost.get("D") or COST_PRIOR_PATH * n_pix
-        d = ComponentModel(weights.weight.get("D", 1.0), noise("D"), t_d, s.get("D", 0.0), 1.0)
+        p = self.power
+        d = ComponentModel(weights.weight.get("D", 1.0), noise("D"), t_d, s.get("D", 0.0), 1.0, p)
         ind = {}
         for c in self.components:
             if c == "D":
                 continue
             ind[c] = ComponentModel(weights.weight.get(c, 0.0), noise(c),
                                     self._cost.get(c) or COST_PRIOR_INDIRECT * n_pix, s.get(c, 0.0),
-                                    min(1.0, self._rate.get(c, 0.5)))
+                                    min(1.0, self._rate.get(c, 0.5)), p)
         return allocate(d, ind, budget)
 
     def _learn(self, ft: FrameTrace, policy: str) -> None:

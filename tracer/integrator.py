@@ -13,7 +13,8 @@ import numpy as np
 from .camera import CameraBasis, generate_camera_rays
 from .estimators import Estimator
 from .film import Film
-from .path_kernels import CLASS_NAMES, N_CLASSES, compact_rays, compact_shadows, flush_paths, resolve_shadows, shade
+from .path_kernels import (CLASS_NAMES, N_CLASSES, compact_rays, compact_shadows, flush_paths, flush_paths_weighted,
+                           resolve_shadows, shade)
 from .scene import Scene
 
 DEFAULT_BATCH = 1 << 17
@@ -152,7 +153,7 @@ class Integrator:
 
     def trace(self, estimator: Estimator, camera: CameraBasis, pixel: np.ndarray, sample: np.ndarray,
               film: Film, *, seed: int = 0, progress=None, weight: np.ndarray | None = None,
-              class_keep: np.ndarray | None = None) -> TraceStats:
+              class_keep: np.ndarray | None = None, class_weight: np.ndarray | None = None) -> TraceStats:
         """Trace one path per (pixel[i], sample[i]) with ``estimator``; add them to ``film``.
 
         pixel, sample : (n,) int64.  ``film`` must have a slot per recorded class.
@@ -161,6 +162,8 @@ class Integrator:
         class_keep : optional (5,) survival probability per class (D, ID, IG, IS, H) at the first
           vertex of that class, weighted by its inverse (default all 1: the plain estimator).
           A class with probability 0 must not be recorded by ``estimator`` (it would be biased).
+        class_weight : (5,) sample weight per class for a weighted ``film`` (``tracer.film``;
+          default all 1); it must not depend on the samples of this call.
         ``progress`` is called with the number of paths finished after each batch.
         """
         pixel = np.ascontiguousarray(pixel, np.int64)
@@ -175,6 +178,11 @@ class Integrator:
         for c in estimator.records:
             if keep[CLASS_NAMES.index(c)] <= 0.0 and c != "D":
                 raise ValueError(f"class {c} is recorded with survival probability 0 (biased)")
+        cw = np.ones(N_CLASSES) if class_weight is None else np.ascontiguousarray(class_weight, np.float64)
+        if cw.shape != (N_CLASSES,) or not np.all(np.isfinite(cw) & (cw > 0.0)):
+            raise ValueError(f"class_weight must be {N_CLASSES} positive finite weights, got {cw}")
+        if class_weight is not None and not film.weighted:
+            raise ValueError("class_weight needs a weighted film (Film.empty(..., weighted=True))")
         slots = np.full(N_CLASSES, -1, np.int32)
         for c, s in zip(estimator.records, range(len(estimator.records))):
             slots[list(("D", "ID", "IG", "IS", "H")).index(c)] = film.slot(c)
@@ -249,7 +257,11 @@ class Integrator:
                                  self.ray_o32, self.ray_d32)
                 active, spare = spare, active
                 clock.mark("compact_rays")
-            d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)
+            if film.weighted:
+                d = flush_paths_weighted(pix, self.acc[:m], slots, cw, film.sum, film.sumsq, film.count,
+                                         film.wsum, film.w2sum)
+            else:
+                d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)
             clock.mark("flush")
             film.discarded += d
             stats.add(TraceStats(m, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))

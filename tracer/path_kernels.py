@@ -404,3 +404,35 @@ def flush_paths(pixel, acc, class_slot, film_sum, film_sumsq, film_count):
                     film_sum[s, p, ch] += x
                     film_sumsq[s, p, ch] += x * x
     return discarded
+
+
+@njit(cache=True)
+def flush_paths_weighted(pixel, acc, class_slot, class_weight, film_sum, film_sumsq, film_count,
+                         film_wsum, film_w2sum):
+    """:func:`flush_paths` for a weighted film: class c's sample x counts as w x with weight
+    w = class_weight[c] (``tracer.film``); a discarded sample adds its weight but no value."""
+    discarded = 0
+    for i in range(pixel.shape[0]):
+        finite = True
+        for c in range(N_CLASSES):
+            if class_slot[c] >= 0:
+                for ch in range(3):
+                    if not math.isfinite(acc[i, c, ch]):
+                        finite = False
+        if not finite:
+            discarded += 1
+        p = pixel[i]
+        for c in range(N_CLASSES):
+            s = class_slot[c]
+            if s < 0:
+                continue
+            w = class_weight[c]
+            film_count[s, p] += 1
+            film_wsum[s, p] += w
+            film_w2sum[s, p] += w * w
+            if finite:
+                for ch in range(3):
+                    x = w * acc[i, c, ch]
+                    film_sum[s, p, ch] += x
+                    film_sumsq[s, p, ch] += x * x
+    return discarded
