@@ -29,7 +29,7 @@ budget that no component can use goes to more paths (D is always rendered).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 INDIRECT = ("ID", "IG", "IS", "H")
 MIN_COST = 1e-12  # seconds; a zero measured cost is treated as this
@@ -46,6 +46,9 @@ class ComponentModel:
     samples: float = 0.0  # M_j, samples so far
     rate: float = 1.0  # r_j, samples of j available per camera path (D: 1)
     power: float = 1.0  # p in c_j(N) = 1 - (k_j / sqrt(N + 1))^p: 1 noise, 2 variance
+    dedicated_cost: float | None = None  # t'_j per sample of a dedicated estimator (no cap); None: none
+    bonus: float = 0.0  # gain per sample from what each sample also feeds (a shared ID path that
+    #                    later turns hybrid is an H sample too), linearised at the current state
 
 
 @dataclass
@@ -53,8 +56,9 @@ class Allocation:
     """One frame's plan: n paths, m_j samples and the survival probabilities q_j = m_j/(r_j n)."""
 
     paths: float
-    samples: dict[str, float] = field(default_factory=dict)  # m_j for each indirect component
-    keep: dict[str, float] = field(default_factory=dict)  # q_j in [0, 1]
+    samples: dict[str, float] = field(default_factory=dict)  # m_j for each indirect component (all sources)
+    dedicated: dict[str, float] = field(default_factory=dict)  # of which from dedicated estimators
+    keep: dict[str, float] = field(default_factory=dict)  # q_j in [0, 1] (shared paths)
     seconds: dict[str, float] = field(default_factory=dict)  # planned seconds per component (D: paths)
     gain: float = 0.0  # G(n, m) - G(0, 0)
 
@@ -69,35 +73,51 @@ class Allocation:
 
 
 def _value(c: ComponentModel, extra: float) -> float:
-    return -c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (0.5 * c.power)
+    return -c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (0.5 * c.power) + c.bonus * extra
 
 
 def _marginal(c: ComponentModel, extra: float) -> float:
     h = 0.5 * c.power
-    return h * c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (h + 1.0)
+    return h * c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (h + 1.0) + c.bonus
 
 
 def _unconstrained(c: ComponentModel, lam: float) -> float:
     """Samples of ``c`` whose marginal gain per second exceeds ``lam`` (no cap)."""
     h = 0.5 * c.power
     wk = c.weight * c.noise ** c.power
-    if wk <= 0.0 or c.rate <= 0.0:
+    if (wk <= 0.0 and c.bonus <= 0.0) or c.rate <= 0.0 and c.dedicated_cost is None:
         return 0.0
-    if lam <= 0.0:
+    price = lam * max(c.cost, MIN_COST) - c.bonus
+    if price <= 0.0:
         return math.inf
-    return max(0.0, (h * wk / (lam * max(c.cost, MIN_COST))) ** (1.0 / (h + 1.0)) - c.samples - 1.0)
+    if wk <= 0.0:
+        return 0.0
+    return max(0.0, (h * wk / price) ** (1.0 / (h + 1.0)) - c.samples - 1.0)
+
+
+def _split(c: ComponentModel, lam: float, cap: float) -> tuple[float, float, bool]:
+    """(shared, dedicated, capped) samples of ``c`` at price ``lam`` with shared samples <= cap."""
+    u_s = _unconstrained(c, lam)
+    if u_s <= cap:
+        return u_s, 0.0, False
+    ded = 0.0
+    if c.dedicated_cost is not None:
+        u_d = _unconstrained(replace(c, cost=max(c.dedicated_cost, MIN_COST), bonus=0.0), lam)
+        ded = max(0.0, u_d - cap)
+    return cap, ded, True
 
 
 def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: float, n_max: float):
-    """Best (n, m) for price ``lam`` per second, n <= n_max (the path count the budget affords)."""
-    u = {j: _unconstrained(c, lam) for j, c in ind.items()}
+    """Best (n, shared, dedicated) for price ``lam`` per second, n <= n_max."""
     t_d = max(d.cost, MIN_COST)
 
     def dphi(n: float) -> float:
         g = _marginal(d, n) - lam * t_d
-        for j, c in ind.items():
-            if c.rate > 0.0 and c.rate * n < u[j]:
-                g += c.rate * (_marginal(c, c.rate * n) - lam * max(c.cost, MIN_COST))
+        for c in ind.values():
+            if c.rate > 0.0:
+                shared, ded, capped = _split(c, lam, c.rate * n)
+                if capped:
+                    g += c.rate * (_marginal(c, shared + ded) - lam * max(c.cost, MIN_COST))
         return g
 
     if dphi(0.0) <= 0.0:
@@ -115,12 +135,21 @@ def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: floa
             if hi - lo <= 1e-11 * max(1.0, hi):
                 break
         n = 0.5 * (lo + hi)
-    m = {j: min(u[j], c.rate * n) for j, c in ind.items()}
-    return n, m
+    shared, ded = {}, {}
+    for j, c in ind.items():
+        shared[j], ded[j], _ = _split(c, lam, c.rate * n) if c.rate > 0.0 else (0.0, 0.0, False)
+        if c.rate <= 0.0 and c.dedicated_cost is not None:
+            ded[j] = _unconstrained(replace(c, cost=max(c.dedicated_cost, MIN_COST), rate=1.0, bonus=0.0), lam)
+    return n, shared, ded
 
 
-def _cost(d: ComponentModel, ind: dict[str, ComponentModel], n: float, m: dict[str, float]) -> float:
-    return n * max(d.cost, MIN_COST) + sum(m[j] * max(c.cost, MIN_COST) for j, c in ind.items())
+def _cost(d: ComponentModel, ind: dict[str, ComponentModel], n: float, shared: dict, ded: dict) -> float:
+    total = n * max(d.cost, MIN_COST)
+    for j, c in ind.items():
+        total += shared[j] * max(c.cost, MIN_COST)
+        if ded.get(j, 0.0) > 0.0:
+            total += ded[j] * max(c.dedicated_cost, MIN_COST)
+    return total
 
 
 def allocate(d: ComponentModel, indirect: dict[str, ComponentModel], budget: float) -> Allocation:
@@ -129,67 +158,81 @@ def allocate(d: ComponentModel, indirect: dict[str, ComponentModel], budget: flo
     for name, c in (("D", d), *ind.items()):
         if not (isinstance(c.power, (int, float)) and math.isfinite(c.power) and c.power > 0.0):
             raise ValueError(f"allocation: {name}.power must be positive, got {c.power!r}")
-        for attr in ("weight", "noise", "cost", "samples", "rate"):
+        for attr in ("weight", "noise", "cost", "samples", "rate", "bonus"):
             v = getattr(c, attr)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"allocation: {name}.{attr} must be finite and >= 0, got {v!r}")
+        v = c.dedicated_cost
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+            raise ValueError(f"allocation: {name}.dedicated_cost must be finite and >= 0, got {v!r}")
     if not (math.isfinite(budget) and budget >= 0.0):
         raise ValueError(f"allocation: budget must be finite and >= 0, got {budget!r}")
     t_d = max(d.cost, MIN_COST)
     n_max = budget / t_d
+    zero = {j: 0.0 for j in ind}
     if budget == 0.0:
-        return _finish(d, ind, 0.0, {j: 0.0 for j in ind})
-    useful = (d.weight * d.noise > 0.0) or any(c.weight * c.noise > 0.0 and c.rate > 0.0 for c in ind.values())
+        return _finish(d, ind, 0.0, zero, zero)
+
+    def reachable(c):
+        return c.rate > 0.0 or c.dedicated_cost is not None
+
+    useful = (d.weight * d.noise > 0.0) or any((c.weight * c.noise > 0.0 or c.bonus > 0.0) and reachable(c)
+                                                  for c in ind.values())
     if not useful:  # nothing to gain anywhere: D is always rendered, so spend it on paths
-        return _finish(d, ind, n_max, {j: 0.0 for j in ind})
+        return _finish(d, ind, n_max, zero, zero)
     # Bracket the price: at lam_hi nothing is worth buying; at lam_lo the budget is exceeded
     # (or everything is capped and the rest goes to paths, handled below).
-    lam_hi = max([_marginal(d, 0.0) / t_d] + [_marginal(c, 0.0) / max(c.cost, MIN_COST) for c in ind.values()])
+    cheapest = [max(min(c.cost, c.dedicated_cost if c.dedicated_cost is not None else math.inf), MIN_COST)
+                for c in ind.values()]
+    lam_hi = max([_marginal(d, 0.0) / t_d] + [_marginal(c, 0.0) / t for c, t in zip(ind.values(), cheapest)])
     lam_hi = max(lam_hi, 1e-300) * 2.0
     lam_lo = lam_hi
     for _ in range(200):
         lam_lo *= 1e-3
-        n, m = _plan_for_price(d, ind, lam_lo, n_max)
-        if _cost(d, ind, n, m) >= budget or lam_lo < 1e-300:
+        plan = _plan_for_price(d, ind, lam_lo, n_max)
+        if _cost(d, ind, *plan) >= budget or lam_lo < 1e-300:
             break
-    n, m = _plan_for_price(d, ind, lam_lo, n_max)
-    if _cost(d, ind, n, m) < budget:
+    plan = _plan_for_price(d, ind, lam_lo, n_max)
+    if _cost(d, ind, *plan) < budget:
         # Even at a vanishing price the useful purchases do not fill the budget: every
         # component is capped by the paths, so the rest buys more paths (D + capped j).
-        return _fill_with_paths(d, ind, budget, m)
+        return _fill_with_paths(d, ind, budget, plan[1], plan[2])
     lo, hi = lam_lo, lam_hi
     for _ in range(_ITER):
         mid = math.sqrt(lo * hi) if lo > 0.0 else 0.5 * hi
-        n_mid, m_mid = _plan_for_price(d, ind, mid, n_max)
-        if _cost(d, ind, n_mid, m_mid) > budget:
+        if _cost(d, ind, *_plan_for_price(d, ind, mid, n_max)) > budget:
             lo = mid
         else:
             hi = mid
         if hi <= lo * (1.0 + 1e-11):
             break
-    n, m = _plan_for_price(d, ind, hi, n_max)  # the feasible side of the bracket
-    return _finish(d, ind, n, m)
+    return _finish(d, ind, *_plan_for_price(d, ind, hi, n_max))  # the feasible side of the bracket
 
 
-def _fill_with_paths(d, ind, budget, m_useful) -> Allocation:
+def _fill_with_paths(d, ind, budget, shared, ded) -> Allocation:
     """Spend the whole budget on paths, keeping each component's useful samples as they are
     (none of them may exceed r_j n, which only loosens as n grows)."""
     per_path = max(d.cost, MIN_COST)
-    n = (budget - sum(m_useful[j] * max(c.cost, MIN_COST) for j, c in ind.items())) / per_path
-    n = max(n, max([m_useful[j] / c.rate for j, c in ind.items() if c.rate > 0.0], default=0.0))
-    return _finish(d, ind, n, m_useful)
+    spent = sum(shared[j] * max(c.cost, MIN_COST) + ded[j] * max(c.dedicated_cost or 0.0, MIN_COST)
+                for j, c in ind.items())
+    n = (budget - spent) / per_path
+    n = max(n, max([shared[j] / c.rate for j, c in ind.items() if c.rate > 0.0], default=0.0))
+    return _finish(d, ind, n, shared, ded)
 
 
-def _finish(d, ind, n, m) -> Allocation:
-    m = {j: (min(max(m[j], 0.0), c.rate * n) if c.rate > 0.0 else 0.0) for j, c in ind.items()}
-    keep = {j: (m[j] / (c.rate * n) if c.rate > 0.0 and n > 0.0 else 0.0) for j, c in ind.items()}
+def _finish(d, ind, n, shared, ded) -> Allocation:
+    shared = {j: (min(max(shared[j], 0.0), c.rate * n) if c.rate > 0.0 else 0.0) for j, c in ind.items()}
+    ded = {j: (max(ded.get(j, 0.0), 0.0) if c.dedicated_cost is not None else 0.0) for j, c in ind.items()}
+    keep = {j: (shared[j] / (c.rate * n) if c.rate > 0.0 and n > 0.0 else 0.0) for j, c in ind.items()}
     keep = {j: min(1.0, max(0.0, q)) for j, q in keep.items()}
     seconds = {"D": n * max(d.cost, MIN_COST)}
-    seconds.update({j: m[j] * max(c.cost, MIN_COST) for j, c in ind.items()})
+    seconds.update({j: shared[j] * max(c.cost, MIN_COST) + ded[j] * max(c.dedicated_cost or 0.0, MIN_COST)
+                    for j, c in ind.items()})
+    m = {j: shared[j] + ded[j] for j in ind}
     gain = (_value(d, n) - _value(d, 0.0)) + sum(_value(c, m[j]) - _value(c, 0.0) for j, c in ind.items())
-    return Allocation(n, m, keep, seconds, gain)
+    return Allocation(n, m, ded, keep, seconds, gain)
 
 
 def objective(d: ComponentModel, ind: dict[str, ComponentModel], n: float, m: dict[str, float]) -> float:
-    """G(n, m) (up to a constant): the quantity :func:`allocate` maximises."""
+    """G(n, m) (up to a constant): the quantity :func:`allocate` maximises (m: all sources)."""
     return _value(d, n) + sum(_value(c, m[j]) for j, c in ind.items())

@@ -48,6 +48,7 @@ class FrameTrace:
     arrivals: dict[str, int] = field(default_factory=dict)  # paths at the first vertex of a class
     keep: dict[str, float] = field(default_factory=dict)  # survival probabilities used
     discarded: int = 0
+    hybrid_from: dict[str, int] = field(default_factory=dict)  # paths turning H, by the class before
 
     @property
     def total_rays(self) -> int:
@@ -70,6 +71,7 @@ class ViewFilms:
         self.gbuffer = render_gbuffer_with(scene, self.camera)
         self.order = np.random.default_rng(self.seed + 7919).permutation(self.n_pix).astype(np.int64)
         self.separate = separate
+        self._dedicated_sets: dict[str, np.ndarray] = {}
         # Shared paths change their survival probabilities from frame to frame, so the shared
         # film weights each class's samples by that frame's probability (tracer.film).
         self.full = Film.empty(self.components, self.width, self.height, weighted=not separate)
@@ -130,7 +132,8 @@ class ViewFilms:
         secs = time.perf_counter() - t0
         ft = FrameTrace(paths, secs, {c: int(counts.rays[CLASS_NAMES.index(c)]) for c in self.components},
                         {c: int(counts.arrivals[CLASS_NAMES.index(c)]) for c in self.components},
-                        {c: float(q[CLASS_NAMES.index(c)]) for c in self.components}, discarded)
+                        {c: float(q[CLASS_NAMES.index(c)]) for c in self.components}, discarded,
+                        {c: int(counts.hybrid_from[CLASS_NAMES.index(c)]) for c in self.components})
         self._account(ft, records)
         for c in ("ID", "IG", "IS"):
             if c in self.components and ft.arrivals.get(c, 0) > 0:
@@ -168,6 +171,57 @@ class ViewFilms:
             if c != "D":
                 self.samples[c] += ft.arrivals.get(c, 0) * ft.keep.get(c, 0.0) / self.n_pix
         self.discarded += ft.discarded
+
+    def dedicated_set(self, component: str) -> np.ndarray:
+        """Pixels a dedicated top-up of ``component`` visits (the visible material, at the pixel's
+        centre or a neighbour's, has the lobe), in a fixed random order."""
+        if component not in self._dedicated_sets:
+            from tracer.render import dedicated_pixels
+
+            pix = dedicated_pixels(self.gbuffer, L.material_lobes(self.scene.materials),
+                                   LOBE_OF_COMPONENT[component])
+            rng = np.random.default_rng(self.seed + 104729 + CLASS_NAMES.index(component))
+            self._dedicated_sets[component] = rng.permutation(pix).astype(np.int64)
+            self.cursor[f"ded:{component}"] = 0
+        return self._dedicated_sets[component]
+
+    def trace_dedicated(self, component: str, samples: float, deadline: float | None = None,
+                        interrupt=None) -> FrameTrace:
+        """Top up ``component`` with its dedicated estimator: ``samples`` more samples per pixel of
+        the whole image (image-average units, as the allocation counts them), spread over the
+        pixels whose visible material has the lobe.  They go into the shared film with weight 1:
+        each is an unbiased sample of its own pixel, so pooling them is unbiased, and a pixel
+        the set leaves out keeps its shared-path samples (no sub-pixel geometry is lost)."""
+        pix_set = self.dedicated_set(component)
+        ft = FrameTrace(rays={c: 0 for c in self.components}, arrivals={}, keep={})
+        if pix_set.size == 0:
+            return ft
+        n = max(1, int(round(samples * self.n_pix)))
+        est = make_estimator(component, self.components)
+        weight = np.ones(len(CLASS_NAMES))
+        key = f"ded:{component}"
+        t0 = time.perf_counter()
+        done = 0
+        while done < n:
+            if interrupt is not None and interrupt.is_set() and done > 0:
+                break
+            m = min(CHUNK, n - done)
+            i = np.arange(self.cursor[key], self.cursor[key] + m, dtype=np.int64)
+            st = self.integrator.trace(est, self.camera, pix_set[i % pix_set.size], i // pix_set.size, self.full,
+                                       seed=self.seed + 1, class_weight=weight)
+            self.cursor[key] += m
+            done += m
+            ft.paths += st.paths
+            ft.discarded += st.discarded
+            ft.rays[component] += st.rays + st.shadow_rays
+            if deadline is not None and time.perf_counter() >= deadline:
+                break
+        ft.seconds = time.perf_counter() - t0
+        self.samples[component] += ft.paths / self.n_pix
+        self.seconds[component] += ft.seconds
+        self.rays[component] += ft.rays[component]
+        self.discarded += ft.discarded
+        return ft
 
     def trace_separate(self, spp: float, deadline: float | None = None, interrupt=None,
                        only: tuple[str, ...] | None = None) -> FrameTrace:

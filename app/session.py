@@ -141,7 +141,11 @@ class Session:
         self.classification = classification
         self.integrator = integrator or Integrator(scene, max_bounces=max_bounces, classification=classification)
         self.reference = reference  # component -> (H, W, 3) linear, for the oracle
-        self.power = 1.0
+        # Allocation model (module docstring; the defaults are the measured best, `pic bench`):
+        self.power = 2.0  # maximise sum_j a_j (1 - (k_j / sqrt(N_j))^power): 2 = displayed variance
+        self.dedicated = False  # also buy dedicated ID/IG/IS samples on their own pixels
+        self.noise_measure = "display"  # or "relative" (per-pixel noise over luminance, like relMSE)
+        self.h_always = True  # H paths always continue; H's value is credited to the classes feeding it
         self._lock = threading.Condition()
         self._pending: dict = {}
         self._interrupt = threading.Event()
@@ -153,6 +157,8 @@ class Session:
         self._frames = 0
         self._cost = {"D": None}  # seconds per spp (D: per camera path pass), smoothed
         self._rate: dict[str, float] = {}
+        self._feeds_h: dict[str, float] = {}  # H arrivals per surviving shared sample of each class
+        self._keep_h = 1.0
         self._overhead = 0.0  # non-tracing seconds per frame, smoothed
         self._reset(view)
 
@@ -340,32 +346,48 @@ class Session:
         alloc = None
         deadline = t0 + trace_budget
         films = self.films
+        stop = self._interrupt
         if self._first:
             # The first frame after a change: a low-sample D image, quickly.
             first = FIRST_FRAME_FRACTION * trace_budget
             n = self._paths_for(first)
             if films.separate:
-                ft = films.trace_separate(n / films.n_pix, deadline=t0 + first, interrupt=self._interrupt,
-                                          only=("D",))
+                ft = films.trace_separate(n / films.n_pix, deadline=t0 + first, interrupt=stop, only=("D",))
             else:
-                ft = films.trace_shared(n, {}, deadline=t0 + first, interrupt=self._interrupt)
+                ft = films.trace_shared(n, {}, deadline=t0 + first, interrupt=stop)
             self._first = False
+            self._learn(ft)
         elif policy == "uniform":
             per_spp = sum(self._cost.get(f"sep:{c}") or COST_PRIOR_PATH * films.n_pix * 2
                           for c in films.dedicated) + (self._cost.get("sep:H") or 0.0)
             spp = max(trace_budget / max(per_spp, 1e-12), 1.0 / films.n_pix)
-            ft = films.trace_separate(spp, deadline=deadline, interrupt=self._interrupt)
+            ft = films.trace_separate(spp, deadline=deadline, interrupt=stop)
+            self._learn(ft)
         elif policy == "full":
             keep = {c: 1.0 for c in self.components if c != "D"}
-            per_path = self._path_cost(keep)
-            ft = films.trace_shared(self._count(trace_budget / per_path), keep, deadline=deadline,
-                                    interrupt=self._interrupt)
+            ft = films.trace_shared(self._count(trace_budget / self._path_cost(keep)), keep, deadline=deadline,
+                                    interrupt=stop)
+            self._learn(ft)
         else:
-            alloc = self._allocate(weights, ratio, trace_budget)
+            alloc, models = self._allocate(weights, ratio, trace_budget)
             keep = {c: q for c, q in alloc.keep.items() if q > 0.0}
-            ft = films.trace_shared(self._count(alloc.paths * films.n_pix), keep, deadline=deadline,
-                                    interrupt=self._interrupt)
-        self._learn(ft, policy)
+            if self.h_always and weights.weight.get("H", 0.0) > 0.0 and "H" in self.components:
+                keep["H"] = 1.0
+            planned = sum(alloc.seconds.values())
+            ded_seconds = sum(m * models[c].dedicated_cost for c, m in alloc.dedicated.items() if m > 0.0)
+            shared_end = t0 + trace_budget * (1.0 - (ded_seconds / planned if planned > 0 else 0.0))
+            ft = films.trace_shared(self._count(alloc.paths * films.n_pix), keep, deadline=shared_end,
+                                    interrupt=stop)
+            self._learn(ft)
+            for c, m in alloc.dedicated.items():
+                if m <= 0.0 or stop.is_set() or time.perf_counter() >= deadline:
+                    continue
+                dt = films.trace_dedicated(c, m, deadline=deadline, interrupt=stop)
+                if dt.paths > 0 and dt.seconds > 0:
+                    self._smooth_cost(f"ded:{c}", dt.seconds / (dt.paths / films.n_pix))
+                    ft.seconds += dt.seconds
+                    ft.paths += dt.paths
+                    ft.rays[c] = ft.rays.get(c, 0) + dt.rays[c]
         t1 = time.perf_counter()
         snap = self._publish(t0, t1, ft, weights, metric_ms, conv, alloc)
         frame_seconds = time.perf_counter() - t0
@@ -410,6 +432,10 @@ class Session:
         m, v = self.films.stats_at(self._noise_pixels)
         gold = sum(m.values())
         slope = display_slope(gold, self._exposure_scale(gold))
+        if self.noise_measure == "relative":
+            # per-pixel relative error, as relative MSE and HDR-FLIP weigh it (every exposure)
+            lum = np.maximum(gold @ np.array([0.2126, 0.7152, 0.0722]), 0.0)
+            slope = np.repeat((1.0 / np.sqrt(lum * lum + 0.01))[:, None], 3, axis=1)
         image_signal = float(np.sqrt(np.mean((slope * gold) ** 2))) if gold.size else 0.0
         conv, ratio = {}, {}
         for c in self.components:
@@ -434,7 +460,7 @@ class Session:
         self._exposure = scale if self._exposure is None else 0.8 * self._exposure + 0.2 * scale
         return self._exposure
 
-    def _allocate(self, weights: Weights, ratio: dict, budget: float) -> Allocation:
+    def _allocate(self, weights: Weights, ratio: dict, budget: float) -> tuple[Allocation, dict]:
         s = self.films.samples
         n_pix = self.films.n_pix
 
@@ -453,26 +479,40 @@ class Session:
 
         t_d = self._cost.get("D") or COST_PRIOR_PATH * n_pix
         p = self.power
+        # What an H sample is worth now (linearised), credited to the shared samples of the
+        # classes that feed H: a path continued in class j turns hybrid with rate rho_j and
+        # then survives with H's last probability.
+        h_value = 0.0
+        if "H" in self.components and weights.weight.get("H", 0.0) > 0.0:
+            k_h = noise("H")
+            h_value = 0.5 * p * weights.weight["H"] * k_h ** p / (s.get("H", 0.0) + 1.0) ** (0.5 * p + 1.0)
+            h_value *= self._keep_h
         d = ComponentModel(weights.weight.get("D", 1.0), noise("D"), t_d, s.get("D", 0.0), 1.0, p)
         ind = {}
         for c in self.components:
             if c == "D":
                 continue
-            ind[c] = ComponentModel(weights.weight.get(c, 0.0), noise(c),
-                                    self._cost.get(c) or COST_PRIOR_INDIRECT * n_pix, s.get(c, 0.0),
-                                    min(1.0, self._rate.get(c, 0.5)), p)
-        return allocate(d, ind, budget)
+            t_c = self._cost.get(c) or COST_PRIOR_INDIRECT * n_pix
+            ded = None
+            if self.dedicated and c != "H" and self.films.dedicated_set(c).size > 0:
+                ded = self._cost.get(f"ded:{c}") or (t_d + t_c)
+            bonus = h_value * self._feeds_h.get(c, 0.0) if c != "H" else 0.0
+            ind[c] = ComponentModel(weights.weight.get(c, 0.0), noise(c), t_c, s.get(c, 0.0),
+                                    min(1.0, self._rate.get(c, 0.5)), p, ded, bonus)
+        return allocate(d, ind, budget), ind
 
-    def _learn(self, ft: FrameTrace, policy: str) -> None:
+    def _smooth_cost(self, key: str, value: float) -> None:
+        old = self._cost.get(key)
+        self._cost[key] = value if old is None else (1 - COST_SMOOTHING) * old + COST_SMOOTHING * value
+
+    def _learn(self, ft: FrameTrace) -> None:
         """Update the running per-sample costs and first-vertex rates from a frame."""
         if ft.paths <= 0 or ft.seconds <= 0:
             return
         n_pix = self.films.n_pix
         per_ray = ft.seconds / max(ft.total_rays, 1)
 
-        def smooth(key, value):
-            old = self._cost.get(key)
-            self._cost[key] = value if old is None else (1 - COST_SMOOTHING) * old + COST_SMOOTHING * value
+        smooth = self._smooth_cost
 
         if self.films.separate:
             for c, rays in ft.rays.items():
@@ -491,6 +531,12 @@ class Session:
             survivors = arrivals * ft.keep.get(c, 0.0)
             if survivors > 0 and ft.rays.get(c, 0) > 0:
                 smooth(c, per_ray * ft.rays[c] / (survivors / n_pix))
+            if c != "H" and survivors > 0:
+                rho = ft.hybrid_from.get(c, 0) / survivors
+                old = self._feeds_h.get(c)
+                self._feeds_h[c] = rho if old is None else 0.7 * old + 0.3 * rho
+        if "H" in ft.keep and ft.keep["H"] > 0.0:
+            self._keep_h = ft.keep["H"]
 
     def _publish(self, t0, t1, ft, weights, metric_ms, conv, alloc) -> Snapshot:
         mean, var, count = self.films.stats()

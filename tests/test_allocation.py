@@ -140,3 +140,70 @@ def test_huge_and_tiny_budgets(budget):
     a = allocate(d, ind, budget)
     feasible(d, ind, a, budget)
     assert a.paths > 0
+
+
+def brute_force_dedicated(d, ind, budget, starts=12, seed=0):
+    """Best objective over (n, shared s_j <= r_j n, dedicated d_j >= 0) by SLSQP from random starts."""
+    names = list(ind)
+    k = len(names)
+    scale = np.array([budget / d.cost] + [budget / ind[j].cost for j in names]
+                     + [budget / ind[j].dedicated_cost for j in names])
+
+    def unpack(z):
+        z = np.maximum(z, 0) * scale
+        return z[0], dict(zip(names, z[1:1 + k])), dict(zip(names, z[1 + k:]))
+
+    def cost(z):
+        n, s, dd = unpack(z)
+        return n * d.cost + sum(s[j] * ind[j].cost + dd[j] * ind[j].dedicated_cost for j in names)
+
+    def f(z):
+        n, s, dd = unpack(z)
+        return -objective(d, ind, n, {j: s[j] + dd[j] for j in names})
+
+    cons = [{"type": "ineq", "fun": lambda z: 1.0 - cost(z) / budget}]
+    for i, j in enumerate(names):
+        cons.append({"type": "ineq", "fun": lambda z, j=j: (ind[j].rate * unpack(z)[0] - unpack(z)[1][j])
+                     / (budget / ind[j].cost)})
+    rng = np.random.default_rng(seed)
+    best = -math.inf
+    for _ in range(starts):
+        z0 = rng.dirichlet(np.ones(2 * k + 1)) * 0.9
+        for i, j in enumerate(names):
+            z0[1 + i] = min(z0[1 + i], ind[j].rate * z0[0] * scale[0] / scale[1 + i])
+        r = minimize(f, z0, method="SLSQP", bounds=[(0, 1)] * (2 * k + 1), constraints=cons,
+                     options={"ftol": 1e-14, "maxiter": 800})
+        n, s, dd = unpack(r.x)
+        if cost(r.x) <= budget * (1 + 1e-6) and all(s[j] <= ind[j].rate * n * (1 + 1e-6) + 1e-6 for j in names):
+            best = max(best, -r.fun)
+    return best
+
+
+@pytest.mark.parametrize("case", range(30))
+def test_water_filling_with_dedicated_sources_matches_a_brute_force_optimum(case):
+    rng = np.random.default_rng(5000 + case)
+    d, ind = random_case(rng, 1 + case % 4)
+    for c in ind.values():
+        c.dedicated_cost = c.cost * float(rng.uniform(1.0, 4.0)) + d.cost * float(rng.uniform(0.2, 1.5))
+    budget = float(rng.uniform(1e-3, 0.1))
+    a = allocate(d, ind, budget)
+    cost = a.paths * d.cost + sum((a.samples[j] - a.dedicated[j]) * c.cost + a.dedicated[j] * c.dedicated_cost
+                                  for j, c in ind.items())
+    assert cost <= budget * (1 + 1e-6)
+    for j, c in ind.items():
+        assert a.samples[j] - a.dedicated[j] <= c.rate * a.paths * (1 + 1e-9) + 1e-9
+        assert a.dedicated[j] >= 0.0
+    ours = objective(d, ind, a.paths, a.samples)
+    best = brute_force_dedicated(d, ind, budget)
+    assert math.isfinite(best)
+    assert ours >= best - 1e-7 * max(1.0, abs(best)), (ours, best)
+
+
+def test_a_capped_valuable_component_buys_dedicated_samples():
+    # IS is rare on screen (r = 0.02) but matters: the shared paths cannot give it enough, so
+    # a dedicated estimator tops it up, and every shared path that reaches IS continues.
+    d = ComponentModel(1.0, 1.0, 1e-6, samples=100.0)
+    ind = {"IS": ComponentModel(1.0, 1.0, 3e-6, samples=1.0, rate=0.02, dedicated_cost=5e-6)}
+    a = allocate(d, ind, 0.01)
+    assert a.keep["IS"] == pytest.approx(1.0)
+    assert a.dedicated["IS"] > 0.0

@@ -64,6 +64,7 @@ class ClassCounts:
     def __init__(self):
         self.rays = np.zeros(N_CLASSES, np.int64)
         self.arrivals = np.zeros(N_CLASSES, np.int64)
+        self.hybrid_from = np.zeros(N_CLASSES, np.int64)  # first-H arrivals by the class they came from
 
     def count_hits(self, label, emit_class, vertex, active, hit_prim) -> None:
         lab = label[active]
@@ -74,8 +75,10 @@ class ClassCounts:
         hit = hit_prim >= 0
         first = hit & (vtx == 2) & (lab != 0)
         self.arrivals += np.bincount(lab[first], minlength=N_CLASSES)[:N_CLASSES]
-        first_h = hit & (lab == N_CLASSES - 1) & (emit_class[active] != N_CLASSES - 1)
+        prev = emit_class[active]
+        first_h = hit & (lab == N_CLASSES - 1) & (prev != N_CLASSES - 1)
         self.arrivals[N_CLASSES - 1] += int(first_h.sum())
+        self.hybrid_from += np.bincount(prev[first_h], minlength=N_CLASSES)[:N_CLASSES]
 
     def count_shadows(self, nee_class, slots) -> None:
         self.rays += np.bincount(nee_class[slots], minlength=N_CLASSES)[:N_CLASSES]
@@ -83,6 +86,7 @@ class ClassCounts:
     def reset(self) -> None:
         self.rays[:] = 0
         self.arrivals[:] = 0
+        self.hybrid_from[:] = 0
 
 
 class Integrator:
