@@ -233,11 +233,21 @@ class Session:
             check_model(new.importance)
         self._command("settings", new)
 
+    def frame(self) -> Snapshot:
+        """Run exactly one frame synchronously (after applying pending commands)."""
+        if self.running:
+            raise SessionError("frame() while the tracer thread runs")
+        self._apply_pending()
+        self._frame()
+        self._raise_error()
+        return self._snapshot
+
     def step(self, seconds: float) -> Snapshot:
         """Run frames synchronously (no thread) until ``seconds`` of session time have passed;
         the last frame is shortened to end on time.  Returns the latest snapshot."""
         if self.running:
             raise SessionError("step() while the tracer thread runs")
+        self._apply_pending()  # a change resets the clock: count the seconds from it
         end = self._elapsed + max(0.0, float(seconds))
         while True:
             self._apply_pending()

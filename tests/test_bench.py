@@ -1,0 +1,97 @@
+"""`pic bench`: a smoke run on a tiny budget writes every output; bad input writes nothing."""
+import csv
+import json
+
+import pytest
+
+from app.cli import main
+
+
+@pytest.fixture()
+def cache(tmp_path, monkeypatch):
+    d = tmp_path / "cache"
+    monkeypatch.setenv("PIC_CACHE_DIR", str(d))
+    return d
+
+
+def test_bench_smoke_run_writes_every_output(tmp_path, cache, capsys):
+    out = tmp_path / "b"
+    rc = main(["bench", "--scene", "cornell-glossy", "--budget", "0.2", "--repeats", "2", "--res", "16x16",
+               "--reference-spp", "32", "--out", str(out), "--quiet"])
+    assert rc == 0
+    for name in ("bench.json", "bench.csv", "summary.txt", "cornell-glossy-main.png", ".pic-output"):
+        assert (out / name).is_file(), name
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["written_by"] == "pic bench" and not doc["interrupted"]
+    policies = {"perceptual", "balanced", "uniform", "full", "oracle"}
+    with (out / "bench.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {r["policy"] for r in rows} == policies
+    assert {"policy", "seconds", "flip", "rmse", "relmse"} <= set(rows[0])
+    for r in rows:
+        assert 0 <= float(r["flip"]) <= 1 and float(r["rmse"]) >= 0 and float(r["seconds"]) > 0
+    assert {r["repeat"] for r in rows} == {"0", "1"}
+    assert "full:main" not in doc["summary"] and "cornell-glossy:main" in doc["summary"]
+    ref = doc["references"]["cornell-glossy:main"]
+    assert ref["spp"] == 32 and ref["scoring"] in ("gl", "numpy")
+    assert list(cache.glob("*.npz"))  # the reference is cached ...
+    rc = main(["bench", "--scene", "cornell-glossy", "--budget", "0.1", "--repeats", "1", "--res", "16x16",
+               "--reference-spp", "32", "--policies", "full", "--out", str(out), "--quiet"])
+    assert rc == 0 and json.loads((out / "bench.json").read_text())["references"]["cornell-glossy:main"]["cached"]
+
+
+def test_bench_interrupted_keeps_what_was_gathered(tmp_path, cache, monkeypatch, capsys):
+    import app.bench as bench
+
+    calls = {"n": 0}
+    real = bench.run_policy
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] > 1:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(bench, "run_policy", flaky)
+    out = tmp_path / "b"
+    rc = main(["bench", "--scene", "cornell-glossy", "--budget", "0.1", "--repeats", "1", "--res", "16x16",
+               "--reference-spp", "16", "--policies", "full,balanced", "--out", str(out), "--quiet"])
+    assert rc == 130
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["interrupted"] and {r["policy"] for r in doc["rows"]} == {"full"}
+    assert (out / "bench.csv").read_text().startswith("scene,view,policy")
+
+
+def test_bench_frame_rate_mode(tmp_path, cache, capsys):
+    out = tmp_path / "f"
+    rc = main(["bench", "--scene", "cornell-glossy", "--frame-rate", "20", "--seconds", "0.5", "--res", "16x16",
+               "--out", str(out), "--quiet"])
+    assert rc == 0
+    doc = json.loads((out / "frame_rate.json").read_text())
+    row = doc["rows"][0]
+    assert row["target_ms"] == 50.0 and row["frames"] >= 3 and row["median_ms"] > 0
+    assert (out / "frame_rate.csv").is_file()
+
+
+@pytest.mark.parametrize("bad,what", [
+    (["--policies", "best"], "--policies"),
+    (["--view", "nope"], "nope"),
+    (["--importance", "magic"], "--importance"),
+    (["--budget", "0"], "--budget"),
+    (["--budget", "-1"], "--budget"),
+    (["--fps", "0"], "--fps"),
+    (["--fps", "-5"], "--fps"),
+    (["--frame-rate", "0"], "--fps"),
+])
+def test_bench_bad_input_is_one_line_and_writes_nothing(tmp_path, cache, capsys, bad, what):
+    out = tmp_path / "b"
+    rc = main(["bench", "--scene", "cornell-glossy", "--res", "8x8", "--out", str(out), "--quiet", *bad])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and what in err
+    assert not out.exists() and not list(tmp_path.glob(".b.*"))
+
+
+def test_bench_unknown_scene(tmp_path, cache, capsys):
+    assert main(["bench", "--scene", "nowhere", "--out", str(tmp_path / "b")]) == 2
+    assert "nowhere" in capsys.readouterr().err

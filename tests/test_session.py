@@ -1,0 +1,196 @@
+"""The progressive session (app.session): synchronous and threaded loops, commands, errors,
+snapshot consistency and the policies."""
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.cli import UsageError
+from app.session import Session, SessionError, Settings
+from tracer import load_scene
+
+RES = (32, 32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("cornell-glossy")
+
+
+def view_of(scene, res=RES, eye=None):
+    v = scene.view("main").with_resolution(*res)
+    if eye is not None:
+        v = type(v)(v.name, np.array(eye, float), v.look_at, v.up, v.fov_deg, v.width, v.height)
+    return v
+
+
+def check_snapshot(snap):
+    assert snap is not None
+    for c in snap.components:
+        m, v = snap.mean[c], snap.variance[c]
+        assert m.shape == (RES[1], RES[0], 3) and m.dtype == np.float32
+        assert np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and np.all(v >= 0)
+    assert 0.0 <= snap.quality <= 1.0
+    assert snap.frame >= 1 and snap.elapsed > 0
+
+
+@pytest.mark.parametrize("policy", ["perceptual", "balanced", "uniform", "full"])
+def test_step_refines_every_policy(scene, policy):
+    s = Session(scene, view_of(scene), Settings(policy=policy, fps=50))
+    a = s.step(0.1)
+    check_snapshot(a)
+    b = s.step(0.2)
+    check_snapshot(b)
+    assert b.frame > a.frame and b.spp["D"] > a.spp["D"]
+    assert b.elapsed == pytest.approx(0.3, abs=0.08)
+
+
+def test_zero_weight_components_get_no_samples(scene):
+    # The paper's office set clamps ID to 0 on cornell-glossy: the perceptual policy renders no ID.
+    s = Session(scene, view_of(scene), Settings(policy="perceptual", fps=50))
+    snap = s.step(0.4)
+    assert snap.weights.weight["ID"] == 0.0 and "importance_clamped:ID" in snap.weights.flags
+    assert snap.spp["ID"] == 0.0 and np.all(snap.samples["ID"] == 0)
+    assert snap.spp["IG"] > 0 and snap.spp["D"] > 1
+
+
+def test_first_snapshot_after_a_change_is_a_quick_d_image(scene):
+    s = Session(scene, view_of(scene), Settings(policy="balanced", fps=10))
+    s.step(0.5)
+    s.set_view(view_of(scene, eye=(278.0, 273.0, -700.0)))
+    t0 = time.perf_counter()
+    snap = s.frame()
+    assert time.perf_counter() - t0 < 0.1  # within one frame time (0.1 s)
+    assert snap.frame == 1 and snap.spp["D"] > 0
+    assert all(snap.spp[c] == 0 for c in snap.components if c != "D")
+    assert float(snap.view.eye[2]) == -700.0
+
+
+def test_old_snapshots_never_change(scene):
+    s = Session(scene, view_of(scene), Settings(policy="full", fps=50))
+    a = s.step(0.1)
+    copy = {c: a.mean[c].copy() for c in a.components}
+    s.step(0.2)
+    for c in a.components:
+        np.testing.assert_array_equal(a.mean[c], copy[c])
+
+
+def test_constant_quality_stops_when_the_target_is_reached(scene):
+    s = Session(scene, view_of(scene, (16, 16)), Settings(policy="balanced", mode="quality", target=0.3))
+    snap = s.step(10.0)
+    assert snap.converged and snap.quality >= 0.3
+    again = s.step(1.0)
+    assert again.frame == snap.frame  # idle until something changes
+    s.update(target=0.6)
+    later = s.step(20.0)
+    assert later.frame > snap.frame and later.quality >= 0.6
+
+
+def test_threaded_session_publishes_pauses_resumes_and_stops(scene):
+    before = threading.active_count()
+    s = Session(scene, view_of(scene), Settings(policy="balanced", fps=30)).start()
+    deadline = time.time() + 10
+    while s.snapshot() is None and time.time() < deadline:
+        time.sleep(0.01)
+    check_snapshot(s.snapshot())
+    s.pause()
+    time.sleep(0.2)
+    f0 = s.snapshot().frame
+    time.sleep(0.3)
+    assert s.snapshot().frame == f0
+    s.resume()
+    while s.snapshot().frame == f0 and time.time() < deadline:
+        time.sleep(0.01)
+    assert s.snapshot().frame > f0
+    s.stop()
+    assert not s.running and threading.active_count() == before
+
+
+def test_start_stop_and_view_change_storms_leave_no_thread(scene):
+    before = threading.active_count()
+    s = Session(scene, view_of(scene), Settings(policy="balanced", fps=60))
+    for i in range(15):
+        s.start()
+        for k in range(5):
+            s.set_view(view_of(scene, eye=(278.0, 273.0, -800.0 + 10 * k)))
+        if i % 3 == 0:
+            s.update(policy=("full", "uniform", "perceptual")[i % 3])
+        s.stop()
+    s.start()
+    time.sleep(0.2)
+    s.stop()
+    assert threading.active_count() == before
+    check_snapshot(s.snapshot())
+
+
+def test_an_exception_in_the_thread_reaches_the_caller(scene, monkeypatch):
+    s = Session(scene, view_of(scene), Settings(policy="full", fps=30))
+
+    def boom(*a, **k):
+        raise RuntimeError("kernel exploded")
+
+    monkeypatch.setattr(s.films, "trace_shared", boom)
+    s.start()
+    deadline = time.time() + 10
+    while s.running and time.time() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(SessionError, match="kernel exploded"):
+        s.snapshot()
+    with pytest.raises(SessionError):
+        s.stop()
+    assert not s.running
+
+
+@pytest.mark.parametrize("bad", [dict(policy="best"), dict(mode="fast"), dict(fps=0), dict(fps=-3),
+                                 dict(target=0.0), dict(target=1.5), dict(fps=float("nan"))])
+def test_bad_settings_are_one_line_errors(scene, bad):
+    with pytest.raises(UsageError):
+        Settings(**bad).validate()
+    s = Session(scene, view_of(scene, (8, 8)))
+    with pytest.raises(UsageError):
+        s.update(**bad)
+
+
+def test_huge_and_tiny_frame_rates_and_a_budget_below_one_sample(scene):
+    for fps in (1000.0, 0.5):
+        s = Session(scene, view_of(scene, (8, 8)), Settings(policy="balanced", fps=fps))
+        snap = s.step(0.05)
+        check_snapshot_small(snap)
+
+
+def check_snapshot_small(snap):
+    assert snap is not None and snap.spp["D"] > 0
+    for c in snap.components:
+        assert np.all(np.isfinite(snap.mean[c]))
+
+
+def test_uniform_pools_the_full_tracers_classes_without_bias(scene):
+    """Separate estimators + the full tracer's routed classes, pooled: the image means agree
+    with the plain full tracer's over independent seeds (t statistic, 7 degrees of freedom)."""
+    res = (24, 24)
+    diffs = {c: [] for c in ("D", "ID", "IG", "IS", "H")}
+    for seed in range(8):
+        u = Session(scene, view_of(scene, res), Settings(policy="uniform", fps=5), seed=seed).step(0.6)
+        f = Session(scene, view_of(scene, res), Settings(policy="full", fps=5), seed=100 + seed).step(0.6)
+        for c in diffs:
+            diffs[c].append(u.mean[c].astype(float).mean() - f.mean[c].astype(float).mean())
+    for c, d in diffs.items():
+        d = np.array(d)
+        assert abs(d.mean()) <= 5.4 * d.std(ddof=1) / np.sqrt(d.size) + 1e-9, c  # t_7, p ~ 1e-3
+
+
+def test_threaded_camera_change_shows_the_new_view_within_about_one_frame(scene):
+    s = Session(scene, view_of(scene), Settings(policy="balanced", fps=10)).start()
+    try:
+        deadline = time.time() + 10
+        while (s.snapshot() is None or s.snapshot().frame < 3) and time.time() < deadline:
+            time.sleep(0.01)
+        s.set_view(view_of(scene, eye=(278.0, 273.0, -650.0)))
+        t0 = time.perf_counter()
+        while float(s.snapshot().view.eye[2]) != -650.0 and time.time() < deadline:
+            time.sleep(0.002)
+        latency = time.perf_counter() - t0
+        assert latency < 0.2, latency  # the frame in progress stops at its next chunk
+    finally:
+        s.stop()
