@@ -129,6 +129,8 @@ def material_bsdf(row: np.ndarray, name: str) -> dict:
     """Mitsuba BSDF dict (wrapped in ``twosided``) for one row of the material table."""
     if row[L.TEX_D] >= 0:
         raise OracleUnsupported(f"material {name}: diffuse texture")
+    if row[L.TEX_G] > 0 or row[L.TEX_E] > 0:
+        raise OracleUnsupported(f"material {name}: glossy or emission texture")
     lobes = []  # (bsdf dict without reflectance, reflectance key, rho)
     rho_d = row[L.RHO_D:L.RHO_D + 3]
     if np.any(rho_d > 0):
@@ -143,8 +145,8 @@ def material_bsdf(row: np.ndarray, name: str) -> dict:
         bsdf = {"type": "roughconductor", "material": "none", "distribution": "ggx"}
         if ax == ay:
             bsdf["alpha"] = ax
-        else:  # Mitsuba's u axis follows the mesh uv parameterisation; ours the make_frame tangent
-            raise OracleUnsupported(f"material {name}: anisotropic GGX (tangent frames differ)")
+        else:  # both follow the uv layout now, but the oracle cases have no anisotropy to check it on
+            raise OracleUnsupported(f"material {name}: anisotropic GGX (not covered by the oracle)")
         lobes.append((bsdf, "specular_reflectance", rho_g))
     specular = int(row[L.SPECULAR_MODEL])
     rho_s = row[L.RHO_S:L.RHO_S + 3]
