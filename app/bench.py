@@ -378,11 +378,9 @@ def frame_rate_run(scene, view, *, fps: float, seconds: float, policy: str, impo
     times = []
     metric = []
     while sum(times) < seconds:
-        before = session.snapshot().frame if session.snapshot() else 0
-        snap = session.step(1.0 / fps)
-        if snap.frame == before:
-            break
-        times.append(snap.frame_seconds)
+        t0 = time.perf_counter()
+        snap = session.frame()  # one frame of the loop the viewer's thread runs, snapshot included
+        times.append(time.perf_counter() - t0)
         metric.append(snap.metric_ms)
     times = times[1:] or times  # the first frame after a change is deliberately short
     target = 1.0 / fps

@@ -30,12 +30,13 @@ import numpy as np
 from tracer import lobes as L
 from tracer.camera import camera_basis
 from tracer.estimators import COMPONENTS, LOBE_OF_COMPONENT, Estimator, make_estimator, scene_components
-from tracer.film import Film, film_stats
+from tracer.film import Film, film_moments_at, film_stats
 from tracer.gbuffer import render_gbuffer_with
 from tracer.integrator import ClassCounts, Integrator
 from tracer.path_kernels import CLASS_NAMES
 
-CHUNK = 1 << 15  # paths per trace call: small enough to stop near a frame deadline
+CHUNK = 1 << 15  # paths per trace call at most
+MIN_CHUNK = 2048  # ... and at least (the per-bounce overheads of a call are fixed)
 
 
 @dataclass
@@ -72,6 +73,7 @@ class ViewFilms:
         self.order = np.random.default_rng(self.seed + 7919).permutation(self.n_pix).astype(np.int64)
         self.separate = separate
         self._dedicated_sets: dict[str, np.ndarray] = {}
+        self._throughput: dict[str, float] = {}  # paths per second per estimator, over whole calls
         # Shared paths change their survival probabilities from frame to frame, so the shared
         # film weights each class's samples by that frame's probability (tracer.film).
         self.full = Film.empty(self.components, self.width, self.height, weighted=not separate)
@@ -92,19 +94,44 @@ class ViewFilms:
 
     # ------------------------------------------------------------------ tracing
     def _chunks(self, name: str, n_paths: int, deadline: float | None, interrupt=None):
-        """(pixel, sample) chunks continuing estimator ``name``'s walk over the pixel order;
-        stops after the chunk that passes ``deadline`` or once ``interrupt`` (an Event) is set."""
+        """(pixel, sample) chunks continuing estimator ``name``'s walk over the pixel order.
+
+        With a ``deadline`` each chunk takes about half the time left, at the throughput
+        measured over earlier whole calls, so a frame ends close to its deadline after a
+        few calls; the walk stops at the deadline or once ``interrupt`` (an Event) is set."""
         done = 0
+        t_start = time.perf_counter()
+        rate = self._throughput.get(name)  # paths per second
         while done < n_paths:
             if interrupt is not None and interrupt.is_set() and done > 0:
-                return
+                break
             m = min(CHUNK, n_paths - done)
+            if deadline is not None:
+                left = deadline - time.perf_counter()
+                if rate is None:
+                    m = min(m, MIN_CHUNK)  # untimed: start small
+                else:
+                    if done > 0 and left * rate < MIN_CHUNK // 4:
+                        break
+                    m = min(m, max(MIN_CHUNK // 4, int(0.5 * left * rate)))
             i = np.arange(self.cursor[name], self.cursor[name] + m, dtype=np.int64)
-            yield self.order[i % self.n_pix], i // self.n_pix
+            pix, smp = self.order[i % self.n_pix], i // self.n_pix
+            # Sorted by pixel: camera rays stay coherent and the film is written in order
+            # (a random order cost more than the shading at 512x512).
+            by = np.argsort(pix, kind="stable")
+            yield pix[by], smp[by]
             self.cursor[name] += m
             done += m
+            elapsed = time.perf_counter() - t_start
+            if elapsed > 0:
+                rate = done / elapsed if rate is None else rate
             if deadline is not None and time.perf_counter() >= deadline:
-                return
+                break
+        elapsed = time.perf_counter() - t_start
+        if done >= MIN_CHUNK and elapsed > 0:
+            measured = done / elapsed
+            old = self._throughput.get(name)
+            self._throughput[name] = measured if old is None else 0.5 * old + 0.5 * measured
 
     def trace_shared(self, n_paths: int, keep: dict[str, float], deadline: float | None = None,
                      interrupt=None) -> FrameTrace:
@@ -202,13 +229,16 @@ class ViewFilms:
         key = f"ded:{component}"
         t0 = time.perf_counter()
         done = 0
+        chunk = int(min(CHUNK, max(MIN_CHUNK, n // 3)))
         while done < n:
             if interrupt is not None and interrupt.is_set() and done > 0:
                 break
-            m = min(CHUNK, n - done)
+            m = min(chunk, n - done)
             i = np.arange(self.cursor[key], self.cursor[key] + m, dtype=np.int64)
-            st = self.integrator.trace(est, self.camera, pix_set[i % pix_set.size], i // pix_set.size, self.full,
-                                       seed=self.seed + 1, class_weight=weight)
+            pix, smp = pix_set[i % pix_set.size], i // pix_set.size
+            by = np.argsort(pix, kind="stable")
+            st = self.integrator.trace(est, self.camera, pix[by], smp[by], self.full, seed=self.seed + 1,
+                                       class_weight=weight)
             self.cursor[key] += m
             done += m
             ft.paths += st.paths
@@ -287,29 +317,19 @@ class ViewFilms:
     def stats_at(self, pixels: np.ndarray):
         """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each
         (the same estimates as :meth:`stats`, on a subset)."""
+        mean, var, q1 = film_moments_at(self.full, pixels)
         out_m, out_v = {}, {}
-        for c in self.full.names:
-            m, v, q1 = self._moments(self.full, c, pixels)
+        for i, c in enumerate(self.full.names):
+            m, v, w = mean[i], var[i], q1[i][:, None]
             if c in self.dedicated:
-                md, vd, q1d = self._moments(self.dedicated[c], c, pixels)
-                tot = q1 + q1d
-                m = np.divide(q1 * m + q1d * md, tot, out=np.zeros_like(m), where=tot > 0)
-                v = np.divide(q1 * q1 * v + q1d * q1d * vd, tot * tot, out=np.zeros_like(m), where=tot > 0)
+                md, vd, wd = film_moments_at(self.dedicated[c], pixels)
+                md, vd, wd = md[0], vd[0], wd[0][:, None]
+                tot = w + wd
+                m = np.divide(w * m + wd * md, tot, out=np.zeros_like(m), where=tot > 0)
+                v = np.divide(w * w * v + wd * wd * vd, tot * tot, out=np.zeros_like(m), where=tot > 0)
             out_m[c] = m
             out_v[c] = v
         return out_m, out_v
-
-    @staticmethod
-    def _moments(film: Film, name: str, pixels: np.ndarray):
-        s = film.slot(name)
-        q1, q2 = (a[pixels][:, None] for a in film.weights(name))
-        s1 = film.sum[s, pixels]
-        s2 = film.sumsq[s, pixels]
-        m = np.divide(s1, q1, out=np.zeros_like(s1), where=q1 > 0)
-        den = q1 * q1 - q2
-        ok = (den > 1e-12 * q1 * q1) & (film.count[s, pixels][:, None] > 1)
-        v = np.divide(s2 - q2 * m * m, den, out=np.zeros_like(s1), where=ok)
-        return m, np.maximum(v, 0.0), q1
 
     def lobe_rates(self) -> dict[str, float]:
         """Share of pixels whose visible material has each component's lobe (a first guess of

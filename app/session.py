@@ -40,6 +40,7 @@ from .progressive import FrameTrace, ViewFilms
 POLICIES = ("perceptual", "balanced", "uniform", "full", "oracle")
 MODES = ("fps", "quality")
 QUALITY_FRAME_SECONDS = 0.1
+SNAPSHOT_RATE = 30.0  # snapshots per second the thread publishes at most (step(): its last frame)
 MIN_FPS, MAX_FPS = 0.01, 1000.0
 NOISE_PRIOR = 1.0  # k_D before D has been measured
 MIN_MEASURED_SAMPLES = 256  # samples (over the whole image) before a noise constant is measured
@@ -47,6 +48,9 @@ COST_PRIOR_PATH = 1.5e-6  # seconds per camera path before anything is measured
 COST_PRIOR_INDIRECT = 3e-6  # seconds per indirect sample before anything is measured
 COST_SMOOTHING = 0.3  # weight of a new cost measurement in the running estimate
 FIRST_FRAME_FRACTION = 0.5  # of the frame budget, for the D-only first frame after a change
+# Paths requested per frame relative to the plan: the deadline ends the frame, so a plan made
+# from slightly pessimistic costs still fills it (the plan's proportions are what it decides).
+OVERPLAN = 16.0
 
 
 class SessionError(RuntimeError):
@@ -160,6 +164,11 @@ class Session:
         self._feeds_h: dict[str, float] = {}  # H arrivals per surviving shared sample of each class
         self._keep_h = 1.0
         self._overhead = 0.0  # non-tracing seconds per frame, smoothed
+        self._post_overhead = 0.0  # of which after the tracing (the snapshot)
+        self._last_publish = 0.0
+        self._last_info = None
+        self._last_frame_seconds = 0.0
+        self._indicators = None  # (gbuffer id, Indicators): the G-buffer changes only with the view
         self._reset(view)
 
     # ------------------------------------------------------------------ public control
@@ -238,7 +247,7 @@ class Session:
         if self.running:
             raise SessionError("frame() while the tracer thread runs")
         self._apply_pending()
-        self._frame()
+        self._frame(limit=self._budget())
         self._raise_error()
         return self._snapshot
 
@@ -255,8 +264,19 @@ class Session:
             if left <= 1e-9 or (self._converged and not self._pending):
                 break
             self._frame(limit=left)
+        self._publish_latest()
         self._raise_error()
         return self._snapshot
+
+    def _publish_latest(self) -> None:
+        """Make sure the snapshot shows the last frame traced (step() may end on a frame that
+        overran its slot without publishing)."""
+        if self._last_info is None or (self._snapshot is not None and self._snapshot.frame == self._frame_index
+                                       and self._snapshot.view is self.view):
+            return
+        snap = self._publish(*self._last_info)
+        with self._lock:
+            self._snapshot = replace(snap, elapsed=self._elapsed, frame_seconds=self._last_frame_seconds)
 
     # ------------------------------------------------------------------ internals
     def _command(self, kind: str, value) -> None:
@@ -279,10 +299,14 @@ class Session:
         """New view (or scene or policy): fresh films, smoother and statistics."""
         from metric import IndicatorSmoother
 
+        self._last_info = None
         separate = self.settings.policy == "uniform"
         self.view = view
+        old = getattr(self, "films", None)
         self.films = ViewFilms(self.scene, view, self.integrator, seed=self.seed,
                                classification=self.classification, separate=separate)
+        if old is not None and old.n_pix == self.films.n_pix:
+            self.films._throughput.update(old._throughput)  # similar views trace at similar rates
         self.components = self.films.components
         self.smoother = IndicatorSmoother()
         model = {"balanced": "equal", "oracle": "equal", "full": "equal", "uniform": "equal"}.get(
@@ -349,12 +373,13 @@ class Session:
     def _frame(self, limit: float | None = None) -> None:
         t0 = time.perf_counter()
         period = self._budget() if limit is None else min(self._budget(), limit)
+        # The tracing ends early enough for what follows it (the snapshot) to end on time.
         trace_budget = max(period - self._overhead, 0.25 * period)
         weights, metric_ms = self._weights(t0)
         conv, ratio = self._convergence()
         policy = self.settings.policy
         alloc = None
-        deadline = t0 + trace_budget
+        deadline = t0 + max(period - self._post_overhead, 0.25 * period)
         films = self.films
         stop = self._interrupt
         if self._first:
@@ -375,8 +400,8 @@ class Session:
             self._learn(ft)
         elif policy == "full":
             keep = {c: 1.0 for c in self.components if c != "D"}
-            ft = films.trace_shared(self._count(trace_budget / self._path_cost(keep)), keep, deadline=deadline,
-                                    interrupt=stop)
+            ft = films.trace_shared(self._count(OVERPLAN * trace_budget / self._path_cost(keep)), keep,
+                                    deadline=deadline, interrupt=stop)
             self._learn(ft)
         else:
             alloc, models = self._allocate(weights, ratio, trace_budget)
@@ -385,8 +410,8 @@ class Session:
                 keep["H"] = 1.0
             planned = sum(alloc.seconds.values())
             ded_seconds = sum(m * models[c].dedicated_cost for c, m in alloc.dedicated.items() if m > 0.0)
-            shared_end = t0 + trace_budget * (1.0 - (ded_seconds / planned if planned > 0 else 0.0))
-            ft = films.trace_shared(self._count(alloc.paths * films.n_pix), keep, deadline=shared_end,
+            shared_end = deadline - (deadline - time.perf_counter()) * (ded_seconds / planned if planned > 0 else 0.0)
+            ft = films.trace_shared(self._count(OVERPLAN * alloc.paths * films.n_pix), keep, deadline=shared_end,
                                     interrupt=stop)
             self._learn(ft)
             for c, m in alloc.dedicated.items():
@@ -399,13 +424,32 @@ class Session:
                     ft.paths += dt.paths
                     ft.rays[c] = ft.rays.get(c, 0) + dt.rays[c]
         t1 = time.perf_counter()
-        snap = self._publish(t0, t1, ft, weights, metric_ms, conv, alloc)
+        # Images for a snapshot cost a pass over every film (bandwidth-bound: ~10 ms at
+        # 512x512 here), so they are made when someone will look: the last frame of a
+        # step(), and at most SNAPSHOT_RATE times a second (and after every change) in the
+        # thread.  Skipped frames publish nothing, so a snapshot is always self-consistent.
+        was_converged = self._converged
+        self._check_quality(self._quality(conv, weights))
+        if limit is not None:
+            publish = limit <= period + 1e-12
+        else:
+            publish = (self._snapshot is None or self._frame_index == 0
+                       or t1 - self._last_publish >= 1.0 / SNAPSHOT_RATE)
+        publish = publish or (self._converged and not was_converged)
+        self._frame_index += 1
+        self._frames += 1
+        self._last_info = (t0, t1, ft, weights, metric_ms, conv, alloc)
+        snap = self._publish(*self._last_info) if publish else None
         frame_seconds = time.perf_counter() - t0
         self._overhead = 0.7 * self._overhead + 0.3 * max(0.0, frame_seconds - ft.seconds)
+        self._post_overhead = 0.7 * self._post_overhead + 0.3 * max(0.0, time.perf_counter() - t1)
         self._elapsed += frame_seconds
-        with self._lock:
-            self._snapshot = replace(snap, elapsed=self._elapsed, frame_seconds=frame_seconds)
-            self._lock.notify_all()
+        self._last_frame_seconds = frame_seconds
+        if snap is not None:
+            self._last_publish = t1
+            with self._lock:
+                self._snapshot = replace(snap, elapsed=self._elapsed, frame_seconds=frame_seconds)
+                self._lock.notify_all()
 
     def _paths_for(self, seconds: float) -> int:
         return self._count(seconds / self._path_cost({}))
@@ -431,7 +475,10 @@ class Session:
         tm = time.perf_counter()
         dt = 0.0 if self._last_t is None else t0 - self._last_t
         self._last_t = t0
-        ind = self.smoother.update(gbuffer_indicators(self.films.gbuffer), dt)
+        gb = self.films.gbuffer
+        if self._indicators is None or self._indicators[0] is not gb:
+            self._indicators = (gb, gbuffer_indicators(gb))
+        ind = self.smoother.update(self._indicators[1], dt)
         weights = self.model.weights(ind)
         return weights, 1e3 * (time.perf_counter() - tm)
 
@@ -517,8 +564,10 @@ class Session:
 
     def _learn(self, ft: FrameTrace) -> None:
         """Update the running per-sample costs and first-vertex rates from a frame."""
-        if ft.paths <= 0 or ft.seconds <= 0:
-            return
+        from .progressive import MIN_CHUNK
+
+        if ft.paths < MIN_CHUNK or ft.seconds <= 0:
+            return  # too few paths: fixed per-call costs would dominate the measurement
         n_pix = self.films.n_pix
         per_ray = ft.seconds / max(ft.total_rays, 1)
 
@@ -548,22 +597,24 @@ class Session:
         if "H" in ft.keep and ft.keep["H"] > 0.0:
             self._keep_h = ft.keep["H"]
 
-    def _publish(self, t0, t1, ft, weights, metric_ms, conv, alloc) -> Snapshot:
-        mean, var, count = self.films.stats()
+    def _quality(self, conv, weights) -> float:
         present = [c for c in self.components if weights.weight.get(c, 0.0) > 0.0] or ["D"]
         wsum = sum(weights.weight.get(c, 0.0) for c in present)
         if wsum > 0:
-            quality = sum(weights.weight.get(c, 0.0) * conv.get(c, 0.0) for c in present) / wsum
-        else:
-            quality = conv.get("D", 0.0)
-        q, q_max = predicted_quality(weights, conv)
+            return sum(weights.weight.get(c, 0.0) * conv.get(c, 0.0) for c in present) / wsum
+        return conv.get("D", 0.0)
+
+    def _check_quality(self, quality: float) -> None:
         if self.settings.mode == "quality" and quality >= self.settings.target and \
                 self.films.samples.get("D", 0) >= 2:
             self._converged = True
+
+    def _publish(self, t0, t1, ft, weights, metric_ms, conv, alloc) -> Snapshot:
+        mean, var, count = self.films.stats()
+        quality = self._quality(conv, weights)
+        q, q_max = predicted_quality(weights, conv)
         total = sum(ft.rays.values())
         shares = {c: (ft.rays.get(c, 0) / total if total else 0.0) for c in self.components}
-        self._frame_index += 1
-        self._frames += 1
         return Snapshot(
             frame=self._frame_index, view=self.view, components=self.components, mean=mean, variance=var,
             samples=count, spp=dict(self.films.samples), gbuffer=self.films.gbuffer, weights=weights,

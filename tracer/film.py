@@ -135,3 +135,40 @@ def film_stats(film: "Film") -> tuple[np.ndarray, np.ndarray]:
     _film_stats(film.sum, film.sumsq, film.count, q1, q2, mean, var)
     shape = (s, film.height, film.width, 3)
     return mean.reshape(shape), var.reshape(shape)
+
+
+@njit(cache=True, parallel=True)
+def _moments_at(fsum, fsumsq, count, q1, q2, pixels, mean_out, var_out, w_out):
+    slots = count.shape[0]
+    for i in prange(pixels.shape[0]):
+        p = pixels[i]
+        for s in range(slots):
+            w1 = q1[s, p]
+            w2 = q2[s, p]
+            w_out[s, i] = w1
+            den = w1 * w1 - w2
+            ok = count[s, p] > 1 and den > 1e-12 * w1 * w1
+            for c in range(3):
+                if w1 > 0.0:
+                    m = fsum[s, p, c] / w1
+                    mean_out[s, i, c] = m
+                    var_out[s, i, c] = max((fsumsq[s, p, c] - w2 * m * m) / den, 0.0) if ok else 0.0
+                else:
+                    mean_out[s, i, c] = 0.0
+                    var_out[s, i, c] = 0.0
+
+
+def film_moments_at(film: "Film", pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, variance of the mean ((slots, k, 3) float64) and the weight sum Q1 ((slots, k)) of
+    every slot at the given pixel indices, in one pass (a progressive session's noise estimate)."""
+    pixels = np.ascontiguousarray(pixels, np.int64)
+    s = len(film.names)
+    mean = np.empty((s, pixels.size, 3))
+    var = np.empty_like(mean)
+    w = np.empty((s, pixels.size))
+    if film.weighted:
+        q1, q2 = film.wsum, film.w2sum
+    else:
+        q1 = q2 = film.count.astype(np.float64)
+    _moments_at(film.sum, film.sumsq, film.count, q1, q2, pixels, mean, var, w)
+    return mean, var, w

@@ -110,7 +110,6 @@ def run(args) -> int:
     if not args.all and not args.scene:
         raise UsageError("give --scene S (and --view V), or --all")
     views = _views(args, resolutions[0])
-    from ..scene_args import load_from_args as _unused  # noqa: F401  (views are validated above)
 
     with OutputDir(args.out, "bench", force=args.force) as out:
         if fps_targets is not None:
@@ -126,9 +125,11 @@ def _views(args, res):
     from tracer.scene_file import load_scene
 
     if not args.all:
-        if args.res is None:
-            args.res = f"{res[0]}x{res[1]}"
-        scene, view = load_from_args(args)
+        import argparse
+
+        one = argparse.Namespace(**vars(args))
+        one.res = f"{res[0]}x{res[1]}"
+        scene, view = load_from_args(one)
         return [(scene, view.with_resolution(*res))]
     out = []
     for name in ALL_SCENES:

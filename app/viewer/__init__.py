@@ -1,0 +1,15 @@
+"""The desktop viewer behind `pic view` (DESIGN.md section 1).
+
+* :mod:`.camera` - the fly camera (pure math: WASD/Q/E, mouse look, scroll speed);
+* :mod:`.pie` - the allocation pie chart (slice geometry, drawing with implot, measuring a
+  screenshot's slices);
+* :mod:`.ui` - the imgui panels: functions that take the UI state and the latest snapshot
+  and return actions (no GL drawing in them);
+* :mod:`.screenshot` and :mod:`.record` - the files a viewer writes (window PNG, component
+  EXRs, per-frame CSV);
+* :mod:`.window` - the glfw window, the moderngl context, the frame loop, and the session
+  that traces in its background thread.
+
+Only :mod:`.window` imports glfw and moderngl; the other modules are importable (and
+testable) without a display.
+"""

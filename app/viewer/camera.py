@@ -1,0 +1,154 @@
+"""The viewer's fly camera: pure math on a :class:`tracer.scene.View`, no window needed.
+
+Orientation is yaw and pitch about the view's own up vector (the world up; the camera never
+rolls). Moving is frame-rate independent: a held key moves ``speed * dt`` per frame, so one
+second of holding moves ``speed`` scene units whatever the frame rate. Looking is in
+radians per pixel of mouse drag (a drag is already frame-rate independent).
+
+Keys (names as :data:`MOVES` spells them): W/S forward/back along the view direction, A/D
+left/right, E/Q up/down along the world up. The scroll wheel multiplies the speed by
+:data:`SCROLL_FACTOR` per step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+MOVES = {  # key -> (axis, sign); axes: forward, right, up
+    "W": ("forward", 1.0), "S": ("forward", -1.0),
+    "D": ("right", 1.0), "A": ("right", -1.0),
+    "E": ("up", 1.0), "Q": ("up", -1.0),
+}
+SCROLL_FACTOR = 1.25
+MIN_SPEED_FRACTION, MAX_SPEED_FRACTION = 1e-3, 10.0  # of the scene's size, per second
+DEFAULT_SPEED_FRACTION = 0.25  # scene sizes per second
+MAX_PITCH = math.radians(89.0)
+LOOK_RADIANS_PER_PIXEL = 0.004
+MAX_STEP_SECONDS = 0.25  # a longer frame (a stall) moves as if it took this long
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, np.float64)
+    n = float(np.linalg.norm(v))
+    if not math.isfinite(n) or n <= 0.0:
+        raise ValueError(f"cannot normalise {v}")
+    return v / n
+
+
+def scene_size(scene) -> float:
+    """Diagonal of the scene's finite triangle corners (1 for an empty or degenerate scene)."""
+    v = np.asarray(scene.tri_vertices, np.float64).reshape(-1, 3)
+    v = v[np.all(np.isfinite(v), axis=1)]
+    if v.size == 0:
+        return 1.0
+    d = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    return d if math.isfinite(d) and d > 0.0 else 1.0
+
+
+def framing_view(scene, width: int = 512, height: int = 512, fov_deg: float = 45.0):
+    """A view of the whole scene (for a mesh that comes without views): from +z of the
+    bounding box's centre, far enough that its bounding sphere fits the vertical field."""
+    from tracer.scene import View
+
+    v = np.asarray(scene.tri_vertices, np.float64).reshape(-1, 3)
+    v = v[np.all(np.isfinite(v), axis=1)]
+    if v.size == 0:
+        centre, radius = np.zeros(3), 1.0
+    else:
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        centre, radius = 0.5 * (lo + hi), max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
+    distance = 1.1 * radius / math.sin(math.radians(fov_deg) / 2.0)
+    eye = centre + np.array([0.0, 0.0, distance])
+    return View("framed", eye, centre, np.array([0.0, 1.0, 0.0]), float(fov_deg), int(width), int(height))
+
+
+@dataclass
+class FlyCamera:
+    """Eye, yaw and pitch about ``up``; ``focus`` is the look-at distance kept from the view.
+
+    ``axis_a`` / ``axis_b`` span the horizontal plane: yaw 0 looks along ``axis_a``, and
+    yaw grows towards ``axis_b`` (the initial right vector), so a drag to the right turns
+    right.
+    """
+
+    eye: np.ndarray  # (3,) float64
+    yaw: float
+    pitch: float
+    up: np.ndarray  # (3,) unit world up
+    axis_a: np.ndarray  # (3,) unit, horizontal
+    axis_b: np.ndarray  # (3,) unit, horizontal, = axis_a x up
+    focus: float
+    fov_deg: float
+    speed: float  # scene units per second
+    size: float = 1.0  # the scene's size (speed limits)
+
+    @classmethod
+    def from_view(cls, view, size: float = 1.0, speed: float | None = None) -> "FlyCamera":
+        eye = np.asarray(view.eye, np.float64).copy()
+        up = _unit(view.up)
+        offset = np.asarray(view.look_at, np.float64) - eye
+        focus = float(np.linalg.norm(offset))
+        forward = _unit(offset)
+        horizontal = forward - float(forward @ up) * up
+        if float(np.linalg.norm(horizontal)) < 1e-9:  # looking straight along up: any horizontal
+            trial = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+            horizontal = trial - float(trial @ up) * up
+        axis_a = _unit(horizontal)
+        axis_b = _unit(np.cross(axis_a, up))
+        pitch = math.asin(max(-1.0, min(1.0, float(forward @ up))))
+        size = float(size) if math.isfinite(size) and size > 0 else 1.0
+        cam = cls(eye, 0.0, pitch, up, axis_a, axis_b, focus, float(view.fov_deg),
+                  DEFAULT_SPEED_FRACTION * size if speed is None else float(speed), size)
+        cam.pitch = max(-MAX_PITCH, min(MAX_PITCH, cam.pitch))
+        return cam
+
+    # -- basis
+    def forward(self) -> np.ndarray:
+        cp = math.cos(self.pitch)
+        return (cp * math.cos(self.yaw) * self.axis_a + cp * math.sin(self.yaw) * self.axis_b
+                + math.sin(self.pitch) * self.up)
+
+    def right(self) -> np.ndarray:
+        return math.cos(self.yaw) * self.axis_b - math.sin(self.yaw) * self.axis_a
+
+    def view(self, base, width: int | None = None, height: int | None = None):
+        """The camera as a View named like ``base`` (resolution ``width`` x ``height``,
+        default the base's)."""
+        from tracer.scene import View
+
+        return View(base.name, self.eye.copy(), self.eye + self.focus * self.forward(), self.up.copy(),
+                    self.fov_deg, int(width or base.width), int(height or base.height))
+
+    # -- input
+    def move(self, held, dt: float) -> bool:
+        """Move for ``dt`` seconds with the keys ``held`` (names of :data:`MOVES`); True if the
+        eye moved. Opposite keys cancel."""
+        dt = min(max(float(dt), 0.0), MAX_STEP_SECONDS) if math.isfinite(dt) else 0.0
+        amount = {"forward": 0.0, "right": 0.0, "up": 0.0}
+        for key in held:
+            if key in MOVES:
+                axis, sign = MOVES[key]
+                amount[axis] += sign
+        if dt <= 0.0 or not any(amount.values()):
+            return False
+        step = (amount["forward"] * self.forward() + amount["right"] * self.right()
+                + amount["up"] * self.up)
+        self.eye = self.eye + (self.speed * dt) * step
+        return True
+
+    def look(self, dx: float, dy: float) -> bool:
+        """Turn by a mouse drag of (dx, dy) pixels (x right, y down); True if it turned."""
+        if not (math.isfinite(dx) and math.isfinite(dy)) or (dx == 0.0 and dy == 0.0):
+            return False
+        self.yaw = (self.yaw + LOOK_RADIANS_PER_PIXEL * dx) % (2.0 * math.pi)
+        self.pitch = max(-MAX_PITCH, min(MAX_PITCH, self.pitch - LOOK_RADIANS_PER_PIXEL * dy))
+        return True
+
+    def scroll(self, steps: float) -> float:
+        """Change the speed by :data:`SCROLL_FACTOR` per scroll step; returns the new speed."""
+        if math.isfinite(steps):
+            lo, hi = MIN_SPEED_FRACTION * self.size, MAX_SPEED_FRACTION * self.size
+            self.speed = min(max(self.speed * SCROLL_FACTOR ** float(steps), lo), hi)
+        return self.speed

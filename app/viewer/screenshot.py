@@ -1,0 +1,131 @@
+"""Screenshot files: the window as PNG, each component of the snapshot shown as EXR.
+
+Like every pic output (app.outputs), nothing is overwritten that pic did not write: a PNG
+pic writes carries a ``written_by`` text chunk, and a screenshot folder is an
+:class:`app.outputs.OutputDir` (with its marker file).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..cli import UsageError
+from ..outputs import OutputDir, _umask_mode, check_output_file
+
+PNG_KEY = "written_by"
+
+
+def png_written_by_pic(path: Path) -> bool:
+    """True when ``path`` is a PNG whose ``written_by`` text chunk names pic."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            return im.format == "PNG" and str(im.text.get(PNG_KEY, "")).startswith("pic")
+    except Exception:  # noqa: BLE001 - not an image, unreadable: not ours
+        return False
+
+
+def check_png_file(path: Path, *, flag: str = "--screenshot", force: bool = False) -> None:
+    """Raise a UsageError unless a PNG may be written at ``path`` (before any work)."""
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise UsageError(f"{flag} {path}: the screenshot is a PNG; give a file name ending in .png")
+    check_output_file(path, flag=flag, force=force or png_written_by_pic(path))
+
+
+def write_png_file(path: Path, rgb: np.ndarray, *, flag: str = "--screenshot", force: bool = False,
+                   note: str = "pic view") -> Path:
+    """Write (H, W, 3) uint8 ``rgb`` (row 0 at the top) as a PNG, atomically, signed as pic's."""
+    from PIL import Image
+    from PIL.PngImagePlugin import PngInfo
+
+    path = Path(path)
+    check_png_file(path, flag=flag, force=force)
+    path.parent.mkdir(parents=True, exist_ok=True, mode=_umask_mode())
+    info = PngInfo()
+    info.add_text(PNG_KEY, note)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    os.close(fd)
+    try:
+        Image.fromarray(np.ascontiguousarray(rgb, np.uint8)).save(tmp, format="PNG", pnginfo=info)
+        os.chmod(tmp, _umask_mode(0o666))
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def component_images(snap) -> dict[str, np.ndarray]:
+    """The snapshot's images by name: each component, gold, and silver when it differs."""
+    images = {c: snap.image(c) for c in snap.components}
+    images["gold"] = snap.image("gold")
+    if "H" in snap.components:
+        images["silver"] = snap.image("silver")
+    return images
+
+
+def snapshot_info(snap, extra: dict | None = None) -> dict:
+    view = snap.view
+    info = {
+        "written_by": "pic view",
+        "frame": snap.frame,
+        "view": view.name,
+        "camera": {"eye": [float(v) for v in view.eye], "look_at": [float(v) for v in view.look_at],
+                   "up": [float(v) for v in view.up], "fov_deg": float(view.fov_deg)},
+        "resolution": [view.width, view.height],
+        "spp": {c: float(v) for c, v in snap.spp.items()},
+        "shares": {c: float(v) for c, v in snap.shares.items()},
+        "weights": {c: float(v) for c, v in snap.weights.weight.items()},
+        "flags": list(snap.weights.flags),
+        "quality": snap.quality,
+        "predicted_quality": snap.predicted_quality,
+        "elapsed": snap.elapsed,
+        "exposure_scale": snap.exposure_scale,
+        "settings": {"policy": snap.settings.policy, "mode": snap.settings.mode, "fps": snap.settings.fps,
+                     "target": snap.settings.target, "importance": snap.settings.importance},
+    }
+    info.update(extra or {})
+    return info
+
+
+def write_component_folder(target: Path, snap, window_rgb: np.ndarray | None = None, *,
+                           flag: str = "--exr", force: bool = False, extra: dict | None = None) -> Path:
+    """A folder with each component (and gold, silver) as linear EXR, the window as
+    ``window.png`` when given, and ``snapshot.json``; replaced only if pic wrote it."""
+    from ..imageio import write_exr
+
+    with OutputDir(Path(target), "view", flag=flag, force=force) as out:
+        for name, image in component_images(snap).items():
+            write_exr(out.staging / f"{name}.exr", image)
+        if window_rgb is not None:
+            write_png_file(out.staging / "window.png", window_rgb, flag=flag, force=True)
+        (out.staging / "snapshot.json").write_text(json.dumps(snapshot_info(snap, extra), indent=2) + "\n",
+                                                    encoding="utf-8")
+        return out.commit()
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", str(text)).strip("-.") or "scene"
+
+
+def next_screenshot_folder(base: Path, scene: str, view: str | None) -> Path:
+    """A new folder name under ``base``: ``<scene>-<view>-<date>-<time>[-n]``."""
+    stem = f"{_slug(Path(scene).stem if ('/' in scene or '.' in scene) else scene)}-{_slug(view or 'free')}-" \
+           f"{time.strftime('%Y%m%d-%H%M%S')}"
+    candidate = Path(base) / stem
+    n = 1
+    while candidate.exists():
+        n += 1
+        candidate = Path(base) / f"{stem}-{n}"
+    return candidate

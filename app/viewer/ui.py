@@ -1,0 +1,365 @@
+"""The viewer's imgui panels: functions that take the UI state and the latest snapshot and
+return :class:`Action` s. They make imgui calls only (no GL drawing, no session calls); the
+window applies the actions (:meth:`app.viewer.window.Viewer.apply`). The text of the
+readouts comes from the pure functions :func:`metric_lines` and :func:`stats_rows`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from . import pie
+
+POLICIES = ("perceptual", "balanced", "uniform", "full")  # 'oracle' needs a reference: bench only
+MODES = ("fps", "quality")
+PRESETS = ("D", "D+ID", "D+ID+IG", "silver", "gold")
+TONEMAPS = ("clip", "reinhard", "aces")
+IMPORTANCE_CHOICES = ("paper", "equal", "file")
+RENDER_SCALES = (0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+PANEL_WIDTH = 360.0
+PIE_SIZE = 190.0
+MARGIN = 8.0
+FPS_RANGE = (1.0, 60.0)
+TARGET_RANGE = (0.5, 1.0)
+EXPOSURE_RANGE = (-10.0, 10.0)
+
+FLAG_TEXT = {  # the metric's flags in words (metric/model.py, app/importance.py)
+    "empty_view": "nothing in view has a lobe: the metric has nothing to weigh",
+    "r2_below_0": "predicted r2 below 0: clamped to 0 (extrapolation)",
+    "r2_above_1": "predicted r2 above 1: clamped to 1 (extrapolation)",
+    "outside_fitted": "outside the range the parameters were fitted on (extrapolation)",
+    "importance_clamped": "importance came out negative and is clamped to 0 (extrapolation)",
+    "absent": "no such lobe in view: importance 0",
+}
+
+
+@dataclass(frozen=True)
+class Action:
+    """What the user asked for. kinds and values:
+
+    scene (source: str, view name or None), view (name), resolution (index into
+    state.resolutions), settings (dict for Session.update), importance (name or path), preset,
+    tonemap, auto_exposure (bool), exposure (stops), pause (bool), reset_camera, screenshot,
+    path (text of the scene path field), importance_path (text), dismiss_error, quit."""
+
+    kind: str
+    value: object = None
+
+
+@dataclass
+class UIState:
+    scenes: list[str]  # shipped scene names
+    scene: str  # the current scene's name (or path)
+    views: list[str]  # the current scene's view names
+    view: str | None  # the selected view (None: a moved camera or a framed mesh)
+    resolutions: list[tuple[int, int]]
+    resolution: int  # index into resolutions
+    policy: str = "perceptual"
+    mode: str = "fps"
+    fps: float = 10.0
+    target: float = 0.9
+    importance: str = "paper"  # paper | equal | a .toml path
+    importance_path: str = ""
+    path: str = ""  # the scene path field
+    preset: str = "gold"
+    tonemap: str = "clip"
+    auto_exposure: bool = True
+    exposure: float = 0.0
+    paused: bool = False
+    loading: str | None = None  # what is being loaded
+    error: str | None = None  # last error for the user (stays until dismissed)
+    message: str | None = None  # last note (screenshot written...)
+    camera_speed: float = 1.0
+    ui_frame_ms: float = 0.0
+    moved: bool = False  # the camera left the named view
+    pie_geometry: pie.Geometry | None = None
+    panel_rects: list = field(default_factory=list)  # (x, y, w, h) of the windows drawn, pixels
+
+
+# ---------------------------------------------------------------- pure text
+
+def explain_flag(flag: str) -> str:
+    """One flag of the metric in words, e.g. ``importance_clamped:ID`` -> 'ID: importance came
+    out negative and is clamped to 0 (extrapolation)'."""
+    head, _, what = flag.partition(":")
+    text = FLAG_TEXT.get(head)
+    if text is None:
+        return flag
+    return f"{what}: {text}" if what else text
+
+
+def _fmt(v, spec: str = ".3g") -> str:
+    if v is None:
+        return "-"
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return format(f, spec) if math.isfinite(f) else str(f)
+
+
+def metric_lines(snap) -> list[tuple[str, bool]]:
+    """The metric readout of a snapshot: (text, is_warning) lines."""
+    if snap is None:
+        return [("no frame yet", False)]
+    w = snap.weights
+    lines = [(f"model {w.model}" + (f" (parameters {w.params})" if w.params else ""), False)]
+    if w.indicators is not None:
+        x_d, x_hg, x_lg, x_s = w.indicators
+        lines.append((f"indicators x_d {x_d:.3f}  x_hg {x_hg:.3f}  x_lg {x_lg:.3f}  x_s {x_s:.3f}", False))
+    lines.append((f"r2 {_fmt(w.r2)}", False))
+    if w.importance:
+        lines.append(("importance " + "  ".join(f"{c} {_fmt(w.importance.get(c))}"
+                                                for c in ("ID", "IG", "IS")), False))
+    lines.append(("weights " + "  ".join(f"{c} {_fmt(w.weight.get(c, 0.0))}" for c in pie.COMPONENTS), False))
+    lines.append((f"predicted Q {_fmt(snap.predicted_quality)} of {_fmt(snap.converged_quality)}"
+                  f"  (quality fraction {snap.quality:.3f})", False))
+    if snap.converged:
+        lines.append((f"target {snap.settings.target:g} reached: refinement stopped", False))
+    for flag in w.flags:
+        warn = not flag.startswith("absent:")
+        lines.append((f"{flag}: {explain_flag(flag)}" if explain_flag(flag) != flag else flag, warn))
+    return lines
+
+
+def stats_rows(snap, ui_frame_ms: float = 0.0) -> list[tuple[str, str]]:
+    """(label, value) rows of the stats panel."""
+    rows = [("window frame", f"{ui_frame_ms:.1f} ms")]
+    if snap is None:
+        return rows
+    rows += [
+        ("session frame", f"{snap.frame}  ({snap.elapsed:.1f} s since the last change)"),
+        ("frame time", f"{1e3 * snap.frame_seconds:.1f} ms (tracing {1e3 * snap.trace_seconds:.1f} ms)"),
+        ("metric", f"{snap.metric_ms:.2f} ms"),
+        ("rays/s", f"{snap.rays_per_second / 1e6:.2f} M"),
+    ]
+    for c in snap.components:
+        rows.append((f"spp {c}", f"{snap.spp.get(c, 0.0):.2f}"))
+    if snap.discarded:
+        rows.append(("discarded samples", str(snap.discarded)))
+    return rows
+
+
+def resolutions_for(width: int, height: int) -> list[tuple[int, int]]:
+    """Render sizes offered for a base resolution (the scales of :data:`RENDER_SCALES`)."""
+    out = []
+    for s in RENDER_SCALES:
+        size = (max(1, round(width * s)), max(1, round(height * s)))
+        if size not in out:
+            out.append(size)
+    return out
+
+
+# ---------------------------------------------------------------- imgui
+
+def _combo(label: str, current: str, items, actions: list, kind: str) -> None:
+    from imgui_bundle import imgui
+
+    items = list(items)
+    index = items.index(current) if current in items else -1
+    changed, new = imgui.combo(label, index, items)
+    if changed and 0 <= new < len(items) and items[new] != current:
+        actions.append(Action(kind, items[new]))
+
+
+def _red():
+    from imgui_bundle import imgui
+
+    return imgui.ImVec4(1.0, 0.45, 0.4, 1.0)
+
+
+def _yellow():
+    from imgui_bundle import imgui
+
+    return imgui.ImVec4(1.0, 0.85, 0.35, 1.0)
+
+
+def panel(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
+    """The control panel (left side): scene, controller, display, metric, stats."""
+    from imgui_bundle import imgui
+
+    actions: list[Action] = []
+    width, height = window_size
+    imgui.set_next_window_pos(imgui.ImVec2(MARGIN, MARGIN), imgui.Cond_.first_use_ever)
+    imgui.set_next_window_size(imgui.ImVec2(PANEL_WIDTH, max(height - 2 * MARGIN, 100.0)),
+                               imgui.Cond_.first_use_ever)
+    imgui.set_next_window_bg_alpha(0.85)
+    expanded, _ = imgui.begin("pic view")
+    if expanded:
+        _header(state, snap)
+        _errors(state, actions)
+        if imgui.collapsing_header("Scene and camera", imgui.TreeNodeFlags_.default_open):
+            _scene_section(state, actions)
+        if imgui.collapsing_header("Controller", imgui.TreeNodeFlags_.default_open):
+            _controller_section(state, actions)
+        if imgui.collapsing_header("Display", imgui.TreeNodeFlags_.default_open):
+            _display_section(state, snap, actions)
+        if imgui.collapsing_header("Metric", imgui.TreeNodeFlags_.default_open):
+            for text, warn in metric_lines(snap):
+                if warn:
+                    imgui.push_text_wrap_pos(0.0)
+                    imgui.text_colored(_yellow(), text)
+                    imgui.pop_text_wrap_pos()
+                else:
+                    imgui.text_wrapped(text)
+        if imgui.collapsing_header("Stats", imgui.TreeNodeFlags_.default_open):
+            for label, value in stats_rows(snap, state.ui_frame_ms):
+                imgui.text(f"{label:<16} {value}")
+        imgui.separator()
+        imgui.text_disabled("WASD, Q/E move; drag to look; scroll: speed; R reset; "
+                            "Space pause; P screenshot; Tab hide; Esc quit")
+    state.panel_rects.append(_rect())
+    imgui.end()
+    return actions
+
+
+def _rect() -> tuple[float, float, float, float]:
+    from imgui_bundle import imgui
+
+    p, s = imgui.get_window_pos(), imgui.get_window_size()
+    return (float(p.x), float(p.y), float(s.x), float(s.y))
+
+
+def _header(state: UIState, snap) -> None:
+    from imgui_bundle import imgui
+
+    w, h = state.resolutions[state.resolution]
+    view = state.view if state.view and not state.moved else "(moved)" if state.view else "(free)"
+    imgui.text(f"{state.scene} / {view}   {w}x{h}")
+    if state.loading:
+        imgui.text_colored(_yellow(), f"loading {state.loading} ...")
+    elif snap is None:
+        imgui.text_colored(_yellow(), "starting the tracer (the first run compiles kernels) ...")
+    elif state.paused:
+        imgui.text_colored(_yellow(), "paused (Space resumes)")
+    elif snap.converged:
+        imgui.text("converged: the quality target is reached")
+
+
+def _errors(state: UIState, actions: list) -> None:
+    from imgui_bundle import imgui
+
+    if state.error:
+        imgui.push_text_wrap_pos(0.0)
+        imgui.text_colored(_red(), state.error)
+        imgui.pop_text_wrap_pos()
+        if imgui.small_button("dismiss"):
+            actions.append(Action("dismiss_error"))
+    if state.message:
+        imgui.text_wrapped(state.message)
+
+
+def _scene_section(state: UIState, actions: list) -> None:
+    from imgui_bundle import imgui
+
+    scene_items = list(state.scenes)
+    if state.scene not in scene_items:
+        scene_items.append(state.scene)
+    index = scene_items.index(state.scene)
+    changed, new = imgui.combo("scene", index, scene_items)
+    if changed and new != index and new < len(state.scenes):
+        actions.append(Action("scene", (scene_items[new], state.view)))
+    if state.views:
+        view_items = list(state.views)
+        index = view_items.index(state.view) if state.view in view_items else -1
+        changed, new = imgui.combo("view", index, view_items)
+        if changed and 0 <= new < len(view_items):
+            actions.append(Action("view", view_items[new]))
+    changed, text = imgui.input_text_with_hint("##path", "scene .toml, .obj, .gltf or .glb path", state.path,
+                                               imgui.InputTextFlags_.enter_returns_true)
+    if text != state.path:
+        actions.append(Action("path", text))
+    imgui.same_line()
+    if (imgui.button("load") or changed) and text.strip():
+        actions.append(Action("scene", (text.strip(), None)))
+    labels = [f"{w}x{h}" for w, h in state.resolutions]
+    changed, new = imgui.combo("render size", state.resolution, labels)
+    if changed and new != state.resolution:
+        actions.append(Action("resolution", new))
+    if imgui.button("reset camera (R)"):
+        actions.append(Action("reset_camera"))
+    imgui.same_line()
+    imgui.text(f"speed {state.camera_speed:.3g}/s (scroll)")
+
+
+def _controller_section(state: UIState, actions: list) -> None:
+    from imgui_bundle import imgui
+
+    _combo("policy", state.policy, POLICIES, actions, "policy")
+    if actions and actions[-1].kind == "policy":
+        actions[-1] = Action("settings", {"policy": actions[-1].value})
+    for mode, label in (("fps", "constant frame rate"), ("quality", "constant quality")):
+        if imgui.radio_button(label, state.mode == mode) and state.mode != mode:
+            actions.append(Action("settings", {"mode": mode}))
+        if mode == "fps":
+            imgui.same_line()
+    if state.mode == "fps":
+        changed, fps = imgui.slider_float("fps", float(state.fps), *FPS_RANGE, "%.1f")
+        if changed and math.isfinite(fps) and fps > 0:
+            actions.append(Action("settings", {"fps": float(fps)}))
+    else:
+        changed, target = imgui.slider_float("target", float(state.target), *TARGET_RANGE, "%.3f")
+        if changed and math.isfinite(target) and 0 < target <= 1:
+            actions.append(Action("settings", {"target": float(target)}))
+    current = state.importance if state.importance in ("paper", "equal") else "file"
+    items = list(IMPORTANCE_CHOICES)
+    changed, new = imgui.combo("importance", items.index(current), items)
+    if changed and items[new] != current and items[new] != "file":
+        actions.append(Action("importance", items[new]))
+    if current == "file" or (changed and items[new] == "file"):
+        changed, text = imgui.input_text_with_hint("##importance", "parameter .toml", state.importance_path,
+                                                   imgui.InputTextFlags_.enter_returns_true)
+        if text != state.importance_path:
+            actions.append(Action("importance_path", text))
+        imgui.same_line()
+        if (imgui.button("use") or changed) and text.strip():
+            actions.append(Action("importance", text.strip()))
+    changed, paused = imgui.checkbox("pause (Space)", state.paused)
+    if changed:
+        actions.append(Action("pause", paused))
+
+
+def _display_section(state: UIState, snap, actions: list) -> None:
+    from imgui_bundle import imgui
+
+    for i, preset in enumerate(PRESETS):
+        if imgui.radio_button(preset, state.preset == preset) and preset != state.preset:
+            actions.append(Action("preset", preset))
+        if i < len(PRESETS) - 1:
+            imgui.same_line()
+    _combo("tone map", state.tonemap, TONEMAPS, actions, "tonemap")
+    changed, auto = imgui.checkbox("auto exposure", state.auto_exposure)
+    if changed:
+        actions.append(Action("auto_exposure", auto))
+    if state.auto_exposure:
+        stops = math.log2(snap.exposure_scale) if snap is not None and snap.exposure_scale > 0 else 0.0
+        imgui.same_line()
+        imgui.text(f"{stops:+.2f} stops")
+    else:
+        changed, stops = imgui.slider_float("exposure", float(state.exposure), *EXPOSURE_RANGE, "%+.2f stops")
+        if changed and math.isfinite(stops):
+            actions.append(Action("exposure", float(stops)))
+    if imgui.button("screenshot (P)"):
+        actions.append(Action("screenshot"))
+
+
+def allocation_overlay(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
+    """The pie chart overlay (bottom right): the measured share of the frame's tracing work
+    per component (:mod:`app.viewer.pie`); records where the pie was drawn in
+    ``state.pie_geometry``."""
+    from imgui_bundle import imgui
+
+    width, height = window_size
+    imgui.set_next_window_pos(imgui.ImVec2(width - MARGIN, height - MARGIN), imgui.Cond_.always,
+                              imgui.ImVec2(1.0, 1.0))
+    imgui.set_next_window_bg_alpha(0.8)
+    flags = (imgui.WindowFlags_.no_resize | imgui.WindowFlags_.always_auto_resize
+             | imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_collapse
+             | imgui.WindowFlags_.no_focus_on_appearing | imgui.WindowFlags_.no_saved_settings)
+    state.pie_geometry = None
+    imgui.begin("allocation", None, flags)
+    imgui.text("share of this frame's rays")
+    state.pie_geometry = pie.draw(None if snap is None else snap.shares, PIE_SIZE)
+    state.panel_rects.append(_rect())
+    imgui.end()
+    return []

@@ -1,0 +1,722 @@
+"""The viewer window: glfw (OpenGL 3.3 core) + moderngl + imgui-bundle, and the frame loop.
+
+Threads: every glfw, GL and imgui call happens on the thread that created the
+:class:`Viewer` (the main thread). The session traces in its own background thread
+(:class:`app.session.Session`); a :class:`~app.viewer.worker.Worker` thread loads scenes
+and creates sessions. The window never waits for the tracer: each frame it takes the
+latest snapshot and uploads the component textures only when the snapshot changed.
+
+Per window frame (:meth:`Viewer.step`): poll events -> results of the loader -> latest
+snapshot (re-upload if new) -> fly camera (``session.set_view`` on any change) -> imgui
+panels (actions applied at once) -> composite (app.composite, the one shared shader)
+letterboxed into the framebuffer -> imgui draw data -> optional screenshot read-back ->
+swap -> sleep (in ``glfwWaitEventsTimeout``) until the next frame. The redraw rate is capped
+(``ui_fps``, 30 by default) because Mesa's llvmpipe draws on the same CPU cores the tracer
+uses. A 0x0 framebuffer (minimised) draws nothing and polls at 10 Hz.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import pie, ui
+from .camera import FlyCamera, framing_view, scene_size
+from .worker import Worker
+
+BACKGROUND = (0.12, 0.12, 0.12)
+MINIMISED_PERIOD = 0.1
+CONVERGED_PERIOD = 0.1  # nothing changes once a quality target is reached: redraw at 10 Hz
+DEFAULT_RENDER_SIDE = 256  # the default render size: the largest offered with a side <= this
+HEADLESS_HINT = ("the viewer needs a window; headless, `pic render --scene S --out DIR` renders the "
+                 "components to EXR/PNG and `pic bench --scene S --out DIR` compares the policies")
+
+
+class NoDisplay(RuntimeError):
+    """No window can be opened (no display, glfw or OpenGL 3.3 unavailable): one line."""
+
+
+def display_problem() -> str | None:
+    """Why no window can be opened before trying (None: a display is named)."""
+    if sys.platform.startswith(("linux", "freebsd", "openbsd")):
+        if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+            return "no display (DISPLAY and WAYLAND_DISPLAY are unset)"
+    return None
+
+
+_glfw_errors: list[str] = []
+
+
+def _on_glfw_error(code, description) -> None:
+    text = description.decode(errors="replace") if isinstance(description, bytes) else str(description)
+    _glfw_errors.append(" ".join(text.split()))
+    del _glfw_errors[:-5]
+
+
+def open_window(width: int, height: int, title: str, *, visible: bool = True):
+    """A glfw window with a current OpenGL 3.3 core, forward-compatible context.
+    Raises NoDisplay with a one-line reason."""
+    problem = display_problem()
+    if problem:
+        raise NoDisplay(problem)
+    try:
+        import glfw
+    except Exception as exc:  # noqa: BLE001 - the glfw library itself may be missing
+        raise NoDisplay(f"glfw is unavailable ({exc})") from exc
+    glfw.set_error_callback(_on_glfw_error)
+    _glfw_errors.clear()
+    if not glfw.init():
+        reason = _glfw_errors[-1] if _glfw_errors else "glfw.init() failed"
+        raise NoDisplay(f"cannot open the display ({reason})")
+    glfw.default_window_hints()
+    glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+    glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+    glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+    glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
+    glfw.window_hint(glfw.VISIBLE, bool(visible))
+    window = glfw.create_window(int(width), int(height), title, None, None)
+    if not window:
+        reason = _glfw_errors[-1] if _glfw_errors else "no OpenGL 3.3 core context"
+        glfw.terminate()
+        raise NoDisplay(f"cannot create an OpenGL 3.3 window ({reason})")
+    glfw.make_context_current(window)
+    return window
+
+
+KEY_NAMES = None  # glfw key code -> camera key name, filled on first use
+
+
+def _key_names(glfw) -> dict:
+    global KEY_NAMES
+    if KEY_NAMES is None:
+        KEY_NAMES = {getattr(glfw, f"KEY_{k}"): k for k in ("W", "A", "S", "D", "Q", "E")}
+    return KEY_NAMES
+
+
+class Viewer:
+    """The window, its GL objects, the session and the UI state.
+
+    scene, view : what to show first (``view`` at its own resolution: the base the render
+        sizes scale; ``render_size`` picks one of them, default the largest with a side of
+        at most 256 pixels).
+    settings : app.session.Settings of the session.
+    ui_fps : the cap of the redraw rate.
+    visible : False opens a hidden window (tests); it renders and reads back the same.
+    recorder : an app.viewer.record.Recorder, given a row per snapshot shown.
+    """
+
+    def __init__(self, scene, view, settings=None, *, scene_label: str | None = None,
+                 render_size: tuple[int, int] | None = None, window_size: tuple[int, int] = (1280, 800),
+                 visible: bool = True, ui_fps: float = 30.0, seed: int = 0, max_bounces: int = 4,
+                 classification: str = "pure", screenshot_dir: Path | str = "screenshots", recorder=None,
+                 scenes: list[str] | None = None):
+        import glfw
+        import moderngl
+        from imgui_bundle import imgui, implot
+
+        from ..composite import Compositor
+        from ..session import Settings
+
+        self._glfw = glfw
+        self._imgui = imgui
+        self._implot = implot
+        self.settings = (settings or Settings()).validate()
+        self.seed, self.max_bounces, self.classification = seed, max_bounces, classification
+        self.ui_fps = float(ui_fps) if ui_fps and math.isfinite(ui_fps) and ui_fps > 0 else 30.0
+        self.screenshot_dir = Path(screenshot_dir)
+        self.recorder = recorder
+        self._closed = False
+        self.session = None
+        self.worker = None
+        self.window = None
+        self._imgui_ready = False
+        self.compositor = None
+        try:
+            label = scene_label or scene.name
+            self.window = open_window(*window_size, f"pic view - {label}", visible=visible)
+            self._addr = ctypes.cast(self.window, ctypes.c_void_p).value
+            glfw.swap_interval(1 if visible else 0)
+            self.ctx = moderngl.create_context(require=330)
+            self.ctx.gc_mode = "context_gc"
+            # App callbacks first: imgui's glfw backend chains them (STACK-NOTES).
+            glfw.set_key_callback(self.window, self._on_key)
+            glfw.set_mouse_button_callback(self.window, self._on_mouse_button)
+            glfw.set_cursor_pos_callback(self.window, self._on_cursor)
+            glfw.set_scroll_callback(self.window, self._on_scroll)
+            glfw.set_window_focus_callback(self.window, self._on_focus)
+            self._imgui_context = imgui.create_context()
+            self._implot_context = implot.create_context()
+            imgui.get_io().set_ini_filename(None)  # no imgui.ini in the working directory
+            imgui.style_colors_dark()
+            imgui.backends.glfw_init_for_opengl(self._addr, True)
+            imgui.backends.opengl3_init("#version 330")
+            self._imgui_ready = True
+            self.compositor = Compositor(self.ctx)
+        except BaseException:
+            self.close()
+            raise
+
+        # input state
+        self._held: set[str] = set()
+        self._dragging = False
+        self._cursor: tuple[float, float] | None = None
+        self._look = [0.0, 0.0]
+        self._scroll = 0.0
+        self._requests: list[str] = []
+        self.show_ui = True
+        # frame state
+        self.window_frame = 0
+        self.shown_count = 0  # snapshots shown
+        self.shown = None  # the snapshot on screen
+        self.last_rgb = None  # the last screenshot read-back
+        self.last_screenshot: Path | None = None
+        self._t_open = glfw.get_time()
+        self._t_last = self._t_open
+        self._ui_ms = 0.0
+        self._restarts = 0
+        self._switch = None  # (scene, view, label) set on the session, not yet shown
+        # scene state
+        self.scene, self.base_view, self.label = scene, view, label
+        self.good = (scene, view, label)  # the last scene a snapshot was shown of
+        self.camera = FlyCamera.from_view(view, scene_size(scene))
+        resolutions = ui.resolutions_for(view.width, view.height)
+        try:
+            from tracer.scene_file import list_scenes
+
+            shipped = list_scenes() if scenes is None else list(scenes)
+        except Exception:  # noqa: BLE001 - a broken install still shows the scene it was given
+            shipped = []
+        self.state = ui.UIState(scenes=shipped, scene=label, views=list(scene.views), view=view.name
+                                if view.name in scene.views else None, resolutions=resolutions,
+                                resolution=self._size_index(resolutions, render_size),
+                                policy=self.settings.policy, mode=self.settings.mode, fps=self.settings.fps,
+                                target=self.settings.target, importance=self.settings.importance,
+                                auto_exposure=self.settings.exposure is None,
+                                exposure=self.settings.exposure or 0.0, camera_speed=self.camera.speed)
+        if self.state.importance not in ("paper", "equal"):
+            self.state.importance_path = self.state.importance
+        self.worker = Worker()
+        self._start_session(scene, self.render_view())
+
+    # ------------------------------------------------------------------ geometry
+    @staticmethod
+    def _size_index(resolutions, render_size) -> int:
+        if render_size is not None:
+            want = tuple(int(v) for v in render_size)
+            if want in resolutions:
+                return resolutions.index(want)
+            return min(range(len(resolutions)),
+                       key=lambda i: abs(resolutions[i][0] * resolutions[i][1] - want[0] * want[1]))
+        fitting = [i for i, (w, h) in enumerate(resolutions) if max(w, h) <= DEFAULT_RENDER_SIDE]
+        return max(fitting, key=lambda i: resolutions[i][0] * resolutions[i][1]) if fitting else 0
+
+    @property
+    def render_size(self) -> tuple[int, int]:
+        return self.state.resolutions[self.state.resolution]
+
+    def render_view(self):
+        """The camera's current view at the render size."""
+        return self.camera.view(self.base_view, *self.render_size)
+
+    def framebuffer_size(self) -> tuple[int, int]:
+        return tuple(self._glfw.get_framebuffer_size(self.window))
+
+    # ------------------------------------------------------------------ session
+    def _start_session(self, scene, view, note: str | None = None) -> None:
+        from ..session import Session
+
+        settings, seed = self.settings, self.seed
+        mb, cl = self.max_bounces, self.classification
+        self.worker.submit(("session", note), lambda: Session(scene, view, settings, seed=seed, max_bounces=mb,
+                                                                classification=cl))
+
+    def _on_session_created(self, session, note) -> None:
+        if self._closed:
+            return
+        self.session = session
+        self.session.start()
+        self.state.paused = False
+        if note:
+            self.state.error = note
+
+    def _session_failed(self, exc) -> None:
+        """The tracer thread died: show why and start again on the last scene shown."""
+        from ..session import SessionError
+
+        old, self.session = self.session, None
+        try:
+            old.stop(timeout=10.0)
+        except SessionError:
+            pass
+        self._switch = None
+        scene, view, label = self.good
+        self._restarts += 1
+        if self._restarts > 3:
+            self.state.error = f"the tracer failed repeatedly ({exc}); not restarted"
+            return
+        self.scene, self.base_view, self.label = scene, view, label
+        self.camera = FlyCamera.from_view(view, scene_size(scene))
+        self._sync_scene_state(scene, view, label)
+        self._start_session(scene, self.render_view(), note=f"{exc}; restarted on {label}")
+
+    def _sync_scene_state(self, scene, view, label) -> None:
+        s = self.state
+        s.scene, s.views = label, list(scene.views)
+        s.view = view.name if view.name in scene.views else None
+        s.moved = False
+        scale = ui.RENDER_SCALES[min(s.resolution, len(ui.RENDER_SCALES) - 1)] \
+            if len(s.resolutions) == len(ui.RENDER_SCALES) else None
+        old_size = s.resolutions[s.resolution]
+        s.resolutions = ui.resolutions_for(view.width, view.height)
+        if scale is not None and len(s.resolutions) == len(ui.RENDER_SCALES):
+            s.resolution = ui.RENDER_SCALES.index(scale)
+        else:
+            s.resolution = self._size_index(s.resolutions, old_size)
+        s.camera_speed = self.camera.speed
+        self._glfw.set_window_title(self.window, f"pic view - {label}")
+
+    # ------------------------------------------------------------------ scenes
+    def request_scene(self, source: str, view_name: str | None = None) -> None:
+        """Load a scene (shipped name or file) in the background; the current one keeps
+        running until it has loaded, and stays if loading fails."""
+        from tracer.scene_file import load_scene
+
+        source = str(source)
+        self.state.loading = source
+        self.worker.submit(("scene", source, view_name), lambda: load_scene(source))
+
+    def _on_scene_loaded(self, tag, scene, error) -> None:
+        _, source, view_name = tag
+        if self.worker is not None and any(t[0] == "scene" for t in self.worker.pending()):
+            return  # a newer request is on its way: only the last one counts
+        self.state.loading = None
+        if error is None:
+            try:
+                from tracer.camera import camera_basis
+
+                if scene.views:
+                    name = view_name if view_name in scene.views else next(iter(scene.views))
+                    base = scene.views[name]
+                else:
+                    base = framing_view(scene)
+                camera_basis(base)
+            except Exception as exc:  # noqa: BLE001 - shown, the old scene keeps running
+                error = exc
+        if error is not None:
+            self.state.error = f"could not load {source}: {_one_line(error)}"
+            return
+        label = scene.name if source == scene.name else source
+        self.scene, self.base_view, self.label = scene, base, label
+        self.camera = FlyCamera.from_view(base, scene_size(scene))
+        self._sync_scene_state(scene, base, label)
+        view = self.render_view()
+        self.state.error = None
+        if self.session is None:
+            self.good = (scene, base, label)
+            self._start_session(scene, view)
+            return
+        self._switch = (scene, base, label, view)
+        self.session.set_scene(scene, view)
+
+    def _poll_worker(self) -> None:
+        for result in self.worker.poll():
+            kind = result.tag[0]
+            if kind == "session":
+                if result.error is not None:
+                    self.state.error = f"could not start the tracer: {_one_line(result.error)}"
+                else:
+                    self._on_session_created(result.value, result.tag[1])
+            elif kind == "scene":
+                self._on_scene_loaded(result.tag, result.value, result.error)
+
+    # ------------------------------------------------------------------ actions
+    def apply(self, action: ui.Action) -> None:
+        """Apply one UI action (see app.viewer.ui.Action)."""
+        from ..cli import UsageError
+        from ..session import SessionError
+
+        s, kind, value = self.state, action.kind, action.value
+        try:
+            if kind == "scene":
+                self.request_scene(*value)
+            elif kind == "view":
+                if value in self.scene.views:
+                    self.base_view = self.scene.views[value]
+                    self.camera = FlyCamera.from_view(self.base_view, scene_size(self.scene))
+                    s.view, s.moved = value, False
+                    self._send_view()
+            elif kind == "resolution":
+                s.resolution = int(value)
+                self._send_view()
+            elif kind == "settings":
+                if self.session is not None:
+                    self.session.update(**value)
+                self.settings = type(self.settings)(**{**self.settings.__dict__, **value})
+                for k, v in value.items():
+                    setattr(s, k, v)
+            elif kind == "importance":
+                if self.session is not None:
+                    self.session.update(importance=value)
+                self.settings.importance = s.importance = value
+            elif kind == "importance_path":
+                s.importance_path = value
+            elif kind == "path":
+                s.path = value
+            elif kind == "preset":
+                s.preset = value
+            elif kind == "tonemap":
+                s.tonemap = value
+            elif kind == "auto_exposure":
+                s.auto_exposure = bool(value)
+                if s.auto_exposure:
+                    self._update_session(exposure=None)
+                else:
+                    shown = self.shown
+                    if shown is not None and shown.exposure_scale > 0:
+                        s.exposure = max(ui.EXPOSURE_RANGE[0], min(ui.EXPOSURE_RANGE[1],
+                                                                   math.log2(shown.exposure_scale)))
+                    self._update_session(exposure=s.exposure)
+            elif kind == "exposure":
+                s.exposure = float(value)
+                self._update_session(exposure=s.exposure)
+            elif kind == "pause":
+                s.paused = bool(value)
+                if self.session is not None:
+                    (self.session.pause if s.paused else self.session.resume)()
+            elif kind == "reset_camera":
+                self.camera = FlyCamera.from_view(self.base_view, scene_size(self.scene))
+                s.moved = False
+                self._send_view()
+            elif kind == "screenshot":
+                self._requests.append("screenshot")
+            elif kind == "dismiss_error":
+                s.error = None
+            elif kind == "quit":
+                self._glfw.set_window_should_close(self.window, True)
+        except (UsageError, SessionError, ValueError, OSError) as exc:
+            s.error = _one_line(exc)
+
+    def _update_session(self, **settings) -> None:
+        if self.session is not None:
+            self.session.update(**settings)
+        self.settings = type(self.settings)(**{**self.settings.__dict__, **settings})
+
+    def _send_view(self) -> None:
+        from tracer.camera import camera_basis
+
+        view = self.render_view()
+        try:
+            camera_basis(view)
+        except Exception as exc:  # noqa: BLE001 - a degenerate camera is not sent
+            self.state.error = _one_line(exc)
+            return
+        if self.session is not None:
+            self.session.set_view(view)
+
+    # ------------------------------------------------------------------ input callbacks
+    def _io(self):
+        return self._imgui.get_io() if self._imgui_ready else None
+
+    def _on_key(self, window, key, scancode, action, mods) -> None:
+        glfw = self._glfw
+        names = _key_names(glfw)
+        if action == glfw.RELEASE:
+            self._held.discard(names.get(key))
+            return
+        if action != glfw.PRESS:
+            return
+        io = self._io()
+        if io is not None and io.want_capture_keyboard:
+            return  # typing in a field: not for the camera
+        if key in names:
+            self._held.add(names[key])
+        elif key in (glfw.KEY_P, glfw.KEY_F12):
+            self._requests.append("screenshot")
+        elif key == glfw.KEY_R:
+            self._requests.append("reset_camera")
+        elif key == glfw.KEY_SPACE:
+            self._requests.append("pause")
+        elif key == glfw.KEY_TAB:
+            self.show_ui = not self.show_ui
+        elif key == glfw.KEY_ESCAPE:
+            glfw.set_window_should_close(window, True)
+
+    def _on_mouse_button(self, window, button, action, mods) -> None:
+        glfw = self._glfw
+        if button not in (glfw.MOUSE_BUTTON_LEFT, glfw.MOUSE_BUTTON_RIGHT):
+            return
+        if action == glfw.RELEASE:
+            self._dragging = False
+            return
+        io = self._io()
+        if action == glfw.PRESS and not (io is not None and io.want_capture_mouse):
+            self._dragging = True
+
+    def _on_cursor(self, window, x, y) -> None:
+        if self._dragging and self._cursor is not None:
+            self._look[0] += x - self._cursor[0]
+            self._look[1] += y - self._cursor[1]
+        self._cursor = (x, y)
+
+    def _on_scroll(self, window, dx, dy) -> None:
+        io = self._io()
+        if not (io is not None and io.want_capture_mouse):
+            self._scroll += dy
+
+    def _on_focus(self, window, focused) -> None:
+        if not focused:
+            self._held.clear()
+            self._dragging = False
+
+    def _update_camera(self, dt: float) -> bool:
+        moved = self.camera.move(self._held, dt)
+        dx, dy = self._look
+        self._look = [0.0, 0.0]
+        moved = self.camera.look(dx, dy) or moved
+        if self._scroll:
+            self.state.camera_speed = self.camera.scroll(self._scroll)
+            self._scroll = 0.0
+        if moved:
+            self.state.moved = True
+            self._send_view()
+        return moved
+
+    # ------------------------------------------------------------------ the frame
+    def _latest_snapshot(self):
+        from ..session import SessionError
+
+        if self.session is None:
+            return None
+        try:
+            snap = self.session.snapshot()
+        except SessionError as exc:
+            self._session_failed(exc)
+            return None
+        if snap is None or snap is self.shown:
+            return None
+        return snap
+
+    def _show(self, snap) -> None:
+        """Upload a new snapshot's components (the only texture uploads)."""
+        from tracer.estimators import COMPONENTS
+
+        for c in COMPONENTS:
+            if c in snap.components and c in snap.mean:
+                self.compositor.upload(c, snap.mean[c])
+            else:
+                self.compositor.clear(c)
+        self.shown = snap
+        self.shown_count += 1
+        if self._switch is not None and snap.view is self._switch[3]:
+            self.good = self._switch[:3]
+            self._switch = None
+        self._restarts = 0 if snap.frame > 1 else self._restarts
+
+    def exposure_stops(self) -> float:
+        from ..composite import MAX_EXPOSURE_STOPS
+
+        if self.state.auto_exposure:
+            scale = self.shown.exposure_scale if self.shown is not None else 1.0
+            stops = math.log2(scale) if scale > 0 and math.isfinite(scale) else 0.0
+        else:
+            stops = self.state.exposure
+        return max(-MAX_EXPOSURE_STOPS, min(MAX_EXPOSURE_STOPS, stops))
+
+    def image_viewport(self) -> tuple[int, int, int, int]:
+        """Where the image is drawn, GL's bottom-left origin (letterboxed, never stretched)."""
+        from ..composite import letterbox
+
+        size = self.compositor.size
+        if size is None:
+            return (0, 0, 0, 0)
+        return letterbox(size[0], size[1], *self.framebuffer_size())
+
+    def step(self, capture=False) -> bool:
+        """One window frame; False once the window should close. ``capture`` (a bool or a
+        callable asked after the snapshot is taken) reads the frame back into ``last_rgb``."""
+        glfw, imgui = self._glfw, self._imgui
+        t0 = glfw.get_time()
+        glfw.poll_events()
+        if glfw.window_should_close(self.window):
+            return False
+        dt, self._t_last = t0 - self._t_last, t0
+        self.window_frame += 1
+        self._poll_worker()
+        for request in self._requests[:]:
+            if request == "reset_camera":
+                self.apply(ui.Action("reset_camera"))
+            elif request == "pause":
+                self.apply(ui.Action("pause", not self.state.paused))
+        self._requests = [r for r in self._requests if r == "screenshot"]
+        snap = self._latest_snapshot()
+        self._update_camera(dt)
+        fb_w, fb_h = self.framebuffer_size()
+        if fb_w <= 0 or fb_h <= 0:  # minimised: draw nothing, upload nothing
+            self._pace(t0, MINIMISED_PERIOD)
+            return True
+        if snap is not None:
+            self._show(snap)
+        want = capture() if callable(capture) else bool(capture)
+        self._draw(fb_w, fb_h)
+        if want or "screenshot" in self._requests:
+            rgb = self.read_pixels()
+            self.last_rgb = rgb if want else self.last_rgb
+            if "screenshot" in self._requests:
+                self._requests = [r for r in self._requests if r != "screenshot"]
+                self._write_screenshot(rgb)
+        glfw.swap_buffers(self.window)
+        self.ctx.gc()
+        self._ui_ms = 1e3 * (glfw.get_time() - t0)
+        self.state.ui_frame_ms = self._ui_ms
+        if snap is not None and self.recorder is not None:
+            self.recorder.add(snap, window_frame=self.window_frame, wall_s=t0 - self._t_open, ui_ms=self._ui_ms)
+        idle = self.shown is not None and (self.shown.converged or self.state.paused)
+        self._pace(t0, CONVERGED_PERIOD if idle else 1.0 / self.ui_fps)
+        return True
+
+    def _draw(self, fb_w: int, fb_h: int) -> None:
+        from ..composite import preset_weights
+
+        imgui, ctx = self._imgui, self.ctx
+        imgui.backends.opengl3_new_frame()
+        imgui.backends.glfw_new_frame()
+        imgui.new_frame()
+        actions: list[ui.Action] = []
+        self.state.panel_rects = []
+        win_w, win_h = self._glfw.get_window_size(self.window)
+        if self.show_ui:
+            actions += ui.panel(self.state, self.shown, (win_w, win_h))
+        actions += ui.allocation_overlay(self.state, self.shown, (win_w, win_h))
+        imgui.render()
+        for action in actions:
+            self.apply(action)
+        ctx.screen.use()
+        ctx.viewport = (0, 0, fb_w, fb_h)
+        ctx.clear(*BACKGROUND)
+        if self.compositor.size is not None:
+            self.compositor.draw(preset_weights(self.state.preset), self.exposure_stops(), self.state.tonemap,
+                                 self.image_viewport())
+        imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())
+
+    def pie_geometry_pixels(self) -> pie.Geometry | None:
+        """Where the pie was drawn last frame, in framebuffer pixels (row 0 at the top)."""
+        g = self.state.pie_geometry
+        if g is None:
+            return None
+        win_w, win_h = self._glfw.get_window_size(self.window)
+        fb_w, fb_h = self.framebuffer_size()
+        sx = fb_w / win_w if win_w else 1.0
+        sy = fb_h / win_h if win_h else 1.0
+        return pie.Geometry(g.cx * sx, g.cy * sy, g.radius * sx)
+
+    def read_pixels(self) -> np.ndarray:
+        """(H, W, 3) uint8 of the frame drawn (before the swap), row 0 at the top."""
+        fb_w, fb_h = self.framebuffer_size()
+        data = self.ctx.screen.read(viewport=(0, 0, fb_w, fb_h), components=3, alignment=1)
+        _ = self.ctx.error  # the read leaves a spurious GL_INVALID_OPERATION pending (STACK-NOTES)
+        return np.frombuffer(data, np.uint8).reshape(fb_h, fb_w, 3)[::-1].copy()
+
+    def _write_screenshot(self, rgb) -> None:
+        from .screenshot import next_screenshot_folder, write_component_folder
+
+        if self.shown is None:
+            self.state.message = "screenshot: no frame to save yet"
+            return
+        target = next_screenshot_folder(self.screenshot_dir, self.label, self.state.view)
+        try:
+            self.last_screenshot = write_component_folder(target, self.shown, rgb, flag="screenshot",
+                                                          extra={"scene": self.label})
+            self.state.message = f"screenshot: {self.last_screenshot}/"
+        except Exception as exc:  # noqa: BLE001 - a failed write is shown, the viewer goes on
+            self.state.error = f"screenshot failed: {_one_line(exc)}"
+
+    def _pace(self, t0: float, period: float) -> None:
+        glfw = self._glfw
+        while True:
+            left = t0 + period - glfw.get_time()
+            if left <= 0.0:
+                return
+            glfw.wait_events_timeout(left)
+
+    # ------------------------------------------------------------------ running
+    def run(self, frames: int | None = None) -> int:
+        """Draw until the window closes, or (``frames``) until that many snapshots have been
+        shown or the quality target is reached; the last frame is read back into ``last_rgb``.
+        Returns the number of snapshots shown."""
+        def enough() -> bool:
+            return frames is not None and self.shown is not None and \
+                (self.shown_count >= frames or self.shown.converged)
+
+        while self.step(capture=enough):
+            if enough():
+                break
+        return self.shown_count
+
+    def wait_for(self, predicate, timeout: float = 20.0, capture: bool = False) -> bool:
+        """Step frames until ``predicate()`` holds (tests and scripts); False on timeout."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if not self.step(capture=capture):
+                return False
+            if predicate():
+                return True
+        return False
+
+    def close(self) -> str | None:
+        """Stop the tracer and the loader, free GL and the window; returns the tracer's error
+        message if its thread had failed (idempotent)."""
+        if self._closed:
+            return None
+        self._closed = True
+        from ..session import SessionError
+
+        error = None
+        if self.session is not None:
+            try:
+                self.session.stop()
+            except SessionError as exc:
+                error = _one_line(exc)
+            self.session = None
+        if self.worker is not None:
+            self.worker.close()
+            for result in self.worker.poll():  # a session created meanwhile was never started
+                pass
+        glfw = self._glfw
+        if self.window is not None:
+            glfw.make_context_current(self.window)
+            if self.compositor is not None:
+                self.compositor.release()
+            if self._imgui_ready:
+                self._imgui.backends.opengl3_shutdown()
+                self._imgui.backends.glfw_shutdown()
+                self._implot.destroy_context(self._implot_context)
+                self._imgui.destroy_context(self._imgui_context)
+                self._imgui_ready = False
+            try:
+                self.ctx.release()
+            except Exception:  # noqa: BLE001 - already gone with the window
+                pass
+            glfw.destroy_window(self.window)
+            self.window = None
+            glfw.terminate()
+        return error
+
+    def __enter__(self) -> "Viewer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    from ..cli import user_errors
+
+    if isinstance(exc, user_errors()):
+        return text or type(exc).__name__
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
