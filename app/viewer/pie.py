@@ -75,7 +75,7 @@ def legend_label(component: str, share: float) -> str:
     return f"{component:<2} {100.0 * share:5.1f}%  {NAMES[component]}"
 
 
-_colormap: int | None = None
+COLORMAP = "pic-components"
 
 
 def _colour_vec(c: str):
@@ -85,18 +85,18 @@ def _colour_vec(c: str):
     return imgui.ImVec4(r / 255.0, g / 255.0, b / 255.0, 1.0)
 
 
-def draw(shares: dict | None, size: float) -> Geometry | None:
+def draw(shares: dict | None, size: float, empty: str = "nothing traced in this frame") -> Geometry | None:
     """Draw the pie (implot) and its legend (imgui) in the current window; returns where the
     pie is, or None when nothing was drawn (no plot space, nothing traced)."""
-    global _colormap
     from imgui_bundle import imgui, implot
 
     values = normalised(shares)
-    if _colormap is None:
+    colormap = implot.get_colormap_index(COLORMAP)  # one per implot context
+    if colormap < 0:
         colours = np.array([[*COLOURS[c], 255] for c in COMPONENTS], np.float32) / 255.0
-        _colormap = implot.add_colormap("pic-components", colours, True)
+        colormap = implot.add_colormap(COLORMAP, colours, True)
     geometry = None
-    implot.push_colormap(_colormap)
+    implot.push_colormap(colormap)
     flags = (implot.Flags_.equal | implot.Flags_.no_legend | implot.Flags_.no_inputs
              | implot.Flags_.no_menus | implot.Flags_.no_box_select | implot.Flags_.no_mouse_text
              | implot.Flags_.no_frame | implot.Flags_.no_title)
@@ -116,7 +116,7 @@ def draw(shares: dict | None, size: float) -> Geometry | None:
         implot.end_plot()
     implot.pop_colormap()
     if geometry is None:
-        imgui.text_disabled("nothing traced in this frame")
+        imgui.text_disabled(empty)
     for c in COMPONENTS:
         imgui.color_button(f"##swatch{c}", _colour_vec(c), imgui.ColorEditFlags_.no_tooltip,
                            imgui.ImVec2(12, 12))

@@ -16,7 +16,7 @@ PRESETS = ("D", "D+ID", "D+ID+IG", "silver", "gold")
 TONEMAPS = ("clip", "reinhard", "aces")
 IMPORTANCE_CHOICES = ("paper", "equal", "file")
 RENDER_SCALES = (0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
-PANEL_WIDTH = 360.0
+PANEL_WIDTH = 380.0
 PIE_SIZE = 190.0
 MARGIN = 8.0
 FPS_RANGE = (1.0, 60.0)
@@ -40,7 +40,8 @@ class Action:
     scene (source: str, view name or None), view (name), resolution (index into
     state.resolutions), settings (dict for Session.update), importance (name or path), preset,
     tonemap, auto_exposure (bool), exposure (stops), pause (bool), reset_camera, screenshot,
-    path (text of the scene path field), importance_path (text), dismiss_error, quit."""
+    path (text of the scene path field), importance_path (text), pie_source ('measured' or
+    'planned'), importance_choice (the combo: paper, equal or file), dismiss_error, quit."""
 
     kind: str
     value: object = None
@@ -60,6 +61,7 @@ class UIState:
     target: float = 0.9
     importance: str = "paper"  # paper | equal | a .toml path
     importance_path: str = ""
+    importance_choice: str = "paper"  # the combo: paper | equal | file (then importance_path)
     path: str = ""  # the scene path field
     preset: str = "gold"
     tonemap: str = "clip"
@@ -72,20 +74,19 @@ class UIState:
     camera_speed: float = 1.0
     ui_frame_ms: float = 0.0
     moved: bool = False  # the camera left the named view
+    pie_source: str = "measured"  # measured: the frame's rays per component; planned: the allocation's seconds
+    pie_values: dict | None = None  # the shares the pie drew last frame
     pie_geometry: pie.Geometry | None = None
     panel_rects: list = field(default_factory=list)  # (x, y, w, h) of the windows drawn, pixels
+    item_rects: dict = field(default_factory=dict)  # widget name -> (x, y, w, h), pixels (tests)
 
 
 # ---------------------------------------------------------------- pure text
 
 def explain_flag(flag: str) -> str:
-    """One flag of the metric in words, e.g. ``importance_clamped:ID`` -> 'ID: importance came
-    out negative and is clamped to 0 (extrapolation)'."""
-    head, _, what = flag.partition(":")
-    text = FLAG_TEXT.get(head)
-    if text is None:
-        return flag
-    return f"{what}: {text}" if what else text
+    """One flag of the metric in words, e.g. ``importance_clamped:ID`` -> 'importance came out
+    negative and is clamped to 0 (extrapolation)'; an unknown flag -> ''."""
+    return FLAG_TEXT.get(flag.partition(":")[0], "")
 
 
 def _fmt(v, spec: str = ".3g") -> str:
@@ -117,8 +118,8 @@ def metric_lines(snap) -> list[tuple[str, bool]]:
     if snap.converged:
         lines.append((f"target {snap.settings.target:g} reached: refinement stopped", False))
     for flag in w.flags:
-        warn = not flag.startswith("absent:")
-        lines.append((f"{flag}: {explain_flag(flag)}" if explain_flag(flag) != flag else flag, warn))
+        text = explain_flag(flag)
+        lines.append((f"{flag} - {text}" if text else flag, not flag.startswith("absent:")))
     return lines
 
 
@@ -128,13 +129,12 @@ def stats_rows(snap, ui_frame_ms: float = 0.0) -> list[tuple[str, str]]:
     if snap is None:
         return rows
     rows += [
-        ("session frame", f"{snap.frame}  ({snap.elapsed:.1f} s since the last change)"),
-        ("frame time", f"{1e3 * snap.frame_seconds:.1f} ms (tracing {1e3 * snap.trace_seconds:.1f} ms)"),
+        ("session frame", f"{snap.frame} ({snap.elapsed:.1f} s since a change)"),
+        ("frame time", f"{1e3 * snap.frame_seconds:.1f} ms (tracing {1e3 * snap.trace_seconds:.1f})"),
         ("metric", f"{snap.metric_ms:.2f} ms"),
         ("rays/s", f"{snap.rays_per_second / 1e6:.2f} M"),
+        ("spp", "  ".join(f"{c} {snap.spp.get(c, 0.0):.3g}" for c in snap.components)),
     ]
-    for c in snap.components:
-        rows.append((f"spp {c}", f"{snap.spp.get(c, 0.0):.2f}"))
     if snap.discarded:
         rows.append(("discarded samples", str(snap.discarded)))
     return rows
@@ -204,13 +204,20 @@ def panel(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
                     imgui.text_wrapped(text)
         if imgui.collapsing_header("Stats", imgui.TreeNodeFlags_.default_open):
             for label, value in stats_rows(snap, state.ui_frame_ms):
-                imgui.text(f"{label:<16} {value}")
+                imgui.text(f"{label:<14} {value}")
         imgui.separator()
         imgui.text_disabled("WASD, Q/E move; drag to look; scroll: speed; R reset; "
                             "Space pause; P screenshot; Tab hide; Esc quit")
     state.panel_rects.append(_rect())
     imgui.end()
     return actions
+
+
+def _item_rect() -> tuple[float, float, float, float]:
+    from imgui_bundle import imgui
+
+    lo, hi = imgui.get_item_rect_min(), imgui.get_item_rect_max()
+    return (float(lo.x), float(lo.y), float(hi.x - lo.x), float(hi.y - lo.y))
 
 
 def _rect() -> tuple[float, float, float, float]:
@@ -267,6 +274,7 @@ def _scene_section(state: UIState, actions: list) -> None:
             actions.append(Action("view", view_items[new]))
     changed, text = imgui.input_text_with_hint("##path", "scene .toml, .obj, .gltf or .glb path", state.path,
                                                imgui.InputTextFlags_.enter_returns_true)
+    state.item_rects["path"] = _item_rect()
     if text != state.path:
         actions.append(Action("path", text))
     imgui.same_line()
@@ -301,12 +309,14 @@ def _controller_section(state: UIState, actions: list) -> None:
         changed, target = imgui.slider_float("target", float(state.target), *TARGET_RANGE, "%.3f")
         if changed and math.isfinite(target) and 0 < target <= 1:
             actions.append(Action("settings", {"target": float(target)}))
-    current = state.importance if state.importance in ("paper", "equal") else "file"
     items = list(IMPORTANCE_CHOICES)
+    current = state.importance_choice if state.importance_choice in items else "paper"
     changed, new = imgui.combo("importance", items.index(current), items)
-    if changed and items[new] != current and items[new] != "file":
-        actions.append(Action("importance", items[new]))
-    if current == "file" or (changed and items[new] == "file"):
+    if changed and items[new] != current:
+        actions.append(Action("importance_choice", items[new]))
+        if items[new] != "file":
+            actions.append(Action("importance", items[new]))
+    if current == "file":
         changed, text = imgui.input_text_with_hint("##importance", "parameter .toml", state.importance_path,
                                                    imgui.InputTextFlags_.enter_returns_true)
         if text != state.importance_path:
@@ -314,6 +324,8 @@ def _controller_section(state: UIState, actions: list) -> None:
         imgui.same_line()
         if (imgui.button("use") or changed) and text.strip():
             actions.append(Action("importance", text.strip()))
+        if state.importance not in ("paper", "equal"):
+            imgui.text_disabled(f"using {state.importance}")
     changed, paused = imgui.checkbox("pause (Space)", state.paused)
     if changed:
         actions.append(Action("pause", paused))
@@ -356,10 +368,29 @@ def allocation_overlay(state: UIState, snap, window_size: tuple[int, int]) -> li
     flags = (imgui.WindowFlags_.no_resize | imgui.WindowFlags_.always_auto_resize
              | imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_collapse
              | imgui.WindowFlags_.no_focus_on_appearing | imgui.WindowFlags_.no_saved_settings)
+    actions: list[Action] = []
     state.pie_geometry = None
     imgui.begin("allocation", None, flags)
-    imgui.text("share of this frame's rays")
-    state.pie_geometry = pie.draw(None if snap is None else snap.shares, PIE_SIZE)
+    for source, label in (("measured", "rays traced"), ("planned", "planned time")):
+        if imgui.radio_button(label, state.pie_source == source) and state.pie_source != source:
+            actions.append(Action("pie_source", source))
+        if source == "measured":
+            imgui.same_line()
+    state.pie_values = pie_shares(snap, state.pie_source)
+    empty = "no frame yet" if snap is None else "nothing traced in this frame" \
+        if state.pie_source == "measured" else f"the {snap.settings.policy} policy plans no allocation"
+    state.pie_geometry = pie.draw(state.pie_values, PIE_SIZE, empty)
     state.panel_rects.append(_rect())
     imgui.end()
-    return []
+    return actions
+
+
+def pie_shares(snap, source: str = "measured") -> dict[str, float]:
+    """What the pie shows: ``measured``, the share of the frame's rays each component's
+    estimator cast (Snapshot.shares); ``planned``, the allocation's planned share of the
+    frame's seconds (Allocation.shares(); empty for the policies that do not allocate)."""
+    if snap is None:
+        return pie.normalised(None)
+    if source == "planned":
+        return pie.normalised(snap.allocation.shares() if snap.allocation is not None else None)
+    return pie.normalised(snap.shares)

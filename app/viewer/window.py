@@ -21,6 +21,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +102,9 @@ def _key_names(glfw) -> dict:
 class Viewer:
     """The window, its GL objects, the session and the UI state.
 
+    Several viewers may exist in one process (tests): each frame makes its own GL, imgui
+    and implot contexts current, and glfw is terminated with the last window.
+
     scene, view : what to show first (``view`` at its own resolution: the base the render
         sizes scale; ``render_size`` picks one of them, default the largest with a side of
         at most 256 pixels).
@@ -131,6 +135,7 @@ class Viewer:
         self.screenshot_dir = Path(screenshot_dir)
         self.recorder = recorder
         self._closed = False
+        self.ctx = None
         self.session = None
         self.worker = None
         self.window = None
@@ -139,6 +144,7 @@ class Viewer:
         try:
             label = scene_label or scene.name
             self.window = open_window(*window_size, f"pic view - {label}", visible=visible)
+            Viewer._open_windows += 1
             self._addr = ctypes.cast(self.window, ctypes.c_void_p).value
             glfw.swap_interval(1 if visible else 0)
             self.ctx = moderngl.create_context(require=330)
@@ -151,6 +157,7 @@ class Viewer:
             glfw.set_window_focus_callback(self.window, self._on_focus)
             self._imgui_context = imgui.create_context()
             self._implot_context = implot.create_context()
+            self._activate()  # create_context makes the new one current only if none is
             imgui.get_io().set_ini_filename(None)  # no imgui.ini in the working directory
             imgui.style_colors_dark()
             imgui.backends.glfw_init_for_opengl(self._addr, True)
@@ -200,8 +207,21 @@ class Viewer:
                                 exposure=self.settings.exposure or 0.0, camera_speed=self.camera.speed)
         if self.state.importance not in ("paper", "equal"):
             self.state.importance_path = self.state.importance
+            self.state.importance_choice = "file"
+        else:
+            self.state.importance_choice = self.state.importance
         self.worker = Worker()
         self._start_session(scene, self.render_view())
+
+    _open_windows = 0
+
+    def _activate(self) -> None:
+        """Make this viewer's GL, imgui and implot contexts current."""
+        self._glfw.make_context_current(self.window)
+        if getattr(self, "_imgui_context", None) is not None:
+            self._imgui.set_current_context(self._imgui_context)
+        if getattr(self, "_implot_context", None) is not None:
+            self._implot.set_current_context(self._implot_context)
 
     # ------------------------------------------------------------------ geometry
     @staticmethod
@@ -265,18 +285,15 @@ class Viewer:
         self._start_session(scene, self.render_view(), note=f"{exc}; restarted on {label}")
 
     def _sync_scene_state(self, scene, view, label) -> None:
+        """The UI state of a new scene; the render size stays if the new view offers it."""
         s = self.state
         s.scene, s.views = label, list(scene.views)
         s.view = view.name if view.name in scene.views else None
         s.moved = False
-        scale = ui.RENDER_SCALES[min(s.resolution, len(ui.RENDER_SCALES) - 1)] \
-            if len(s.resolutions) == len(ui.RENDER_SCALES) else None
         old_size = s.resolutions[s.resolution]
         s.resolutions = ui.resolutions_for(view.width, view.height)
-        if scale is not None and len(s.resolutions) == len(ui.RENDER_SCALES):
-            s.resolution = ui.RENDER_SCALES.index(scale)
-        else:
-            s.resolution = self._size_index(s.resolutions, old_size)
+        s.resolution = s.resolutions.index(old_size) if old_size in s.resolutions \
+            else self._size_index(s.resolutions, None)
         s.camera_speed = self.camera.speed
         self._glfw.set_window_title(self.window, f"pic view - {label}")
 
@@ -354,21 +371,22 @@ class Viewer:
                 s.resolution = int(value)
                 self._send_view()
             elif kind == "settings":
-                if self.session is not None:
-                    self.session.update(**value)
-                self.settings = type(self.settings)(**{**self.settings.__dict__, **value})
+                self._update_session(**value)
                 for k, v in value.items():
                     setattr(s, k, v)
             elif kind == "importance":
-                if self.session is not None:
-                    self.session.update(importance=value)
-                self.settings.importance = s.importance = value
+                self._update_session(importance=value)
+                s.importance = value
+            elif kind == "importance_choice":
+                s.importance_choice = value
             elif kind == "importance_path":
                 s.importance_path = value
             elif kind == "path":
                 s.path = value
             elif kind == "preset":
                 s.preset = value
+            elif kind == "pie_source":
+                s.pie_source = value
             elif kind == "tonemap":
                 s.tonemap = value
             elif kind == "auto_exposure":
@@ -402,9 +420,17 @@ class Viewer:
             s.error = _one_line(exc)
 
     def _update_session(self, **settings) -> None:
+        """Change the session's settings (validated: a UsageError leaves everything as it was)."""
+        new = replace(self.settings, **settings).validate()
+        if "importance" in settings and new.importance not in ("paper", "equal"):
+            from ..importance import check_model
+
+            check_model(new.importance)
         if self.session is not None:
-            self.session.update(**settings)
-        self.settings = type(self.settings)(**{**self.settings.__dict__, **settings})
+            # Every field, not only the changed ones: Session.update starts from the settings
+            # its thread has applied, so two quick updates would otherwise lose the first.
+            self.session.update(**{f.name: getattr(new, f.name) for f in fields(new)})
+        self.settings = new
 
     def _send_view(self) -> None:
         from tracer.camera import camera_basis
@@ -415,6 +441,8 @@ class Viewer:
         except Exception as exc:  # noqa: BLE001 - a degenerate camera is not sent
             self.state.error = _one_line(exc)
             return
+        if self._switch is not None:  # a scene switch is committed by a snapshot of this view
+            self._switch = (*self._switch[:3], view)
         if self.session is not None:
             self.session.set_view(view)
 
@@ -540,6 +568,7 @@ class Viewer:
         """One window frame; False once the window should close. ``capture`` (a bool or a
         callable asked after the snapshot is taken) reads the frame back into ``last_rgb``."""
         glfw, imgui = self._glfw, self._imgui
+        self._activate()
         t0 = glfw.get_time()
         glfw.poll_events()
         if glfw.window_should_close(self.window):
@@ -688,7 +717,7 @@ class Viewer:
                 pass
         glfw = self._glfw
         if self.window is not None:
-            glfw.make_context_current(self.window)
+            self._activate()
             if self.compositor is not None:
                 self.compositor.release()
             if self._imgui_ready:
@@ -696,14 +725,18 @@ class Viewer:
                 self._imgui.backends.glfw_shutdown()
                 self._implot.destroy_context(self._implot_context)
                 self._imgui.destroy_context(self._imgui_context)
+                self._imgui_context = self._implot_context = None
                 self._imgui_ready = False
-            try:
-                self.ctx.release()
-            except Exception:  # noqa: BLE001 - already gone with the window
-                pass
+            if self.ctx is not None:
+                try:
+                    self.ctx.release()
+                except Exception:  # noqa: BLE001 - already gone with the window
+                    pass
             glfw.destroy_window(self.window)
             self.window = None
-            glfw.terminate()
+            Viewer._open_windows -= 1
+            if Viewer._open_windows == 0:
+                glfw.terminate()
         return error
 
     def __enter__(self) -> "Viewer":
