@@ -1,0 +1,390 @@
+"""The viewer in a real (hidden) glfw window under Xvfb: drawing, input through the callbacks,
+refinement restarts, screenshots with pixel checks of the image and the pie chart, resize,
+minimise, failing and quick scene loads, tracer failure, closing.
+
+Input is driven through imgui's glfw callbacks (``imgui.backends.glfw_*_callback``), which
+update imgui and chain to the viewer's own callbacks, as real events would (STACK-NOTES).
+Renders are 64x64 to keep the tests quick on two cores.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+RES = (64, 64)
+WINDOW = (800, 600)
+FREE_SPOT = (480.0, 150.0)  # window pixels over the image, away from the panel and the pie
+
+
+@pytest.fixture(scope="module")
+def office():
+    from tracer import load_scene
+
+    return load_scene("office", resolution=RES)
+
+
+def make_viewer(scene, tmp_path, **kw):
+    from app.session import Settings
+    from app.viewer.record import Recorder
+    from app.viewer.window import Viewer
+
+    kw.setdefault("recorder", Recorder(tmp_path / "record.csv"))
+    return Viewer(scene, scene.view(kw.pop("view", "3")), kw.pop("settings", Settings(fps=20.0)),
+                  window_size=kw.pop("window_size", WINDOW), visible=False, ui_fps=60.0, render_size=RES,
+                  screenshot_dir=tmp_path / "shots", **kw)
+
+
+@pytest.fixture(scope="module")
+def viewer(gl_display, office, tmp_path_factory):
+    v = make_viewer(office, tmp_path_factory.mktemp("viewer"))
+    assert v.wait_for(lambda: v.shown is not None and v.shown.frame >= 3, timeout=60), v.state.error
+    yield v
+    assert v.close() is None
+    assert not [t for t in threading.enumerate() if t.name in ("pic-session", "pic-viewer-loader")]
+
+
+class Input:
+    """Events through imgui's glfw backend callbacks (they chain to the viewer's)."""
+
+    def __init__(self, v):
+        import glfw
+        from imgui_bundle import imgui
+
+        self.v, self.glfw, self.b, self.addr = v, glfw, imgui.backends, v._addr
+
+    def key(self, key, frames=1, chars=""):
+        self.b.glfw_key_callback(self.addr, key, 0, self.glfw.PRESS, 0)
+        for ch in chars:
+            self.b.glfw_char_callback(self.addr, ord(ch))
+        for _ in range(frames):
+            self.v.step()
+        self.b.glfw_key_callback(self.addr, key, 0, self.glfw.RELEASE, 0)
+        self.v.step()
+
+    def move(self, x, y, frames=1):
+        self.b.glfw_cursor_pos_callback(self.addr, float(x), float(y))
+        for _ in range(frames):
+            self.v.step()
+
+    def button(self, action):
+        self.b.glfw_mouse_button_callback(self.addr, self.glfw.MOUSE_BUTTON_LEFT, getattr(self.glfw, action), 0)
+        self.v.step()
+
+    def drag(self, x0, y0, dx, dy):
+        self.move(x0, y0)
+        self.button("PRESS")
+        self.move(x0 + dx, y0 + dy)
+        self.button("RELEASE")
+
+    def click(self, x, y):
+        self.move(x, y)
+        self.button("PRESS")
+        self.button("RELEASE")
+
+
+def background_code():
+    from app.viewer.window import BACKGROUND
+
+    return np.round(np.array(BACKGROUND) * 255).astype(int)
+
+
+def uncovered(v, x, y) -> bool:
+    """Pixel (x, y) of the window (row 0 at the top) is under no imgui window."""
+    return not any(rx <= x < rx + rw and ry <= y < ry + rh for rx, ry, rw, rh in v.state.panel_rects)
+
+
+def capture(v):
+    v.step(capture=True)
+    return v.last_rgb, v.shown
+
+
+# ---------------------------------------------------------------- drawing
+
+def test_the_window_shows_the_composite_and_the_allocation_pie(viewer):
+    from app.composite import preset_weights
+    from app.viewer import pie
+
+    v = viewer
+    assert v.wait_for(lambda: v.shown.frame >= 4 and sum(v.shown.shares.values()) > 0, timeout=30)
+    rgb, snap = capture(v)
+    fb_w, fb_h = v.framebuffer_size()
+    assert rgb.shape == (fb_h, fb_w, 3) and (fb_w, fb_h) == WINDOW
+
+    # The image: letterboxed 600x600 at x = 100; each texel is a 9.375-pixel block. The pixel at
+    # a texel's centre is that texel of the same composite rendered offscreen.
+    x0, y0, w, h = v.image_viewport()
+    assert (x0, y0, w, h) == (100, 0, 600, 600)
+    expected = v.compositor.render(preset_weights(v.state.preset), v.exposure_stops(), v.state.tonemap)
+    checked = 0
+    for j in range(RES[1]):
+        for i in range(RES[0]):
+            x = int(x0 + (i + 0.5) * w / RES[0])
+            y = int((fb_h - y0 - h) + (j + 0.5) * h / RES[1])  # window rows from the top
+            if uncovered(v, x, y):
+                assert tuple(rgb[y, x]) == tuple(expected[j, i]), (i, j)
+                checked += 1
+    assert checked > 500
+    assert expected.std() > 5  # an image, not a flat colour
+    # letterbox bars: the background colour (where no panel covers them)
+    bar = [rgb[y, 99] for y in range(fb_h) if uncovered(v, 99, y)]
+    assert bar == [] or np.all(np.array(bar) == background_code())
+    bar = [rgb[y, 700] for y in range(fb_h) if uncovered(v, 700, y)]
+    assert bar and np.all(np.array(bar) == background_code())
+
+    # The pie: the arc of each component's colour around the centre is its share of the frame.
+    g = v.pie_geometry_pixels()
+    assert g is not None and g.radius > 50
+    drawn = v.state.pie_values
+    assert drawn == pytest.approx(pie.normalised(snap.shares))
+    measured = pie.measure(rgb, g)
+    for c in pie.COMPONENTS:
+        assert measured[c] == pytest.approx(drawn[c], abs=0.01), (c, measured, drawn)
+    # ... and it is the allocation recorded for that frame in the CSV
+    row = v.recorder.rows[-1]
+    assert int(row["session_frame"]) == snap.frame
+    for c in pie.COMPONENTS:
+        assert float(row[f"share_{c}"]) == pytest.approx(snap.shares.get(c, 0.0), abs=1e-6)
+    # no NaN or Inf reaches the screen's source
+    assert all(np.isfinite(snap.mean[c]).all() for c in snap.components)
+
+
+def test_the_pie_can_show_the_planned_allocation(viewer):
+    from app.viewer import pie, ui
+
+    v = viewer
+    v.apply(ui.Action("pie_source", "planned"))
+    rgb, snap = capture(v)
+    assert v.state.pie_values == pytest.approx(pie.normalised(snap.allocation.shares()))
+    measured = pie.measure(rgb, v.pie_geometry_pixels())
+    for c in pie.COMPONENTS:
+        assert measured[c] == pytest.approx(v.state.pie_values[c], abs=0.01)
+    v.apply(ui.Action("pie_source", "measured"))
+
+
+def test_display_presets_and_exposure(viewer):
+    from app.composite import preset_weights
+    from app.viewer import ui
+
+    v = viewer
+    for preset in ("D", "silver", "gold"):
+        v.apply(ui.Action("preset", preset))
+        capture(v)
+        assert v.state.preset == preset
+    v.apply(ui.Action("preset", "D"))
+    v.apply(ui.Action("auto_exposure", False))
+    v.apply(ui.Action("exposure", 3.0))
+    assert v.session.settings.exposure == 3.0 or v.settings.exposure == 3.0
+    rgb, _ = capture(v)
+    bright = v.compositor.render(preset_weights("D"), 3.0, "clip")
+    dark = v.compositor.render(preset_weights("D"), -3.0, "clip")
+    assert bright.mean() > dark.mean()
+    v.apply(ui.Action("auto_exposure", True))
+    v.apply(ui.Action("preset", "gold"))
+    assert v.settings.exposure is None
+
+
+def test_controller_settings_reach_the_session(viewer, tmp_path):
+    from app.viewer import ui
+
+    v = viewer
+    v.apply(ui.Action("settings", {"policy": "full"}))
+    v.apply(ui.Action("settings", {"mode": "quality"}))
+    v.apply(ui.Action("settings", {"target": 0.8}))
+    v.apply(ui.Action("importance_choice", "file"))
+    v.apply(ui.Action("importance", str(tmp_path / "none.toml")))  # refused: shown, nothing changes
+    assert "no such parameter file" in v.state.error and v.settings.importance == "paper"
+    v.apply(ui.Action("importance", "assets/metric/kitchen.toml"))
+    assert v.wait_for(lambda: v.shown.settings.policy == "full" and v.shown.settings.mode == "quality"
+                      and v.shown.settings.importance == "assets/metric/kitchen.toml", timeout=10)
+    assert v.shown.settings.target == 0.8 and v.shown.allocation is None
+    v.apply(ui.Action("dismiss_error"))
+    v.apply(ui.Action("importance_choice", "paper"))
+    v.apply(ui.Action("importance", "paper"))
+    v.apply(ui.Action("settings", {"policy": "perceptual", "mode": "fps"}))
+    assert v.wait_for(lambda: v.shown.settings.policy == "perceptual" and v.shown.frame >= 3
+                      and v.shown.allocation is not None, timeout=10)
+
+
+# ---------------------------------------------------------------- input
+
+def test_typing_in_a_field_does_not_move_the_camera(viewer):
+    import glfw
+
+    from app.viewer import ui
+
+    v, inp = viewer, Input(viewer)
+    x, y, w, h = v.state.item_rects["path"]
+    inp.click(x + 10, y + h / 2)
+    eye = v.camera.eye.copy()
+    inp.key(glfw.KEY_W, frames=3, chars="w")
+    np.testing.assert_array_equal(v.camera.eye, eye)
+    assert v.state.path == "w"
+    inp.click(*FREE_SPOT)  # leave the field
+    v.apply(ui.Action("path", ""))
+
+
+def test_a_key_moves_the_camera_and_refinement_restarts(viewer):
+    import glfw
+
+    v, inp = viewer, Input(viewer)
+    assert v.wait_for(lambda: v.shown.frame >= 3, timeout=20)
+    before = v.shown
+    eye = v.camera.eye.copy()
+    forward = v.camera.forward()
+    inp.key(glfw.KEY_W, frames=4)
+    step = v.camera.eye - eye
+    assert step @ forward > 0 and np.linalg.norm(np.cross(step, forward)) < 1e-9 * np.linalg.norm(step) + 1e-12
+    t0 = time.perf_counter()
+    assert v.wait_for(lambda: np.allclose(v.shown.view.eye, v.camera.eye), timeout=10)
+    latency = time.perf_counter() - t0
+    snap = v.shown
+    assert snap.frame <= 2 < before.frame  # the films restarted
+    assert snap.spp["D"] < before.spp["D"]
+    assert latency < 1.0  # within about one tracer frame (0.05 s) plus a window frame
+    assert v.state.moved
+
+
+def test_mouse_drag_looks_scroll_changes_speed_and_imgui_keeps_its_mouse(viewer):
+    v, inp = viewer, Input(viewer)
+    yaw = v.camera.yaw
+    inp.drag(*FREE_SPOT, 50, 0)
+    assert v.camera.yaw == pytest.approx(yaw + 50 * 0.004)
+    assert v.wait_for(lambda: np.allclose(v.shown.view.look_at, v.render_view().look_at), timeout=10)
+    # a drag that starts on the panel belongs to imgui
+    yaw = v.camera.yaw
+    px, py, pw, ph = v.state.panel_rects[0]
+    inp.drag(px + pw / 2, py + ph - 30, 0, 20)
+    assert v.camera.yaw == yaw
+    speed = v.camera.speed
+    inp.move(*FREE_SPOT)
+    Input(v).b.glfw_scroll_callback(v._addr, 0.0, 2.0)
+    v.step()
+    assert v.camera.speed == pytest.approx(speed * 1.25 ** 2)
+
+
+def test_reset_key_returns_to_the_named_view(viewer):
+    import glfw
+
+    v, inp = viewer, Input(viewer)
+    inp.key(glfw.KEY_R)
+    base = v.scene.views["3"]
+    np.testing.assert_allclose(v.camera.eye, base.eye)
+    assert not v.state.moved
+    assert v.wait_for(lambda: np.allclose(v.shown.view.eye, base.eye), timeout=10)
+
+
+def test_screenshot_key_writes_the_window_png_and_component_exrs(viewer):
+    import glfw
+    from PIL import Image
+
+    from app.imageio import read_exr
+
+    v, inp = viewer, Input(viewer)
+    inp.key(glfw.KEY_P)
+    out = v.last_screenshot
+    assert out is not None and out.is_dir(), v.state.error
+    png = np.asarray(Image.open(out / "window.png"))
+    assert png.shape == (WINDOW[1], WINDOW[0], 3) and png.std() > 5
+    for c in v.shown.components:
+        exr = read_exr(out / f"{c}.exr")
+        assert exr.shape == (RES[1], RES[0], 3) and np.isfinite(exr).all()
+    assert (out / "gold.exr").is_file() and (out / "snapshot.json").is_file()
+    assert "screenshot" in (v.state.message or "")
+
+
+# ---------------------------------------------------------------- robustness
+
+def test_resize_letterboxes_and_a_minimised_window_draws_nothing(viewer, monkeypatch):
+    import glfw
+
+    v = viewer
+    glfw.set_window_size(v.window, 1000, 400)
+    assert v.wait_for(lambda: v.framebuffer_size() == (1000, 400), timeout=5)
+    rgb, _ = capture(v)
+    x0, y0, w, h = v.image_viewport()
+    assert (w, h) == (400, 400) and x0 == 300  # never stretched
+    column = [rgb[y, 705] for y in range(400) if uncovered(v, 705, y)]
+    assert column and np.all(np.array(column) == background_code())
+    assert rgb[200, 500].tolist() != background_code().tolist() or rgb[150:250, 450:550].std() > 0
+
+    # minimised: glfw reports a 0x0 framebuffer (Xvfb has no window manager to iconify with)
+    monkeypatch.setattr(v, "framebuffer_size", lambda: (0, 0))
+    shown, frames = v.shown, v.window_frame
+    t0 = time.perf_counter()
+    for _ in range(5):
+        assert v.step()
+    assert v.window_frame == frames + 5 and v.shown is shown  # nothing drawn or uploaded
+    assert time.perf_counter() - t0 >= 0.4  # polls at 10 Hz meanwhile
+    assert v.session.running
+    monkeypatch.undo()
+    glfw.set_window_size(v.window, *WINDOW)
+    assert v.wait_for(lambda: v.framebuffer_size() == WINDOW and v.shown is not shown, timeout=10)
+
+
+def test_a_scene_that_fails_to_load_leaves_the_current_one_running(viewer, tmp_path):
+    from app.viewer import ui
+
+    v = viewer
+    bad = tmp_path / "broken.toml"
+    bad.write_text('name = "broken"\n[materials.x]\nrho_d = -1\n')
+    for source in (str(tmp_path / "missing.toml"), str(bad)):
+        v.request_scene(source)
+        assert v.wait_for(lambda: v.state.loading is None, timeout=20)
+        assert v.state.error and source in v.state.error and "could not load" in v.state.error
+        assert v.state.scene == "office" and v.scene.name == "office"
+        frame = v.shown
+        assert v.wait_for(lambda: v.shown is not frame, timeout=10)  # still tracing
+    v.apply(ui.Action("dismiss_error"))
+    assert v.state.error is None
+
+
+def test_switching_scenes_quickly_many_times(viewer):
+    from app.viewer import ui
+
+    v = viewer
+    order = ["cornell", "office", "cornell-glossy", "kitchen", "cornell", "office"] * 2 + ["cornell-glossy"]
+    for name in order:
+        v.apply(ui.Action("scene", (name, None)))
+        v.step()
+    assert v.wait_for(lambda: v.state.loading is None and v.scene.name == "cornell-glossy" and v._switch is None,
+                      timeout=30)
+    assert v.state.error is None
+    assert v.wait_for(lambda: v.shown.frame >= 2, timeout=20)
+    assert v.label == "cornell-glossy" and v.state.views == ["main"]
+    assert len([t for t in threading.enumerate() if t.name == "pic-session"]) == 1
+    rgb, snap = capture(v)
+    assert snap.view.name == "main" and all(np.isfinite(snap.mean[c]).all() for c in snap.components)
+    # back to the office for the remaining tests, by its view picker
+    v.apply(ui.Action("scene", ("office", "3")))
+    assert v.wait_for(lambda: v.scene.name == "office" and v._switch is None and v.state.loading is None,
+                      timeout=30)
+    assert v.state.view == "3"
+
+
+def test_a_failing_tracer_thread_is_reported_and_restarted(viewer):
+    v = viewer
+    old = v.session
+
+    def boom(*a, **k):
+        raise RuntimeError("injected failure")
+
+    old._frame = boom
+    old.set_view(v.render_view())  # wakes the thread; its next frame fails
+    assert v.wait_for(lambda: v.session is not None and v.session is not old and v.session.running
+                      and v.shown is not None and v.shown.frame >= 1 and v.state.error is not None, timeout=30)
+    assert "injected failure" in v.state.error and "restarted on office" in v.state.error
+    assert not old.running
+
+
+def test_closing_while_tracing_stops_every_thread(gl_display, office, tmp_path):
+    v = make_viewer(office, tmp_path, recorder=None)
+    assert v.wait_for(lambda: v.session is not None and v.session.running, timeout=30)
+    v.request_scene("kitchen")  # a load in flight as well
+    v.step()
+    session, worker = v.session, v.worker
+    assert v.close() is None
+    assert v.close() is None  # idempotent
+    assert not session.running and not worker._thread.is_alive()
