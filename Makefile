@@ -14,9 +14,10 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The main job: render the default scene (Cornell box) to out/cornell.
+# The main job: the viewer on the office scene (docs/viewer.md). Without a display it prints
+# one line naming the headless commands (pic render, pic bench) and exits with status 2.
 run: $(STAMP)
-	$(BIN)/pic render --scene cornell --view main --spp 64 --out out/cornell
+	$(BIN)/pic view --scene office --view 3
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
