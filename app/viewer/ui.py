@@ -23,6 +23,8 @@ FPS_RANGE = (1.0, 60.0)
 TARGET_RANGE = (0.5, 1.0)
 EXPOSURE_RANGE = (-10.0, 10.0)
 
+CONTROLS = ("WASD, Q/E move; drag to look; scroll: speed; R reset the camera; Space pause; "
+            "P or F12 screenshot; Tab hide this panel; Esc quit")
 FLAG_TEXT = {  # the metric's flags in words (metric/model.py, app/importance.py)
     "empty_view": "nothing in view has a lobe: the metric has nothing to weigh",
     "r2_below_0": "predicted r2 below 0: clamped to 0 (extrapolation)",
@@ -204,10 +206,11 @@ def panel(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
                     imgui.text_wrapped(text)
         if imgui.collapsing_header("Stats", imgui.TreeNodeFlags_.default_open):
             for label, value in stats_rows(snap, state.ui_frame_ms):
-                imgui.text(f"{label:<14} {value}")
+                imgui.text_wrapped(f"{label:<14} {value}")
         imgui.separator()
-        imgui.text_disabled("WASD, Q/E move; drag to look; scroll: speed; R reset; "
-                            "Space pause; P screenshot; Tab hide; Esc quit")
+        imgui.push_style_color(imgui.Col_.text, imgui.get_style_color_vec4(imgui.Col_.text_disabled))
+        imgui.text_wrapped(CONTROLS)
+        imgui.pop_style_color()
     state.panel_rects.append(_rect())
     imgui.end()
     return actions
