@@ -380,11 +380,15 @@ def test_a_failing_tracer_thread_is_reported_and_restarted(viewer):
 
 
 def test_closing_while_tracing_stops_every_thread(gl_display, office, tmp_path):
+    import glfw
+
     v = make_viewer(office, tmp_path, recorder=None)
     assert v.wait_for(lambda: v.session is not None and v.session.running, timeout=30)
     v.request_scene("kitchen")  # a load in flight as well
     v.step()
     session, worker = v.session, v.worker
+    Input(v).b.glfw_key_callback(v._addr, glfw.KEY_ESCAPE, 0, glfw.PRESS, 0)
+    assert v.step() is False  # Esc: the window should close; the loop ends
     assert v.close() is None
     assert v.close() is None  # idempotent
     assert not session.running and not worker._thread.is_alive()

@@ -24,6 +24,9 @@ def register(sub) -> None:
                        "writes --screenshot/--exr/--record and exits. Needs a display; headless, use "
                        "`pic render` or `pic bench`. Controls: docs/viewer.md.")
     add_scene_arguments(p, required=False)
+    for action in p._actions:
+        if "--scene" in action.option_strings:
+            action.help += f" [default: {DEFAULT_SCENE}, view {DEFAULT_VIEW}]"
     p.add_argument("--policy", choices=VIEW_POLICIES, default="perceptual", help="allocation policy")
     p.add_argument("--mode", choices=("fps", "quality"), default="fps",
                    help="fps: constant frame rate; quality: refine until --target, then stop")

@@ -71,6 +71,10 @@ def open_window(width: int, height: int, title: str, *, visible: bool = True):
         raise NoDisplay(f"glfw is unavailable ({exc})") from exc
     glfw.set_error_callback(_on_glfw_error)
     _glfw_errors.clear()
+    if os.environ.get("DISPLAY") and hasattr(glfw, "PLATFORM_X11"):
+        # X11 (also XWayland) where there is one: moderngl and imgui's GL loader find a GLX
+        # context there; a Wayland-only session gets glfw's default platform and EGL.
+        glfw.init_hint(glfw.PLATFORM, glfw.PLATFORM_X11)
     if not glfw.init():
         reason = _glfw_errors[-1] if _glfw_errors else "glfw.init() failed"
         raise NoDisplay(f"cannot open the display ({reason})")
@@ -83,10 +87,22 @@ def open_window(width: int, height: int, title: str, *, visible: bool = True):
     window = glfw.create_window(int(width), int(height), title, None, None)
     if not window:
         reason = _glfw_errors[-1] if _glfw_errors else "no OpenGL 3.3 core context"
-        glfw.terminate()
         raise NoDisplay(f"cannot create an OpenGL 3.3 window ({reason})")
     glfw.make_context_current(window)
     return window
+
+
+def _gl_context(moderngl):
+    """moderngl on the window's current context (GLX on X11, EGL on Wayland)."""
+    try:
+        return moderngl.create_context(require=330)
+    except Exception as exc:  # noqa: BLE001 - glcontext raises a bare Exception
+        if not os.environ.get("WAYLAND_DISPLAY"):
+            raise NoDisplay(f"no OpenGL 3.3 context in the window ({' '.join(str(exc).split())})") from exc
+        try:
+            return moderngl.create_context(require=330, backend="egl")
+        except Exception as exc2:  # noqa: BLE001
+            raise NoDisplay(f"no OpenGL 3.3 context in the window ({' '.join(str(exc2).split())})") from exc2
 
 
 KEY_NAMES = None  # glfw key code -> camera key name, filled on first use
@@ -147,7 +163,7 @@ class Viewer:
             Viewer._open_windows += 1
             self._addr = ctypes.cast(self.window, ctypes.c_void_p).value
             glfw.swap_interval(1 if visible else 0)
-            self.ctx = moderngl.create_context(require=330)
+            self.ctx = _gl_context(moderngl)
             self.ctx.gc_mode = "context_gc"
             # App callbacks first: imgui's glfw backend chains them (STACK-NOTES).
             glfw.set_key_callback(self.window, self._on_key)
