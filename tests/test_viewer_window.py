@@ -355,6 +355,11 @@ def test_switching_scenes_quickly_many_times(viewer):
     assert v.wait_for(lambda: v.shown.frame >= 2, timeout=20)
     assert v.label == "cornell-glossy" and v.state.views == ["main"]
     assert len([t for t in threading.enumerate() if t.name == "pic-session"]) == 1
+    # a component the new scene lacks was released and dropped: the frame loop's GC copes
+    tex = v.ctx.texture((1, 1), 4)
+    tex.release()
+    del tex
+    v.step()
     rgb, snap = capture(v)
     assert snap.view.name == "main" and all(np.isfinite(snap.mean[c]).all() for c in snap.components)
     # back to the office for the remaining tests, by its view picker
@@ -392,3 +397,23 @@ def test_closing_while_tracing_stops_every_thread(gl_display, office, tmp_path):
     assert v.close() is None
     assert v.close() is None  # idempotent
     assert not session.running and not worker._thread.is_alive()
+
+
+def test_a_current_headless_egl_context_does_not_break_the_window(gl_context, gl_display, office, tmp_path):
+    # Mesa refuses a GLX context on a thread with a current EGL context (Xlib then ends the
+    # process); the viewer releases it, and `with ctx:` makes the headless context current again.
+    import numpy as np
+
+    from app.composite import Compositor
+
+    with gl_context:
+        v = make_viewer(office, tmp_path, recorder=None)
+        try:
+            assert v.wait_for(lambda: v.shown is not None, timeout=30)
+        finally:
+            v.close()
+    with gl_context:
+        with Compositor(gl_context) as comp:
+            comp.upload("D", np.full((2, 2, 3), 0.5, np.float32))
+            assert comp.render({"D": 1.0}).shape == (2, 2, 3)
+        assert gl_context.error == "GL_NO_ERROR"

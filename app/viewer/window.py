@@ -59,6 +59,26 @@ def _on_glfw_error(code, description) -> None:
     del _glfw_errors[:-5]
 
 
+def release_current_egl_context() -> bool:
+    """Make a current EGL context of this thread (a headless moderngl context, e.g. from
+    ``app.composite.create_headless_context`` or the bench) not current; True if there was one.
+
+    Mesa refuses to make a GLX context current on a thread that has a current EGL context,
+    and Xlib's default error handler then ends the process. moderngl's ``with ctx:`` makes
+    the headless context current again. Does nothing when libEGL is not loaded."""
+    try:
+        egl = ctypes.CDLL("libEGL.so.1", mode=getattr(os, "RTLD_NOLOAD", 0) | ctypes.RTLD_GLOBAL)
+    except OSError:
+        return False
+    egl.eglGetCurrentContext.restype = ctypes.c_void_p
+    egl.eglGetCurrentDisplay.restype = ctypes.c_void_p
+    egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+    egl.eglMakeCurrent.restype = ctypes.c_uint
+    if not egl.eglGetCurrentContext():
+        return False
+    return bool(egl.eglMakeCurrent(egl.eglGetCurrentDisplay(), None, None, None))
+
+
 def open_window(width: int, height: int, title: str, *, visible: bool = True):
     """A glfw window with a current OpenGL 3.3 core, forward-compatible context.
     Raises NoDisplay with a one-line reason."""
@@ -79,6 +99,7 @@ def open_window(width: int, height: int, title: str, *, visible: bool = True):
         reason = _glfw_errors[-1] if _glfw_errors else "glfw.init() failed"
         raise NoDisplay(f"cannot open the display ({reason})")
     glfw.default_window_hints()
+    release_current_egl_context()
     glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
     glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
     glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
@@ -233,6 +254,7 @@ class Viewer:
 
     def _activate(self) -> None:
         """Make this viewer's GL, imgui and implot contexts current."""
+        release_current_egl_context()  # a headless context made current meanwhile (tests, the bench)
         self._glfw.make_context_current(self.window)
         if getattr(self, "_imgui_context", None) is not None:
             self._imgui.set_current_context(self._imgui_context)
@@ -615,7 +637,7 @@ class Viewer:
                 self._requests = [r for r in self._requests if r != "screenshot"]
                 self._write_screenshot(rgb)
         glfw.swap_buffers(self.window)
-        self.ctx.gc()
+        self._collect()
         self._ui_ms = 1e3 * (glfw.get_time() - t0)
         self.state.ui_frame_ms = self._ui_ms
         if snap is not None and self.recorder is not None:
@@ -647,6 +669,17 @@ class Viewer:
             self.compositor.draw(preset_weights(self.state.preset), self.exposure_stops(), self.state.tonemap,
                                  self.image_viewport())
         imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())
+
+    def _collect(self) -> None:
+        """``ctx.gc()`` without its failure on objects released before they were dropped:
+        in context_gc mode moderngl queues the released (invalid) handle too, and gc()
+        then raises AttributeError on it (moderngl 5.13). The Compositor releases its
+        textures explicitly when a component disappears or the size changes."""
+        objects = self.ctx.objects
+        while objects:
+            obj = objects.popleft()
+            if hasattr(obj, "release"):
+                obj.release()
 
     def pie_geometry_pixels(self) -> pie.Geometry | None:
         """Where the pie was drawn last frame, in framebuffer pixels (row 0 at the top)."""
