@@ -62,9 +62,19 @@ def xvfb_display():
     exe = shutil.which("Xvfb")
     if exe is None:
         _skip_or_fail("Xvfb is not installed (apt-get install xvfb)")
+    def die_with_pytest():  # Linux: SIGTERM to Xvfb when this process ends, even by a crash
+        try:
+            import ctypes
+            import signal
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
     read_fd, write_fd = os.pipe()
     proc = subprocess.Popen([exe, "-displayfd", str(write_fd), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
-                            pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            preexec_fn=die_with_pytest)
     os.close(write_fd)
     number = b""
     try:
