@@ -157,7 +157,15 @@ class ViewFilms:
         finally:
             self.integrator.class_counts = None
         secs = time.perf_counter() - t0
-        ft = FrameTrace(paths, secs, {c: int(counts.rays[CLASS_NAMES.index(c)]) for c in self.components},
+        rays = {c: int(counts.rays[CLASS_NAMES.index(c)]) for c in self.components}
+        if "H" in records:
+            # A path of a class that is not recorded this frame goes on only to become
+            # hybrid: its rays are H's work.
+            for c in self.components:
+                if c not in records and c != "H":
+                    rays["H"] += rays[c]
+                    rays[c] = 0
+        ft = FrameTrace(paths, secs, rays,
                         {c: int(counts.arrivals[CLASS_NAMES.index(c)]) for c in self.components},
                         {c: float(q[CLASS_NAMES.index(c)]) for c in self.components}, discarded,
                         {c: int(counts.hybrid_from[CLASS_NAMES.index(c)]) for c in self.components})

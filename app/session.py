@@ -105,7 +105,7 @@ class Snapshot:
     weights: Weights
     convergence: dict
     allocation: Allocation | None
-    shares: dict  # measured share of this frame's tracing seconds per component
+    shares: dict  # share of this frame's traced rays per component (what the work went to)
     seconds: dict  # tracing seconds per component since the last change
     quality: float  # the quality fraction (module docstring)
     predicted_quality: float  # eq 14 (a_i = 0) with the measured c_j
@@ -235,7 +235,9 @@ class Session:
 
     def update(self, **settings) -> None:
         """Change settings (policy, mode, fps, target, importance, exposure); validated now."""
-        new = replace(self.settings, **settings).validate()
+        with self._lock:
+            base = self._pending.get("settings", self.settings)  # not yet applied: build on it
+        new = replace(base, **settings).validate()
         if new.importance != self.settings.importance and new.importance not in ("paper", "equal"):
             from .importance import check_model
 

@@ -194,3 +194,11 @@ def test_threaded_camera_change_shows_the_new_view_within_about_one_frame(scene)
         assert latency < 0.2, latency  # the frame in progress stops at its next chunk
     finally:
         s.stop()
+
+
+def test_quick_successive_updates_are_all_kept(scene):
+    s = Session(scene, view_of(scene, (8, 8)), Settings(policy="balanced", fps=30))
+    s.update(fps=12.0)
+    s.update(target=0.5)
+    snap = s.frame()
+    assert snap.settings.fps == 12.0 and snap.settings.target == 0.5
