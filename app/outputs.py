@@ -199,15 +199,15 @@ def check_output_file(path: Path, *, flag: str = "--out", force: bool = False) -
         raise UsageError(f"{where}: cannot write there ({exc.strerror or exc})") from None
 
 
-def write_output_file(path: Path, text: str, *, flag: str = "--out", force: bool = False) -> Path:
-    """Write ``text`` to ``path`` atomically (a temporary sibling renamed into place)."""
+def atomic_write(path: Path, write) -> Path:
+    """Call ``write(tmp_path)`` on a temporary sibling of ``path``, then rename it into place
+    (mode from the umask): the file is either the old one or complete, never half-written."""
     path = Path(path)
-    check_output_file(path, flag=flag, force=force)
     path.parent.mkdir(parents=True, exist_ok=True, mode=_umask_mode())
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        write(tmp)
         os.chmod(tmp, _umask_mode(0o666))
         os.replace(tmp, path)
     except BaseException:
@@ -217,6 +217,12 @@ def write_output_file(path: Path, text: str, *, flag: str = "--out", force: bool
             pass
         raise
     return path
+
+
+def write_output_file(path: Path, text: str, *, flag: str = "--out", force: bool = False) -> Path:
+    """Write ``text`` to ``path`` atomically (checked first: :func:`check_output_file`)."""
+    check_output_file(path, flag=flag, force=force)
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def signature_line(command: str) -> str:

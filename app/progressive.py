@@ -339,6 +339,16 @@ class ViewFilms:
             out_v[c] = v
         return out_m, out_v
 
+    def counts_at(self, pixels: np.ndarray) -> dict[str, np.ndarray]:
+        """Samples per component at the given pixels (the full film's and a dedicated one's)."""
+        out = {}
+        for i, c in enumerate(self.full.names):
+            n = self.full.count[i, pixels]
+            if c in self.dedicated:
+                n = n + self.dedicated[c].count[0, pixels]
+            out[c] = n
+        return out
+
     def lobe_rates(self) -> dict[str, float]:
         """Share of pixels whose visible material has each component's lobe (a first guess of
         r_j before any path is measured)."""

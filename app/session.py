@@ -44,6 +44,7 @@ SNAPSHOT_RATE = 30.0  # snapshots per second the thread publishes at most (step(
 MIN_FPS, MAX_FPS = 0.01, 1000.0
 NOISE_PRIOR = 1.0  # k_D before D has been measured
 MIN_MEASURED_SAMPLES = 256  # samples (over the whole image) before a noise constant is measured
+MIN_MEASURED_PIXELS = 0.9  # ... and the share of pixels that must have two samples of it
 COST_PRIOR_PATH = 1.5e-6  # seconds per camera path before anything is measured
 COST_PRIOR_INDIRECT = 3e-6  # seconds per indirect sample before anything is measured
 COST_SMOOTHING = 0.3  # weight of a new cost measurement in the running estimate
@@ -497,6 +498,7 @@ class Session:
             slope = np.repeat((1.0 / np.sqrt(lum * lum + 0.01))[:, None], 3, axis=1)
         image_signal = float(np.sqrt(np.mean((slope * gold) ** 2))) if gold.size else 0.0
         conv, ratio = {}, {}
+        counts = self.films.counts_at(self._noise_pixels)
         for c in self.components:
             if self.settings.policy == "oracle" and self.reference is not None:
                 ref = self.reference[c].reshape(-1, 3)[self._noise_pixels]
@@ -504,6 +506,10 @@ class Session:
                 noise = float(np.sqrt(np.mean((slope * (m[c] - ref)) ** 2)))
             else:
                 noise, _, own = relative_noise(m[c], v[c], slope)
+                # A pixel's variance needs two samples: until nearly every pixel has them the
+                # noise is unknown (not small), so the component counts as unconverged.
+                if np.mean(counts[c] >= 2) < MIN_MEASURED_PIXELS:
+                    own = math.inf
             if self.films.samples.get(c, 0.0) <= 0.0:
                 own = math.inf
             conv[c] = convergence(own)

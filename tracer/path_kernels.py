@@ -374,6 +374,17 @@ def resolve_shadows(slot, blocked, active, nee_val, nee_class, acc):
             acc[pid, c, 2] += nee_val[k, 2]
 
 
+@njit(cache=True, inline="always")
+def _sample_finite(acc, i, class_slot):
+    """Whether every recorded class of path sample ``i`` is finite (else it is discarded whole)."""
+    for c in range(N_CLASSES):
+        if class_slot[c] >= 0:
+            for ch in range(3):
+                if not math.isfinite(acc[i, c, ch]):
+                    return False
+    return True
+
+
 @njit(cache=True)
 def flush_paths(pixel, acc, class_slot, film_sum, film_sumsq, film_count):
     """Stage: add each finished path sample to its pixel, per class (float64).
@@ -384,12 +395,7 @@ def flush_paths(pixel, acc, class_slot, film_sum, film_sumsq, film_count):
     """
     discarded = 0
     for i in range(pixel.shape[0]):
-        finite = True
-        for c in range(N_CLASSES):
-            if class_slot[c] >= 0:
-                for ch in range(3):
-                    if not math.isfinite(acc[i, c, ch]):
-                        finite = False
+        finite = _sample_finite(acc, i, class_slot)
         if not finite:
             discarded += 1
         p = pixel[i]
@@ -413,12 +419,7 @@ def flush_paths_weighted(pixel, acc, class_slot, class_weight, film_sum, film_su
     w = class_weight[c] (``tracer.film``); a discarded sample adds its weight but no value."""
     discarded = 0
     for i in range(pixel.shape[0]):
-        finite = True
-        for c in range(N_CLASSES):
-            if class_slot[c] >= 0:
-                for ch in range(3):
-                    if not math.isfinite(acc[i, c, ch]):
-                        finite = False
+        finite = _sample_finite(acc, i, class_slot)
         if not finite:
             discarded += 1
         p = pixel[i]

@@ -7,16 +7,14 @@ pic writes carries a ``written_by`` text chunk, and a screenshot folder is an
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..cli import UsageError
-from ..outputs import OutputDir, _umask_mode, check_output_file
+from ..outputs import OutputDir, atomic_write, check_output_file
 
 PNG_KEY = "written_by"
 
@@ -48,22 +46,10 @@ def write_png_file(path: Path, rgb: np.ndarray, *, flag: str = "--screenshot", f
 
     path = Path(path)
     check_png_file(path, flag=flag, force=force)
-    path.parent.mkdir(parents=True, exist_ok=True, mode=_umask_mode())
     info = PngInfo()
     info.add_text(PNG_KEY, note)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    try:
-        Image.fromarray(np.ascontiguousarray(rgb, np.uint8)).save(tmp, format="PNG", pnginfo=info)
-        os.chmod(tmp, _umask_mode(0o666))
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    image = Image.fromarray(np.ascontiguousarray(rgb, np.uint8))
+    return atomic_write(path, lambda tmp: image.save(tmp, format="PNG", pnginfo=info))
 
 
 def component_images(snap) -> dict[str, np.ndarray]:
