@@ -34,6 +34,7 @@ REFERENCE_VERSION = 1
 RELMSE_EPS = 0.01
 CHECKPOINTS_PER_OCTAVE = 1
 MIN_CHECKPOINT = 0.05  # seconds
+MAX_EXTRAPOLATION = 10.0  # times the budget: beyond it, "not within reach"
 
 
 def cache_dir() -> Path:
@@ -250,21 +251,30 @@ def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Sco
     return rows
 
 
-def time_to_reach(rows: list[dict], level: float) -> float | None:
+def time_to_reach(rows: list[dict], level: float, *, extrapolate: bool = False) -> float | None:
     """Seconds a run (rows of one policy and repeat, ascending) needs to reach FLIP <= level:
-    log-log interpolation between checkpoints; None if never reached."""
+    log-log interpolation between checkpoints.  Never reached: None, or with ``extrapolate``
+    the power law through the last two checkpoints continued (FLIP ~ t^-a), if it falls."""
     prev = None
     for r in rows:
         if r["flip"] <= level:
             if prev is None or prev["flip"] <= level:
                 return r["seconds"]
-            t0, t1 = math.log(prev["seconds"]), math.log(r["seconds"])
-            f0, f1 = math.log(prev["flip"]), math.log(max(r["flip"], 1e-12))
-            if f1 == f0:
-                return r["seconds"]
-            return math.exp(t0 + (math.log(level) - f0) * (t1 - t0) / (f1 - f0))
+            return _loglog(prev, r, level)
         prev = r
+    if extrapolate and len(rows) >= 2:
+        a, b = rows[-2], rows[-1]
+        if b["flip"] < a["flip"]:
+            return _loglog(a, b, level)
     return None
+
+
+def _loglog(a: dict, b: dict, level: float) -> float:
+    t0, t1 = math.log(a["seconds"]), math.log(b["seconds"])
+    f0, f1 = math.log(a["flip"]), math.log(max(b["flip"], 1e-12))
+    if f1 == f0:
+        return b["seconds"]
+    return math.exp(t0 + (math.log(level) - f0) * (t1 - t0) / (f1 - f0))
 
 
 def runs_of(rows, scene, view, policy):
@@ -291,13 +301,18 @@ def summarise(rows: list[dict], policies: list[str], budget: float) -> dict:
             if not runs:
                 continue
             final = [run[-1]["flip"] for run in runs]
-            times = [time_to_reach(run, target) for run in runs] if target is not None else []
+            times = [time_to_reach(run, target, extrapolate=True) for run in runs] if target is not None else []
             reached = [t for t in times if t is not None]
             med = statistics.median(reached) if len(reached) * 2 > len(times) else None
+            if med is not None and med > MAX_EXTRAPOLATION * budget:
+                med = math.inf  # a plateau (e.g. a component never rendered): not within reach
+            inside = [run[-1]["flip"] <= target for run in runs] if target is not None else []
             entry[p] = {"flip_at_budget": statistics.median(final),
-                        "time_to_full_flip": med,
-                        "ratio_to_budget": (med / budget) if med is not None else None,
-                        "reached": f"{len(reached)}/{len(times)}"}
+                        "time_to_full_flip": med if med is None or math.isfinite(med) else None,
+                        "ratio_to_budget": (med / budget) if med is not None and math.isfinite(med) else
+                        (None if med is None else f">{MAX_EXTRAPOLATION:g}"),
+                        "extrapolated": (sum(inside) * 2 <= len(inside)) if inside else None,
+                        "reached": f"{sum(inside)}/{len(inside)}"}
         out[f"{scene}:{view}"] = entry
     return out
 

@@ -233,16 +233,26 @@ def _fmt(x, spec=".2f"):
     return "-" if x is None else format(x, spec)
 
 
+def _ratio(entry: dict) -> str:
+    r = entry.get("ratio_to_budget")
+    if r is None:
+        return "-"
+    if isinstance(r, str):
+        return r
+    return f"{r:.2f}" + ("*" if entry.get("extrapolated") else "")
+
+
 def format_summary(summary, table, policies, budget) -> str:
     lines = [f"time to reach the full tracer's FLIP at {budget:g} s, as a fraction of the budget "
-             "(< 1: faster than the full tracer)"]
+             "(< 1: faster than the full tracer; * = beyond the budget, extrapolated FLIP ~ t^-a from the "
+             "last two checkpoints)"]
     others = [p for p in policies if p != "full"]
     vw = max([14] + [len(v) + 2 for v in summary])
     head = f"{'view':<{vw}}{'full FLIP':>10}" + "".join(f"{p:>12}" for p in others)
     lines += [head, "-" * len(head)]
     for view, e in summary.items():
         lines.append(f"{view:<{vw}}{_fmt(e.get('full_flip_at_budget'), '.4f'):>10}"
-                     + "".join(f"{_fmt((e.get(p) or {}).get('ratio_to_budget')):>12}" for p in others))
+                     + "".join(f"{_ratio(e.get(p) or {}):>12}" for p in others))
     lines += ["", "FLIP at the budget (median over repeats)"]
     head = f"{'view':<{vw}}" + "".join(f"{p:>12}" for p in policies)
     lines += [head, "-" * len(head)]
