@@ -202,3 +202,23 @@ def test_quick_successive_updates_are_all_kept(scene):
     s.update(target=0.5)
     snap = s.frame()
     assert snap.settings.fps == 12.0 and snap.settings.target == 0.5
+
+
+@pytest.mark.parametrize("policy", ["perceptual", "balanced", "uniform", "full"])
+def test_a_black_scene_and_a_view_of_nothing_run_without_nan(policy):
+    from scene_builders import furnace_box, make_scene, material, quad
+    from tracer.scene import View
+
+    black = furnace_box(0.5, 0.0, res=8)  # no emitter anywhere
+    mats = [material(rho_d=(0.5,) * 3), material(emit=(1.0,) * 3)]
+    away = View("away", np.zeros(3), np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]), 45.0, 8, 8)
+    nothing = make_scene(quad((0, 0, 5), (1, 0, 0), (0, 1, 0)) + quad((0, 0, 6), (0, 1, 0), (1, 0, 0)),
+                         mats, [0, 0, 1, 1], {"away": away})
+    for scene, view in ((black, black.view("main")), (nothing, away)):
+        s = Session(scene, view, Settings(policy=policy, fps=50))
+        snap = s.step(0.1)
+        for c in snap.components:
+            np.testing.assert_array_equal(snap.mean[c], 0.0)
+        assert np.isfinite(snap.quality) and np.isfinite(snap.predicted_quality)
+        s.update(mode="quality", target=0.5)
+        assert np.isfinite(s.step(0.1).quality)
