@@ -3,7 +3,8 @@
 
 Precedence: ``--view V`` starts from the scene's view V (default: its first view) and any
 explicit camera flag overrides that view's field; ``--eye`` and ``--look-at`` without
-``--view`` define a fresh view named ``cli`` (up 0,1,0 and fov 45 unless given).
+``--view`` define a fresh view named ``cli`` (up 0,1,0 and fov 45 unless given). A scene without
+views has the view ``auto`` (``tracer.framing``), framing its bounding box.
 """
 from __future__ import annotations
 
@@ -62,9 +63,7 @@ def load_from_args(args):
         raise UsageError(f"--fov must lie in (0, 180) degrees, got {fov}")
     scene = load_scene(args.scene, resolution=res)
     fresh = view_name is None and (eye is not None or look_at is not None)
-    if fresh or (view_name is None and not scene.views):
-        if eye is None and look_at is None:
-            raise UsageError(f"--scene {args.scene}: the scene has no views; give --eye and --look-at")
+    if fresh:
         if eye is None or look_at is None:
             hint = " (or --view V to move one of the scene's views)" if scene.views else ""
             raise UsageError(f"--eye and --look-at go together{hint}")
@@ -78,7 +77,24 @@ def load_from_args(args):
                     up if up is not None else base.up, float(fov if fov is not None else base.fov_deg),
                     base.width, base.height)
     camera_basis(view)  # validates the camera before anything is written
+    print_notices(args, scene, view)
     return scene, view
+
+
+def print_notices(args, scene, view=None) -> None:
+    """The scene's load notices (``Scene.notices``) as ``pic CMD: note: ...`` lines on stderr,
+    unless --quiet; the auto-framing one only when ``view`` is the auto view (None: always)."""
+    import sys
+
+    from tracer.framing import AUTO_VIEW
+
+    if getattr(args, "quiet", False):
+        return
+    command = getattr(args, "command", None) or "pic"
+    for key, text in scene.notices.items():
+        if key == "views" and view is not None and view.name != AUTO_VIEW:
+            continue
+        print(f"pic {command}: note: {text}", file=sys.stderr)
 
 
 VECTOR_FLAGS = ("--eye", "--look-at", "--up")

@@ -459,7 +459,7 @@ def test_obj_mtl_mapping(tmp_path, caplog):
     Image.fromarray(np.array([[[255, 0, 0], [0, 255, 0]]], np.uint8)).save(tmp_path / "t.png")
     with caplog.at_level(logging.WARNING, logger="tracer.scene"):
         scene = load_scene(tmp_path / "m.obj")
-    assert scene.views == {} and scene.metric_params == "office" and scene.name == "m"
+    assert list(scene.views) == ["auto"] and scene.metric_params == "office" and scene.name == "m"  # issue 11
     np.testing.assert_array_equal(scene.environment, 0)
     with pytest.raises(SceneError, match="no view named"):
         scene.view("main")

@@ -84,6 +84,9 @@ class Scene:
     emitter_tri_power: np.ndarray | None = None  # (E,) float64 luminance power of each emitter (texture averaged)
     epsilon: float = 1e-4
     extent: float = 1.0
+    # One-line notices of what loading supplied ("views": the auto view, "light": the default sky),
+    # printed by the command-line tools as "pic CMD: note: ..." lines.
+    notices: dict[str, str] = field(default_factory=dict)
     _bvh: object = None
 
     # ------------------------------------------------------------------ derived

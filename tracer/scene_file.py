@@ -17,6 +17,8 @@ import numpy as np
 from . import lobes as L
 from .errors import SceneError
 from .mesh_io import MaterialSpec, MeshData, face_normals, load_mesh
+from .framing import AUTO_VIEW, auto_view
+from .framing import describe as framing_description
 from .scene import Scene, View
 from .textures import TextureTable
 
@@ -556,6 +558,8 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
     views : extra or replacement views (validated like those in a file).
     resolution : (width, height) that overrides every view's resolution.
     A bare mesh gets metric "office", a black environment and only the views given.
+    A scene that ends up without views gets the view ``auto`` framing its bounding box
+    (``tracer.framing``), and ``scene.notices["views"]`` says so.
     """
     path = _resolve(source)
     shown = _display(path)
@@ -573,8 +577,15 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
         builder = _Builder()
         _add_mesh(builder, path, shown, None, None)
         scene_views, name, metric, environment = {}, path.stem, "office", np.zeros(3)
+        default_res = DEFAULT_RESOLUTION
     for view_name, view in (views or {}).items():
         scene_views[view_name] = validate_view(view, f"{shown}: views.{view_name}")
     if resolution is not None:
         scene_views = {k: v.with_resolution(*resolution) for k, v in scene_views.items()}
-    return builder.build(name, shown, scene_views, environment, metric, path)
+    scene = builder.build(name, shown, scene_views, environment, metric, path)
+    if not scene.views:
+        width, height = resolution or default_res
+        scene.views[AUTO_VIEW] = auto_view(scene, width, height)
+        scene.notices["views"] = f"{shown} has no views; using view {AUTO_VIEW!r}, {framing_description()}"
+        log.info("%s", scene.notices["views"])
+    return scene

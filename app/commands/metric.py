@@ -200,7 +200,10 @@ def run(args) -> int:
     else:
         from tracer import load_scene
 
+        from ..scene_args import print_notices
+
         scene = load_scene(args.scene)
+        print_notices(args, scene)
         params = scene_params(scene, args.params)
         indicators = scene_indicators(scene, args.view, parse_resolution(args.res),
                                       args.indicator or params.indicator)

@@ -47,21 +47,12 @@ def scene_size(scene) -> float:
     return d if math.isfinite(d) and d > 0.0 else 1.0
 
 
-def framing_view(scene, width: int = 512, height: int = 512, fov_deg: float = 45.0):
-    """A view of the whole scene (for a mesh that comes without views): from +z of the
-    bounding box's centre, far enough that its bounding sphere fits the vertical field."""
-    from tracer.scene import View
+def framing_view(scene, width: int = 512, height: int = 512):
+    """A view of the whole scene for a mesh that comes without views: the shared
+    ``tracer.framing.auto_view`` (the view ``auto`` every command uses)."""
+    from tracer.framing import auto_view
 
-    v = np.asarray(scene.tri_vertices, np.float64).reshape(-1, 3)
-    v = v[np.all(np.isfinite(v), axis=1)]
-    if v.size == 0:
-        centre, radius = np.zeros(3), 1.0
-    else:
-        lo, hi = v.min(axis=0), v.max(axis=0)
-        centre, radius = 0.5 * (lo + hi), max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
-    distance = 1.1 * radius / math.sin(math.radians(fov_deg) / 2.0)
-    eye = centre + np.array([0.0, 0.0, distance])
-    return View("framed", eye, centre, np.array([0.0, 1.0, 0.0]), float(fov_deg), int(width), int(height))
+    return auto_view(scene, width, height)
 
 
 @dataclass

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import pie, ui
-from .camera import FlyCamera, framing_view, scene_size
+from .camera import FlyCamera, scene_size
 from .worker import Worker
 
 BACKGROUND = (0.12, 0.12, 0.12)
@@ -358,7 +358,9 @@ class Viewer:
                     name = view_name if view_name in scene.views else next(iter(scene.views))
                     base = scene.views[name]
                 else:
-                    base = framing_view(scene)
+                    from tracer.framing import auto_view
+
+                    base = auto_view(scene)
                 camera_basis(base)
             except Exception as exc:  # noqa: BLE001 - shown, the old scene keeps running
                 error = exc
