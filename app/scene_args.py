@@ -30,6 +30,15 @@ def add_scene_arguments(p, *, views: bool = True, required: bool = True) -> None
     p.add_argument("--fov", type=float, default=None,
                    help=f"vertical field of view in degrees (default: the view's, else {DEFAULT_FOV:g})")
     p.add_argument("--res", default=None, help="resolution WxH (default: the view's)")
+    p.add_argument("--env", default=None, metavar="R,G,B",
+                   help="constant environment radiance (replaces the scene's; one number means grey) "
+                   "[default: the scene's; a scene without lights gets the default sky]")
+    p.add_argument("--env-map", dest="env_map", default=None, metavar="FILE",
+                   help="equirectangular environment map (.hdr or .exr, 2:1) that replaces the scene's environment")
+    p.add_argument("--env-scale", dest="env_scale", type=float, default=None, metavar="S",
+                   help="multiplier of the environment map's texels (default: the scene's, else 1)")
+    p.add_argument("--env-rotate", dest="env_rotate", type=float, default=None, metavar="DEG",
+                   help="turn the environment map by DEG degrees about +y (default: the scene's, else 0)")
 
 
 def parse_resolution(text: str | None):
@@ -61,7 +70,7 @@ def load_from_args(args):
     fov = args.fov
     if fov is not None and not 0.0 < fov < 180.0:
         raise UsageError(f"--fov must lie in (0, 180) degrees, got {fov}")
-    scene = load_scene(args.scene, resolution=res)
+    scene = load_scene(args.scene, resolution=res, **env_overrides(args))
     fresh = view_name is None and (eye is not None or look_at is not None)
     if fresh:
         if eye is None or look_at is None:
@@ -81,6 +90,42 @@ def load_from_args(args):
     return scene, view
 
 
+def env_overrides(args) -> dict:
+    """load_scene's environment keywords from --env/--env-map/--env-scale/--env-rotate (checked here)."""
+    import math
+
+    import numpy as np
+
+    env = getattr(args, "env", None)
+    env_map = getattr(args, "env_map", None)
+    scale = getattr(args, "env_scale", None)
+    rotate = getattr(args, "env_rotate", None)
+    if env is not None and env_map is not None:
+        raise UsageError("--env and --env-map: give one environment, not both")
+    out: dict = {}
+    if env is not None:
+        try:
+            values = [float(t) for t in str(env).replace(" ", "").split(",")]
+        except ValueError:
+            raise UsageError(f"--env: expected R,G,B (or one number), got {env!r}") from None
+        if len(values) == 1:
+            values = values * 3
+        if len(values) != 3 or not all(math.isfinite(v) and v >= 0 for v in values):
+            raise UsageError(f"--env: expected three finite non-negative numbers R,G,B, got {env!r}")
+        out["env"] = np.array(values)
+    if env_map is not None:
+        out["env_map"] = env_map
+    if scale is not None:
+        if not (math.isfinite(scale) and scale >= 0):
+            raise UsageError(f"--env-scale must be a finite number >= 0, got {scale}")
+        out["env_scale"] = scale
+    if rotate is not None:
+        if not math.isfinite(rotate):
+            raise UsageError(f"--env-rotate must be a finite number of degrees, got {rotate}")
+        out["env_rotate"] = rotate
+    return out
+
+
 def print_notices(args, scene, view=None) -> None:
     """The scene's load notices (``Scene.notices``) as ``pic CMD: note: ...`` lines on stderr,
     unless --quiet; the auto-framing one only when ``view`` is the auto view (None: always)."""
@@ -97,7 +142,7 @@ def print_notices(args, scene, view=None) -> None:
         print(f"pic {command}: note: {text}", file=sys.stderr)
 
 
-VECTOR_FLAGS = ("--eye", "--look-at", "--up")
+VECTOR_FLAGS = ("--eye", "--look-at", "--up", "--env", "--env-scale", "--env-rotate")
 
 
 def join_negative_vectors(argv: list[str]) -> list[str]:

@@ -116,7 +116,9 @@ class Integrator:
         t = scene.triangle_count
         light_pdf = np.zeros(t)
         if scene.emitter_tri.size:
-            light_pdf[scene.emitter_tri] = np.diff(np.concatenate([[0.0], scene.emitter_cdf]))
+            # The triangles share next-event estimation with the environment (Scene.env_select).
+            light_pdf[scene.emitter_tri] = (1.0 - scene.env_select) * np.diff(
+                np.concatenate([[0.0], scene.emitter_cdf]))
         self.tri_light_pdf = light_pdf
         self._alloc(self.batch)
 
@@ -127,6 +129,7 @@ class Integrator:
         self.label = np.zeros(b, np.int32)
         self.emit_class = np.zeros(b, np.int32)
         self.prev_pdf = np.zeros(b, f64)
+        self.prev_env_pdf = np.zeros(b, f64)
         self.prev_delta = np.zeros(b, np.bool_)
         self.vertex = np.zeros(b, np.int32)
         self.acc = np.zeros((b, N_CLASSES, 3), f64)
@@ -192,6 +195,7 @@ class Integrator:
             slots[list(("D", "ID", "IG", "IS", "H")).index(c)] = film.slot(c)
         stats = TraceStats()
         sc = self.scene
+        env_params, env_texels, env_row_cdf, env_col_cdf = sc.env_arrays
         for start in range(0, pixel.shape[0], self.batch):
             pix = pixel[start:start + self.batch]
             smp = sample[start:start + self.batch]
@@ -208,6 +212,7 @@ class Integrator:
             self.label[:m] = 0
             self.emit_class[:m] = 0
             self.prev_pdf[:m] = 0.0
+            self.prev_env_pdf[:m] = 0.0
             self.prev_delta[:m] = True
             self.vertex[:m] = 1
             self.acc[:m] = 0.0
@@ -229,11 +234,11 @@ class Integrator:
                 shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
                       sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
                       sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
-                      sc.environment, sc.epsilon,
+                      env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon,
                       estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
                       self.rr_start, keep,
                       self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
-                      self.prev_delta, self.vertex, self.acc,
+                      self.prev_env_pdf, self.prev_delta, self.vertex, self.acc,
                       active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
                       self.hit_u[:k], self.hit_v[:k],
                       self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],

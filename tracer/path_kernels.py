@@ -23,8 +23,9 @@ from .frame import to_local, to_world
 from .surface import interpolate2, interpolate3, shading_frame
 from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
                   DIM_ROULETTE, DIM_CLASS_KEEP, uniform, vertex_dim)
+from .env_kernels import ENV_KIND, ENV_MAP, ENV_NONE, ENV_SELECT, ENV_SKY, env_radiance, map_pdf, map_sample
 from .texture_kernels import texture_factor
-from .warp import square_to_uniform_triangle
+from .warp import square_to_cosine_hemisphere, square_to_uniform_triangle
 
 CLASS_D = 0
 CLASS_ID = 1
@@ -115,22 +116,32 @@ def _pick_emitter(cdf, u):
 def shade(
     # scene
     tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
-    materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf, environment,
+    materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+    env_params, env_texels, env_row_cdf, env_col_cdf,
     eps,
     # estimator parameters
     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
     # per-path state (indexed by path id)
-    key, throughput, label, emit_class, prev_pdf, prev_delta, vertex, acc,
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
     # current rays and their hits (indexed by active slot k)
     active, ray_d64, hit_t, hit_prim, hit_u, hit_v,
     # outputs (indexed by k)
     next_d64, next_o32, next_d32, next_alive,
     sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
 ):
-    """Stage: shade every active hit; write the continuation ray and at most one shadow ray."""
+    """Stage: shade every active hit; write the continuation ray and at most one shadow ray.
+
+    Next-event estimation picks the environment with probability env_params[ENV_SELECT] and an
+    emissive triangle otherwise (the triangles' ``tri_light_pdf`` already includes the factor
+    1 - that probability); a ray that escapes after BSDF sampling gets the power-heuristic weight
+    of its BSDF density ``prev_pdf`` against the environment's ``prev_env_pdf`` (both recorded at
+    the vertex that sampled it).
+    """
     n_active = active.shape[0]
     n_emit = emitter_tri.shape[0]
-    env_on = environment[0] > 0.0 or environment[1] > 0.0 or environment[2] > 0.0
+    env_kind = int(env_params[ENV_KIND])
+    env_on = env_kind != ENV_NONE
+    p_env = env_params[ENV_SELECT]
     for k in prange(n_active):
         pid = active[k]
         next_alive[k] = False
@@ -144,11 +155,15 @@ def shade(
         dx = ray_d64[k, 0]
         dy = ray_d64[k, 1]
         dz = ray_d64[k, 2]
-        if prim < 0:  # escaped: the constant environment
+        if prim < 0:  # escaped: the environment
             if env_on and recorded(ecls, record_mask):
-                acc[pid, ecls, 0] += tr * environment[0]
-                acc[pid, ecls, 1] += tg * environment[1]
-                acc[pid, ecls, 2] += tb * environment[2]
+                lr, lg, lb = env_radiance(env_params, env_texels, dx, dy, dz)
+                w = 1.0
+                if v_idx > 1 and not prev_delta[pid] and p_env > 0.0:
+                    w = mis_power(prev_pdf[pid], prev_env_pdf[pid])
+                acc[pid, ecls, 0] += tr * lr * w
+                acc[pid, ecls, 1] += tg * lg * w
+                acc[pid, ecls, 2] += tb * lb * w
             continue
         m = tri_material[prim]
         bu = np.float64(hit_u[k])
@@ -233,9 +248,44 @@ def shade(
         rho_g = (materials[m, L.RHO_G] * cr, materials[m, L.RHO_G + 1] * cg, materials[m, L.RHO_G + 2] * cb)
         pkey = key[pid]
 
-        # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted.
-        if n_emit > 0 and recorded(lab, record_mask):
-            j = _pick_emitter(emitter_cdf, uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK)))
+        # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted:
+        # the environment with probability p_env, else an emissive triangle.
+        u_pick = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK))
+        if p_env > 0.0 and u_pick < p_env and recorded(lab, record_mask):
+            ul = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U))
+            vl = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V))
+            if env_kind == ENV_SKY:  # cosine-weighted about the shading normal
+                wi_l = square_to_cosine_hemisphere(ul, vl)
+                lx, ly, lz = to_world(t_ax, b_ax, n, wi_l)
+                pdf_dir = wi_l[2] / math.pi
+            else:
+                lx, ly, lz, pdf_dir = map_sample(env_params, env_row_cdf, env_col_cdf, ul, vl)
+                wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
+            cos_g = _dot(gx, gy, gz, lx, ly, lz)
+            if pdf_dir > 0.0 and (dielectric or cos_g > 0.0):
+                fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
+                if fr > 0.0 or fg > 0.0 or fb > 0.0:
+                    er, eg, eb = env_radiance(env_params, env_texels, lx, ly, lz)
+                    if er > 0.0 or eg > 0.0 or eb > 0.0:
+                        p_light = p_env * pdf_dir
+                        w = mis_power(p_light, pdf_b)
+                        c = abs(wi_l[2]) * w / p_light
+                        nee_val[k, 0] = tr * fr * er * c
+                        nee_val[k, 1] = tg * fg * eg * c
+                        nee_val[k, 2] = tb * fb * eb * c
+                        nee_class[k] = lab
+                        side = 1.0 if cos_g > 0.0 else -1.0
+                        sh_o32[k, 0] = px + side * eps * gx
+                        sh_o32[k, 1] = py + side * eps * gy
+                        sh_o32[k, 2] = pz + side * eps * gz
+                        sh_d32[k, 0] = lx
+                        sh_d32[k, 1] = ly
+                        sh_d32[k, 2] = lz
+                        sh_t[k] = 1e30
+                        sh_has[k] = True
+        elif n_emit > 0 and recorded(lab, record_mask):
+            u_tri = (u_pick - p_env) / (1.0 - p_env) if p_env > 0.0 else u_pick
+            j = _pick_emitter(emitter_cdf, min(max(u_tri, 0.0), 1.0))
             lt = emitter_tri[j]
             b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
                                                 uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
@@ -312,6 +362,14 @@ def shade(
         emit_class[pid] = lab
         label[pid] = new_label
         prev_pdf[pid] = pdf_s
+        # The environment's next-event density of this direction at this vertex, for MIS on escape.
+        p_env_dir = 0.0
+        if p_env > 0.0 and not delta:
+            if env_kind == ENV_SKY:
+                p_env_dir = p_env * max(wi_l[2], 0.0) / math.pi
+            elif env_kind == ENV_MAP:
+                p_env_dir = p_env * map_pdf(env_params, env_row_cdf, env_col_cdf, wix, wiy, wiz)
+        prev_env_pdf[pid] = p_env_dir
         prev_delta[pid] = delta
         vertex[pid] = v_idx + 1
         side = 1.0 if cos_gi > 0.0 else -1.0

@@ -61,6 +61,8 @@ class Scene:
       tri_material : (T,) int32, row of ``materials``
       materials    : (M, lobes.N_COLS) float64, see ``tracer.lobes``
       environment  : (3,) float64 constant radiance of rays that leave the scene
+      env          : the environment light (``tracer.environment.Environment``: constant, sky or map);
+                     finalize() makes it the constant ``environment`` when it is None
     """
 
     name: str
@@ -72,6 +74,7 @@ class Scene:
     material_names: list[str]
     views: dict[str, View]
     environment: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    env: object = None  # tracer.environment.Environment; None: the constant ``environment``
     textures: Textures = field(default_factory=Textures)
     metric_params: str = "office"
     path: Path | None = None
@@ -82,8 +85,11 @@ class Scene:
     emitter_cdf: np.ndarray | None = None  # (E,) float64 CDF of the light-selection pmf (half power, half uniform)
     emitter_power: float = 0.0
     emitter_tri_power: np.ndarray | None = None  # (E,) float64 luminance power of each emitter (texture averaged)
+    env_select: float = 0.0  # probability that next-event estimation samples the environment
     epsilon: float = 1e-4
     extent: float = 1.0
+    radius: float = 1.0  # of the bounding sphere (half the box diagonal)
+    _env_arrays: tuple | None = None
     # One-line notices of what loading supplied ("views": the auto view, "light": the default sky),
     # printed by the command-line tools as "pic CMD: note: ..." lines.
     notices: dict[str, str] = field(default_factory=dict)
@@ -112,6 +118,7 @@ class Scene:
         length = np.linalg.norm(cross, axis=1)
         lo, hi = v.reshape(-1, 3).min(0), v.reshape(-1, 3).max(0)
         self.extent = float(np.max(hi - lo)) or 1.0
+        self.radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
         # Degenerate triangles would give NaN normals: loaders drop them; refuse any left.
         if np.any(length <= 1e-12 * self.extent**2):
             raise SceneError(f"{where}: geometry: degenerate (zero-area) triangles remain")
@@ -128,7 +135,34 @@ class Scene:
         centre_scale = float(np.max(np.abs(np.concatenate([lo, hi])))) or 1.0
         self.epsilon = 2e-5 * max(self.extent, centre_scale)
         self._build_emitters()
+        self.set_environment(self.env)
         return self
+
+    def set_environment(self, env) -> None:
+        """Make ``env`` (an ``Environment``, or None for the constant ``environment``) the scene's
+        environment light and split next-event estimation between it and the emissive triangles
+        (``tracer.environment.selection_probability``)."""
+        from .environment import Environment, selection_probability
+
+        if env is None:
+            env = Environment.constant(self.environment)
+        self.env = env
+        if env.kind == "constant":
+            self.environment = np.asarray(env.radiance, np.float64).reshape(3).copy()
+        self.env_select = selection_probability(env, self.emitter_power, self.radius)
+        self._env_arrays = None
+
+    @property
+    def env_arrays(self) -> tuple:
+        """(params, texels, row_cdf, col_cdf) of the environment for the kernels (``tracer.env_kernels``)."""
+        if self._env_arrays is None:
+            self._env_arrays = self.env.kernel_arrays(self.env_select)
+        return self._env_arrays
+
+    @property
+    def has_lights(self) -> bool:
+        """Whether anything emits: an emissive triangle or a non-black environment."""
+        return bool(self.emitter_tri.size) or not self.env.is_black
 
     def _check_materials(self, where: str) -> None:
         """Every parameter finite and non-negative; rho_d + rho_g + rho_s <= 1 per channel."""

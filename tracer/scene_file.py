@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import lobes as L
+from .environment import Environment, default_sky
 from .errors import SceneError
 from .mesh_io import MaterialSpec, MeshData, face_normals, load_mesh
 from .framing import AUTO_VIEW, auto_view
@@ -30,8 +31,9 @@ MESH_SUFFIXES = (".obj", ".gltf", ".glb")
 DEFAULT_RESOLUTION = (512, 512)
 CYLINDER_SEGMENTS = 16
 
-TOP_LEVEL_FIELDS = {"name", "metric", "environment", "resolution", "materials", "meshes", "quads", "boxes",
-                    "cylinders", "views"}
+TOP_LEVEL_FIELDS = {"name", "metric", "environment", "environment_map", "resolution", "materials", "meshes",
+                    "quads", "boxes", "cylinders", "views"}
+ENV_MAP_FIELDS = {"path", "scale", "rotate"}
 MATERIAL_FIELDS = {"rho_d", "diffuse_texture", "glossy", "specular", "emission", "two_sided"}
 GLOSSY_FIELDS = {"ward": {"model", "rho", "alpha", "alpha_x", "alpha_y"},
                  "ggx": {"model", "rho", "alpha", "alpha_x", "alpha_y"},
@@ -552,11 +554,20 @@ def _resolve(source: str | Path) -> Path:
 
 
 def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
-               resolution: tuple[int, int] | None = None) -> Scene:
+               resolution: tuple[int, int] | None = None, env=None, env_map: str | Path | None = None,
+               env_scale: float | None = None, env_rotate: float | None = None,
+               default_light: bool = True) -> Scene:
     """Load a shipped scene by name, a ``.toml`` scene file, or a bare ``.obj``/``.gltf``/``.glb`` mesh.
 
     views : extra or replacement views (validated like those in a file).
     resolution : (width, height) that overrides every view's resolution.
+    env : an RGB triple (a constant environment) that replaces the scene's environment.
+    env_map : an equirectangular ``.hdr``/``.exr`` file (relative to the working directory) that
+      replaces it; env_scale and env_rotate (degrees about +y) override those of the map (the
+      scene file's ``environment_map`` when env_map is not given).
+    default_light : a scene in which nothing emits (no emissive triangle, a black environment, no
+      ``env`` given) gets the default sky (``tracer.environment.default_sky``), and
+      ``scene.notices["light"]`` says so.
     A bare mesh gets metric "office", a black environment and only the views given.
     A scene that ends up without views gets the view ``auto`` framing its bounding box
     (``tracer.framing``), and ``scene.notices["views"]`` says so.
@@ -565,6 +576,7 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
     shown = _display(path)
     if resolution is not None:
         resolution = _resolution(list(resolution), f"{shown}: resolution (argument)")
+    map_spec = None  # (path, scale, rotate, where, shown)
     if path.suffix.lower() == ".toml":
         builder, doc, shown = _load_toml(path)
         default_res = _resolution(doc["resolution"], f"{shown}: resolution") if "resolution" in doc \
@@ -573,6 +585,10 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
         name = _string(doc.get("name", path.stem), f"{shown}: name")
         metric = _string(doc.get("metric", "office"), f"{shown}: metric")
         environment = _rgb(doc.get("environment", 0.0), f"{shown}: environment")
+        if "environment_map" in doc:
+            map_spec = _toml_env_map(doc["environment_map"], path.parent, f"{shown}: environment_map")
+            if np.any(environment > 0):
+                raise SceneError(f"{shown}: environment_map: give environment or environment_map, not both")
     else:
         builder = _Builder()
         _add_mesh(builder, path, shown, None, None)
@@ -582,10 +598,44 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
         scene_views[view_name] = validate_view(view, f"{shown}: views.{view_name}")
     if resolution is not None:
         scene_views = {k: v.with_resolution(*resolution) for k, v in scene_views.items()}
+    # Environment overrides (the command line's --env / --env-map / --env-scale / --env-rotate).
+    if env is not None and env_map is not None:
+        raise SceneError("--env and --env-map: give one environment, not both")
+    if env is not None:
+        environment, map_spec = _rgb(list(np.asarray(env, np.float64).reshape(-1)), "--env"), None
+    if env_map is not None:
+        map_spec = (Path(env_map), 1.0, 0.0, "--env-map", str(env_map))
+        environment = np.zeros(3)
+    if env_scale is not None or env_rotate is not None:
+        if map_spec is None:
+            raise SceneError(f"{shown}: --env-scale/--env-rotate: the scene has no environment map "
+                             "(give --env-map FILE)")
+        file, scale, rotate, where_map, shown_map = map_spec
+        map_spec = (file, scale if env_scale is None else _number(env_scale, "--env-scale", minimum=0.0),
+                    rotate if env_rotate is None else _number(env_rotate, "--env-rotate"), where_map, shown_map)
     scene = builder.build(name, shown, scene_views, environment, metric, path)
+    if map_spec is not None:
+        file, scale, rotate, where_map, shown_map = map_spec
+        scene.set_environment(Environment.from_map(file, scale=scale, rotate_deg=rotate, where=where_map,
+                                                   shown=shown_map))
+    if default_light and env is None and not scene.has_lights:
+        scene.set_environment(default_sky())
+        scene.notices["light"] = (f"{shown} has no lights (no emitter, black environment); lit by the default "
+                                  f"sky ({scene.env.describe()}; --env or --env-map to choose)")
+        log.info("%s", scene.notices["light"])
     if not scene.views:
         width, height = resolution or default_res
         scene.views[AUTO_VIEW] = auto_view(scene, width, height)
         scene.notices["views"] = f"{shown} has no views; using view {AUTO_VIEW!r}, {framing_description()}"
         log.info("%s", scene.notices["views"])
     return scene
+
+
+def _toml_env_map(value, base_dir: Path, where: str):
+    """(file, scale, rotate, where, shown) of a scene file's ``environment_map`` (a path or a table)."""
+    table = {"path": value} if isinstance(value, str) else _table(value, where)
+    _check_fields(table, ENV_MAP_FIELDS, {"path"}, where)
+    relative = _string(table["path"], f"{where}.path")
+    scale = _number(table.get("scale", 1.0), f"{where}.scale", minimum=0.0)
+    rotate = _number(table.get("rotate", 0.0), f"{where}.rotate")
+    return base_dir / relative, scale, rotate, f"{where}.path", relative

@@ -208,6 +208,7 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
         "camera": {"eye": list(map(float, view.eye)), "look_at": list(map(float, view.look_at)),
                    "up": list(map(float, view.up)), "fov_deg": float(view.fov_deg)},
         "resolution": [view.width, view.height],
+        "environment": scene.env.summary(),
         "seed": args.seed,
         "max_bounces": args.max_bounces,
         "classification": args.classification,
