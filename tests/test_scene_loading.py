@@ -492,7 +492,8 @@ def test_obj_mtl_mapping(tmp_path, caplog):
     # Per-corner normals and uvs from the file; the quad is fan-triangulated.
     assert scene.triangle_count == 9
     np.testing.assert_allclose(scene.tri_normals[0], [[0, 0, 1], [0, 0, 1], [0, 0.6, 0.8]])
-    np.testing.assert_array_equal(scene.tri_uvs[1], [[0, 0], [1, 1], [0, 1]])
+    # trimesh triangulates the quad (0, 1, 2), (2, 3, 0) (issue 11: the OBJ reader is trimesh's)
+    np.testing.assert_array_equal(scene.tri_uvs[1], [[1, 1], [0, 1], [0, 0]])
     np.testing.assert_array_equal(scene.tri_uvs[3], 0)  # no vt
     np.testing.assert_allclose(scene.tri_normals[3], [[0, 0, 1]] * 3)  # no vn: the face normal
 
@@ -535,15 +536,19 @@ def test_obj_non_finite_vertex_raises_naming_the_mesh(tmp_path):
 
 
 def test_obj_bad_face_index_and_bad_number(tmp_path):
+    """One line naming the file (issue 11: trimesh reads the OBJ, so no line numbers)."""
     (tmp_path / "a.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
-    with pytest.raises(SceneError, match=r"a.obj: line 3: face refers to missing vertex 7"):
+    with pytest.raises(SceneError, match=r"a.obj: cannot read OBJ: a face refers to a missing vertex"):
         load_scene(tmp_path / "a.obj")
-    (tmp_path / "b.obj").write_text("v 0 zero 0\n")
-    with pytest.raises(SceneError, match=r"b.obj: line 1: v: not a number"):
+    (tmp_path / "b.obj").write_text("v 0 zero 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(SceneError, match=r"b.obj: (cannot read OBJ|vertices: non-finite coordinates in vertex 1)"):
         load_scene(tmp_path / "b.obj")
     (tmp_path / "c.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 x\n")
-    with pytest.raises(SceneError, match=r"c.obj: line 4: f: bad index 'x'"):
+    with pytest.raises(SceneError, match=r"c.obj: cannot read OBJ"):
         load_scene(tmp_path / "c.obj")
+    (tmp_path / "d.obj").write_text("v 0 zero 0\n")
+    with pytest.raises(SceneError, match=r"d.obj: geometry: no faces"):
+        load_scene(tmp_path / "d.obj")
 
 
 def test_mtl_negative_value_raises(tmp_path):

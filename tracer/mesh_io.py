@@ -1,4 +1,4 @@
-"""Mesh files: Wavefront OBJ + MTL (own parser) and glTF 2.0 (.gltf/.glb through trimesh).
+"""Mesh files: Wavefront OBJ + MTL and glTF 2.0 (.gltf/.glb), read through trimesh.
 
 Both loaders return a :class:`MeshData`: a triangle soup with per-corner
 normals and uvs, a local material index per triangle and a list of
@@ -24,7 +24,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import struct
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -154,50 +156,6 @@ def default_material(name: str = "default") -> MaterialSpec:
 
 
 # ---------------------------------------------------------------------- OBJ / MTL
-def _floats(tokens: list[str], count: int, where: str, default: float | None = None) -> list[float]:
-    values = []
-    for i in range(count):
-        if i < len(tokens):
-            try:
-                values.append(float(tokens[i]))
-            except ValueError:
-                raise SceneError(f"{where}: not a number: {tokens[i]!r}") from None
-        elif default is not None:
-            values.append(default)
-        else:
-            raise SceneError(f"{where}: expected {count} numbers, got {len(tokens)}")
-    return values
-
-
-def _logical_lines(text: str):
-    """(line number, stripped line) pairs, joining backslash continuations and dropping comments."""
-    pending, start = "", 0
-    for number, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split("#", 1)[0].rstrip()
-        if not pending:
-            start = number
-        if line.endswith("\\"):
-            pending += line[:-1] + " "
-            continue
-        line = (pending + line).strip()
-        pending = ""
-        if line:
-            yield start, line
-
-
-def _statement(line: str) -> tuple[str, str]:
-    """(keyword, rest) of a stripped OBJ/MTL line; any run of spaces or tabs separates them."""
-    parts = line.split(None, 1)
-    return parts[0], (parts[1] if len(parts) > 1 else "")
-
-
-def _read_text(path: Path, where: str) -> str:
-    try:
-        return path.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
-
-
 MAP_NUMERIC_OPTIONS = {"-bm": 1, "-boost": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1}
 MAP_WORD_OPTIONS = {"-blendu", "-blendv", "-cc", "-clamp", "-imfchan", "-type"}
 
@@ -225,11 +183,6 @@ def _map_statement(rest: str) -> tuple[str, dict[str, list[str]]]:
     return " ".join(tokens[i:]), options
 
 
-def _map_filename(rest: str) -> str:
-    """File name of an MTL map statement, skipping options such as ``-s 1 1 1`` or ``-clamp on``."""
-    return _map_statement(rest)[0]
-
-
 def _is_number(token: str) -> bool:
     try:
         float(token)
@@ -248,44 +201,85 @@ def _written_by_blender(text: str) -> bool:
     return False
 
 
-def parse_mtl(path: Path) -> dict[str, dict[str, object]]:
-    """Raw statements of an MTL file: {material name: {lower-case key: value}}.
+def _mtl_text(text: str) -> str:
+    """MTL text as trimesh's ``parse_mtl`` reads it: backslash continuations joined, comments
+    dropped, one space after each keyword (it splits on whitespace, but needs a keyword it knows
+    at the start of the line), and ``map_Kd`` renamed so that trimesh keeps the statement (with
+    its options) as words instead of trying to open the whole rest of the line as an image."""
+    text = text.replace("\r\n", "\n").replace("\\\n", " ")
+    text = re.sub(r"#[^\n]*", "", text)
+    text = re.sub(r"(?m)^[ \t]*(\S+)[ \t]+", r"\1 ", text)
+    text = re.sub(r"(?mi)^(kd|ks|ka|ns) ", lambda m: f"{_KEPT_PREFIX}{m.group(1).lower()} ", text)
+    return re.sub(r"(?mi)^map_kd ", f"{_MAP_KD_KEY} ", text)
+
+
+# trimesh's parse_mtl keeps the words of every statement it does not know; map_Kd and the four
+# colour/exponent statements it converts itself (dropping a value it cannot read without a word)
+# are renamed so that they are kept as words too, and checked here.
+_KEPT_PREFIX = "pic_"
+_MAP_KD_KEY = "pic_map_kd"
+_MTL_RGB_KEYS = ("kd", "ks", "ke", "ka", "tf")
+_MTL_NUMBER_KEYS = ("ns", "ni", "d", "tr", "pr", "pm", "illum")
+
+
+def read_mtl(path: Path) -> dict[str, dict[str, object]]:
+    """The materials of an MTL file, read by trimesh (``trimesh.exchange.obj.parse_mtl``), as
+    {material name: {lower-case key: value}} in the form :func:`mtl_material` takes: RGB keys as
+    arrays, numbers as floats, ``map_kd`` the file name and ``map_kd_options`` its options.
 
     Every material also gets ``_blender``: whether Blender's exporter wrote the file (its header
     comment), which selects the reading of Ks/Ns/illum (assets/README.md, "OBJ and MTL").
     """
+    from trimesh.exchange.obj import parse_mtl
+
     where = str(path)
-    text = _read_text(path, where)
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
     blender = _written_by_blender(text)
+    try:
+        parsed = parse_mtl(_mtl_text(text))
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many types for broken files
+        raise SceneError(f"{where}: cannot read MTL: {exc}") from None
     materials: dict[str, dict[str, object]] = {}
-    current: dict[str, object] | None = None
-    for number, line in _logical_lines(text):
-        key, rest = _statement(line)
-        key = key.lower()
-        at = f"{where}: line {number}: {key}"
-        if key == "newmtl":
-            current = materials.setdefault(rest, {"_line": number, "_blender": blender})
-        elif current is None:
-            continue  # statements before the first newmtl have no material to belong to
-        elif key in ("kd", "ks", "ke", "ka", "tf"):
-            tokens = rest.split()
-            if tokens and tokens[0] in ("spectral", "xyz"):
-                log.warning("%s: %s %s is not supported; ignored", where, key, tokens[0])
+    for name, fields in parsed.items():
+        at = f"{where}: materials.{name}"
+        raw: dict[str, object] = {"_blender": blender}
+        for key in _MTL_RGB_KEYS:
+            value = fields.get(_KEPT_PREFIX + key, fields.get(key))
+            if value is None:
                 continue
-            if len(tokens) == 1:  # "Kd 0.5" means grey
-                tokens = tokens * 3
-            values = _floats(tokens, 3, at)
-            current[key] = np.array(values)
-        elif key in ("ns", "ni", "d", "tr", "pr", "pm"):
-            current[key] = _floats(rest.split(), 1, at)[0]
-        elif key == "illum":
-            current[key] = int(_floats(rest.split(), 1, at)[0])
-        elif key == "map_kd":
-            filename, options = _map_statement(rest)
-            current[key] = filename
-            current["map_kd_options"] = options
-            current["map_kd_line"] = number
+            words = [str(v) for v in np.atleast_1d(value)]
+            if words and words[0].lower() in ("spectral", "xyz"):
+                log.warning("%s: %s %s is not supported; ignored", where, key, words[0])
+                continue
+            values = _numbers(words, f"{at}.{key.capitalize()}")
+            if len(values) == 1:  # "Kd 0.5" means grey
+                values = values * 3
+            if len(values) < 3:
+                raise SceneError(f"{at}.{key.capitalize()}: expected 3 numbers, got {len(values)}")
+            raw[key] = np.array(values[:3])
+        for key in _MTL_NUMBER_KEYS:
+            value = fields.get(_KEPT_PREFIX + key, fields.get(key))
+            if value is None:
+                continue
+            words = [str(v) for v in np.atleast_1d(value)]
+            number = _numbers(words[:1], f"{at}.{key.capitalize() if len(key) == 2 else key}")[0]
+            raw[key] = int(number) if key == "illum" else number
+        if _MAP_KD_KEY in fields:
+            filename, options = _map_statement(" ".join(str(v) for v in fields[_MAP_KD_KEY]))
+            raw["map_kd"] = filename
+            raw["map_kd_options"] = options
+        materials[name] = raw
     return materials
+
+
+def _numbers(words: list[str], where: str) -> list[float]:
+    try:
+        return [float(w) for w in words]
+    except ValueError:
+        raise SceneError(f"{where}: not a number: {' '.join(words)!r}") from None
 
 
 def _mtl_rgb(raw: dict[str, object], key: str, where: str) -> np.ndarray | None:
@@ -466,112 +460,171 @@ def _blender_principled(spec: MaterialSpec, illum: int, ks, ns, ka, pr, pm) -> N
     spec.alpha_x = spec.alpha_y = _ggx_alpha(roughness)
 
 
-def load_obj(path: Path) -> MeshData:
-    """Read a Wavefront OBJ (and the MTL files it names) as a triangle soup.
+_OBJ_STUB_MTL = "__pic_materials__.mtl"
 
-    Polygons are fan-triangulated; corners without ``vn`` get the face normal,
-    corners without ``vt`` get uv (0, 0).  Non-finite vertex coordinates raise
-    :class:`SceneError` naming the file.
+
+def _obj_text(text: str) -> str:
+    """OBJ text as trimesh's reader needs it: one space after each keyword (it looks for
+    "\\nv ", "\\nf ", "usemtl "), comments dropped. Both only where the file needs it, found by
+    plain substring searches (a regex over a 50 MB file costs a second)."""
+    if "\t" in text or "\n " in text or "  " in text:
+        text = re.sub(r"(?m)^[ \t]*(\S+)[ \t]+", r"\1 ", text)
+    at = text.find("#")
+    while at >= 0:
+        if at > 0 and text[at - 1] != "\n":  # a comment after a statement: drop every comment
+            return re.sub(r"#[^\n]*", "", text)
+        end = text.find("\n", at)  # a whole comment line (trimesh skips those): go on after it
+        at = text.find("#", end) if end >= 0 else -1
+    return text
+
+
+def _statements(text: str, keyword: str) -> list[str]:
+    """The rest of every line that starts with ``keyword`` and a space (substring search)."""
+    out = []
+    key = "\n" + keyword + " "
+    at = text.find(key) if not text.startswith(keyword + " ") else -1
+    if text.startswith(keyword + " "):
+        end = text.find("\n")
+        out.append(text[len(key) - 1:end if end >= 0 else len(text)].strip())
+        at = text.find(key, max(end, 0))
+    while at >= 0:
+        end = text.find("\n", at + 1)
+        out.append(text[at + len(key):end if end >= 0 else len(text)].strip())
+        at = text.find(key, end) if end >= 0 else -1
+    return out
+
+
+class _StubResolver:
+    """Hands trimesh's OBJ reader an MTL that names every ``usemtl`` material (and nothing else):
+    trimesh then keeps each material's faces apart under its name, while the materials themselves
+    are read from the file's own ``mtllib`` files by :func:`read_mtl`."""
+
+    def __init__(self, names, base):
+        self.text = "".join(f"newmtl {n}\n" for n in names) + "newmtl __pic_a__\nnewmtl __pic_b__\n"
+        self.base = base
+
+    def __getitem__(self, name):
+        return self.get(name)
+
+    def get(self, name):
+        if name == _OBJ_STUB_MTL:
+            return self.text.encode("utf-8")
+        raise OSError(f"not available: {name}")
+
+    def namespaced(self, namespace):
+        return self
+
+
+def load_obj(path: Path) -> MeshData:
+    """Read a Wavefront OBJ (and the MTL files it names) as a triangle soup, through trimesh
+    (``trimesh.load(..., process=False)``: geometry, per-corner normals and uvs) and its MTL
+    reader (``read_mtl``); the MTL fields map to lobes by :func:`mtl_material`.
+
+    Polygons are triangulated by trimesh; corners without ``vn`` get the face normal, corners
+    without ``vt`` uv (0, 0). A missing ``mtllib`` or ``usemtl`` material is grey, with a warning.
+    Unreadable files and non-finite vertex coordinates raise :class:`SceneError` naming the file.
     """
+    import io
+
+    import trimesh
+
     path = Path(path)
     where = str(path)
-    positions: list[list[float]] = []
-    texcoords: list[list[float]] = []
-    normals: list[list[float]] = []
-    corners: list[tuple[int, int, int]] = []  # (v, vt, vn), 0-based, -1 = absent
-    tri_material: list[int] = []
-    material_names: list[str] = []
-    material_lookup: dict[str, int] = {}
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
+    text = _obj_text(text.replace("\r\n", "\n").replace("\\\n", " "))
+
+    # Materials: every mtllib file (several per line allowed), in order; the first definition wins.
     mtl_raw: dict[str, tuple[dict[str, object], Path]] = {}
-    current = -1  # -1: no usemtl yet
+    for rest in _statements(text, "mtllib"):
+        candidates = [rest] if (path.parent / rest).is_file() else rest.split()
+        for name in candidates:
+            mtl_path = path.parent / name
+            if not mtl_path.is_file():
+                log.warning("%s: mtllib: file not found: %s; its materials become grey", where, name)
+                continue
+            for mat_name, raw in read_mtl(mtl_path).items():
+                mtl_raw.setdefault(mat_name, (raw, mtl_path))
+    used = list(dict.fromkeys(_statements(text, "usemtl")))
 
-    def resolve(token: str, count: int, number: int, kind: str) -> int:
-        try:
-            index = int(token)
-        except ValueError:
-            raise SceneError(f"{where}: line {number}: f: bad index {token!r}") from None
-        index = index - 1 if index > 0 else count + index
-        if not 0 <= index < count:
-            raise SceneError(f"{where}: line {number}: face refers to missing {kind} {token}")
-        return index
-
-    for number, line in _logical_lines(_read_text(path, where)):
-        key, rest = _statement(line)
-        tokens = rest.split()
-        at = f"{where}: line {number}: {key}"
-        if key == "v":
-            positions.append(_floats(tokens, 3, at))
-        elif key == "vt":
-            texcoords.append(_floats(tokens, 2, at, default=0.0))
-        elif key == "vn":
-            normals.append(_floats(tokens, 3, at))
-        elif key == "f":
-            if len(tokens) < 3:
-                raise SceneError(f"{at}: a face needs at least 3 corners")
-            face = []
-            for token in tokens:
-                parts = token.split("/")
-                v = resolve(parts[0], len(positions), number, "vertex")
-                vt = resolve(parts[1], len(texcoords), number, "texture coordinate") \
-                    if len(parts) > 1 and parts[1] else -1
-                vn = resolve(parts[2], len(normals), number, "normal") if len(parts) > 2 and parts[2] else -1
-                face.append((v, vt, vn))
-            for k in range(1, len(face) - 1):
-                corners.extend((face[0], face[k], face[k + 1]))
-                tri_material.append(current)
-        elif key == "usemtl":
-            if rest not in material_lookup:
-                material_lookup[rest] = len(material_names)
-                material_names.append(rest)
-            current = material_lookup[rest]
-        elif key == "mtllib":
-            candidates = [rest] if (path.parent / rest).is_file() else tokens
-            for name in candidates:
-                mtl_path = path.parent / name
-                if not mtl_path.is_file():
-                    log.warning("%s: mtllib: file not found: %s; its materials become grey", where, name)
-                    continue
-                for mat_name, raw in parse_mtl(mtl_path).items():
-                    mtl_raw.setdefault(mat_name, (raw, mtl_path))
-
-    if not corners:
+    if not (text.startswith("f ") or "\nf " in text):
         raise SceneError(f"{where}: geometry: no faces")
-    pos = np.array(positions, dtype=np.float64).reshape(-1, 3)
-    if not np.all(np.isfinite(pos)):
-        bad = int(np.argmax(~np.all(np.isfinite(pos), axis=1)))
-        raise SceneError(f"{where}: vertices: non-finite coordinates in vertex {bad + 1}")
-    idx = np.array(corners, dtype=np.int64).reshape(-1, 3, 3)  # (T, corner, [v, vt, vn])
-    vertices = pos[idx[:, :, 0]]
-    tri_normals = face_normals(vertices)
-    if normals:
-        nrm = np.array(normals, dtype=np.float64).reshape(-1, 3)
-        has_vn = idx[:, :, 2] >= 0
-        tri_normals[has_vn] = nrm[idx[:, :, 2][has_vn]]
-    uvs = np.zeros(vertices.shape[:2] + (2,))
-    if texcoords:
-        tex = np.array(texcoords, dtype=np.float64).reshape(-1, 2)
-        has_vt = idx[:, :, 1] >= 0
-        uvs[has_vt] = tex[idx[:, :, 1][has_vt]]
+    try:
+        with warnings.catch_warnings():  # trimesh's own numpy warnings (NaN uvs of faces without vt) are not ours
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(io.BytesIO(f"mtllib {_OBJ_STUB_MTL}\n{text}".encode("utf-8")), file_type="obj",
+                                  resolver=_StubResolver(used, path.parent), process=False, force="scene",
+                                  )
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many types for broken files
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, IndexError):
+            message = f"a face refers to a missing vertex, texture coordinate or normal ({message})"
+        raise SceneError(f"{where}: cannot read OBJ: {message}") from None
+
+    parts = []  # (first use in the file, material name or None, Trimesh)
+    order = {name: i for i, name in enumerate(used)}
+    for geom in loaded.geometry.values():
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        material = getattr(getattr(geom, "visual", None), "material", None)
+        name = getattr(material, "name", None)
+        name = name if name in order else None
+        parts.append((order.get(name, -1), name, geom))
+    if not parts:
+        raise SceneError(f"{where}: geometry: no faces")
+    parts.sort(key=lambda part: part[0])
 
     specs: list[MaterialSpec] = []
-    for name in material_names:
-        if name in mtl_raw:
-            raw, mtl_path = mtl_raw[name]
-            specs.append(mtl_material(name, raw, mtl_path))
-        else:
-            log.warning("%s: usemtl %s: material not defined in any mtllib; using grey", where, name)
-            specs.append(default_material(name))
-    local = np.array(tri_material, dtype=np.int64)
-    if np.any(local < 0):  # faces before any usemtl
-        local = np.where(local < 0, len(specs), local)
-        specs.append(default_material())
-    for k, spec in enumerate(specs):  # map_Kd -s / -o: the texture is read at uv * scale + offset
-        if spec.uv_scale is not None or spec.uv_offset is not None:
-            faces = local == k
+    spec_of: dict[str | None, int] = {}
+    verts, norms, uvs, mats = [], [], [], []
+    for _, name, geom in parts:
+        vertices = np.asarray(geom.vertices, np.float64)
+        faces = np.asarray(geom.faces, np.int64)
+        if not np.all(np.isfinite(vertices)):
+            raise SceneError(f"{where}: vertices: non-finite coordinates in vertex {_first_bad_vertex(text)}")
+        tri = vertices[faces]
+        tri_n = face_normals(tri)
+        if "vertex_normals" in geom._cache:  # normals from the file (trimesh caches those it read)
+            file_n = np.asarray(geom.vertex_normals, np.float64)[faces]
+            usable = np.all(np.isfinite(file_n), axis=2) & (np.linalg.norm(file_n, axis=2) > 0)
+            tri_n[usable] = file_n[usable]
+        uv = getattr(geom.visual, "uv", None)
+        tri_uv = np.asarray(uv, np.float64)[faces] if uv is not None and len(uv) == len(vertices) \
+            else np.zeros(faces.shape + (2,))
+        if name not in spec_of:
+            spec_of[name] = len(specs)
+            if name is None:
+                specs.append(default_material())
+            elif name in mtl_raw:
+                raw, mtl_path = mtl_raw[name]
+                specs.append(mtl_material(name, raw, mtl_path))
+            else:
+                log.warning("%s: usemtl %s: material not defined in any mtllib; using grey", where, name)
+                specs.append(default_material(name))
+        k = spec_of[name]
+        spec = specs[k]
+        if spec.uv_scale is not None or spec.uv_offset is not None:  # map_Kd -s / -o
             scale = spec.uv_scale if spec.uv_scale is not None else np.ones(2)
             offset = spec.uv_offset if spec.uv_offset is not None else np.zeros(2)
-            uvs[faces] = uvs[faces] * scale + offset
-    return MeshData(vertices, tri_normals, uvs, local, specs)
+            tri_uv = tri_uv * scale + offset
+        verts.append(tri)
+        norms.append(tri_n)
+        uvs.append(tri_uv)
+        mats.append(np.full(len(faces), k, np.int64))
+    return MeshData(np.concatenate(verts), np.concatenate(norms), np.concatenate(uvs), np.concatenate(mats), specs)
+
+
+def _first_bad_vertex(text: str) -> int:
+    """1-based number of the first ``v`` statement with a non-finite coordinate (0 if none)."""
+    for k, match in enumerate(re.finditer(r"(?m)^v (.*)$", text), start=1):
+        try:
+            if not all(math.isfinite(float(t)) for t in match.group(1).split()[:3]):
+                return k
+        except ValueError:
+            return k
+    return 0
 
 
 # ---------------------------------------------------------------------- glTF
