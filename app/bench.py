@@ -47,8 +47,10 @@ def cache_dir() -> Path:
 
 def scene_digest(scene, view, *, spp: int, max_bounces: int, classification: str) -> str:
     h = hashlib.sha256()
-    for a in (scene.tri_vertices, scene.tri_normals, scene.tri_uvs, scene.tri_material, scene.materials,
-              scene.environment, scene.textures.data):
+    arrays = [scene.tri_vertices, scene.tri_normals, scene.tri_uvs, scene.tri_material, scene.materials,
+              scene.environment, scene.textures.data]
+    arrays += [a for a in getattr(scene, "env_arrays", ()) if isinstance(a, np.ndarray)]  # maps and skies
+    for a in arrays:
         h.update(np.ascontiguousarray(a).tobytes())
     meta = {"v": REFERENCE_VERSION, "eye": list(map(float, view.eye)), "look_at": list(map(float, view.look_at)),
             "up": list(map(float, view.up)), "fov": float(view.fov_deg), "res": [view.width, view.height],

@@ -181,9 +181,29 @@ def _check_scene(scene: Scene, keep: np.ndarray) -> None:
         raise OracleUnsupported("smooth shading normals (only flat triangles are converted)")
 
 
+ENV_UPSAMPLE = 8
+
+
+def mitsuba_env_texels(env) -> np.ndarray:
+    """The environment map for Mitsuba's ``envmap``: our radiance function resampled on Mitsuba's
+    grid.  Both read the map in the same orientation (+y up, u = atan2(x, -z) / 2pi, measured
+    to agree exactly), but Mitsuba puts its rows at v = j / (h - 1), the first row on the
+    zenith, where we put texel centres at v = (j + 0.5) / h.  So Mitsuba gets our bilinear
+    radiance (rotation included) sampled at its own row and column positions, ENV_UPSAMPLE
+    times finer than the map, which leaves only the re-interpolation error of a piecewise-linear
+    function at 1/8 of a texel."""
+    h0, w0 = env.texels.shape[:2]
+    h, w = ENV_UPSAMPLE * h0 + 1, ENV_UPSAMPLE * w0
+    v = np.arange(h) / (h - 1)
+    u = (np.arange(w) + 0.5) / w
+    theta, phi = np.meshgrid(np.pi * v, 2.0 * np.pi * u, indexing="ij")
+    dirs = np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), -np.sin(theta) * np.cos(phi)], axis=-1)
+    return env.radiance_of(dirs.reshape(-1, 3)).reshape(h, w, 3)
+
+
 def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_depth: int,
                        spp: int, resolution: tuple[int, int] | None = None,
-                       external: dict[str, dict] | None = None) -> dict:
+                       external: dict[str, dict] | None = None, env_file=None) -> dict:
     """Mitsuba scene dict for ``scene`` seen from ``view``.
 
     resolution : (width, height), default the view's.  Needs mitsuba imported
@@ -224,7 +244,17 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
             "sampler": {"type": "independent", "sample_count": int(spp)},
         },
     }
-    if np.any(scene.environment > 0):
+    env = getattr(scene, "env", None)
+    if env is not None and env.kind == "map":
+        if env_file is None:
+            raise OracleUnsupported("an environment map needs env_file (where to write it for Mitsuba)")
+        from app.imageio import write_exr
+
+        write_exr(Path(env_file), mitsuba_env_texels(env))
+        out["environment"] = {"type": "envmap", "filename": str(env_file)}
+    elif env is not None and env.kind == "sky":
+        raise OracleUnsupported("the gradient sky has no Mitsuba equivalent")
+    elif np.any(scene.environment > 0):
         out["environment"] = {"type": "constant", "radiance": _rgb(scene.environment)}
     for name, shape in external.items():
         out[f"external_{name}"] = shape
@@ -251,7 +281,7 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
 
 def render_mitsuba(scene: Scene, view: View | str | None = None, *, spp: int, max_bounces: int = 4,
                    resolution: tuple[int, int] | None = None, seeds=(0,),
-                   external: dict[str, dict] | None = None) -> np.ndarray:
+                   external: dict[str, dict] | None = None, env_file=None) -> np.ndarray:
     """Render with Mitsuba's path tracer; one image per seed.
 
     Returns (len(seeds), H, W, 3) float64 linear radiance, row 0 at the top.
@@ -260,7 +290,7 @@ def render_mitsuba(scene: Scene, view: View | str | None = None, *, spp: int, ma
     """
     mi = import_mitsuba()
     loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=spp,
-                                             resolution=resolution, external=external))
+                                             resolution=resolution, external=external, env_file=env_file))
     images = [np.array(mi.render(loaded, spp=int(spp), seed=int(s)), dtype=np.float64) for s in seeds]
     return np.stack(images)
 

@@ -160,8 +160,8 @@ def compare(a, b, block=BLOCK):
     diff, var = mean_a - mean_b, var_a + var_b
     n_pix = diff.shape[0] * diff.shape[1]
     image_b = mean_b.sum(axis=(0, 1)) / n_pix
-    z_image = diff.sum(axis=(0, 1)) / np.sqrt(var.sum(axis=(0, 1)))
-    z_region = regions(diff, block) / np.sqrt(regions(var, block))
+    z_image = _z(diff.sum(axis=(0, 1)), var.sum(axis=(0, 1)), mean_b.sum(axis=(0, 1)))
+    z_region = _z(regions(diff, block), regions(var, block), regions(mean_b, block))
     return {
         "z_image": z_image,
         "rel_image": diff.sum(axis=(0, 1)) / n_pix / image_b,
@@ -169,6 +169,17 @@ def compare(a, b, block=BLOCK):
         "z_region": z_region,
         "chi2_p": chi2.sf(np.sum(z_region**2, axis=(0, 1)), z_region.shape[0] * z_region.shape[1]),
     }
+
+
+def _z(diff, var, scale):
+    """diff / sqrt(var).  A region without noise in either renderer (a uniform background seen
+    directly: its standard error below float32 resolution of its ``scale``) must agree to the
+    rounding of a few float32 operations (1e-4 relative; Mitsuba's envmap lookup is float32):
+    z = 0 if it does, inf if not."""
+    quiet = np.sqrt(np.maximum(var, 0.0)) <= 1e-6 * np.abs(scale)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(~quiet, diff / np.sqrt(np.where(quiet, 1.0, var)),
+                        np.where(np.abs(diff) <= 1e-4 * np.abs(scale), 0.0, np.inf))
 
 
 def report(name, stats):
@@ -332,3 +343,85 @@ def test_comparison_has_power(renders):
     mirrored = compare(a, b[:, :, ::-1, :])
     print(report("cornell vs mirrored Mitsuba", mirrored))
     assert np.abs(mirrored["z_region"]).max() > Z_MAX
+
+
+# ---------------------------------------------------------------- image-based lighting
+ENV_SPP = (256, 1024)
+
+
+def env_texels():
+    """A 256x128 equirectangular map: a blue-grey sky brighter towards the zenith, a dim ground,
+    and a bright sun (a Gaussian a few texels wide) off the centre column, so any flip or
+    rotation moves its light.  Smooth at the texel scale: the two renderers place texel centres
+    by conventions that may differ by a fraction of a texel (Mitsuba pads a wrap column), which a
+    one-texel sun would turn into a difference of percents."""
+    h, w = 128, 256
+    theta = (np.arange(h) + 0.5) / h * np.pi  # row 0 looks up
+    up = np.cos(theta)[:, None, None] * np.ones((1, w, 1))
+    sky = np.where(up > 0, 0.3 + 0.9 * up, 0.08) * np.array([0.7, 0.85, 1.0])
+    j, i = np.mgrid[0:h, 0:w]
+    sun = np.exp(-((j - 30.0) ** 2 + (i - 170.0) ** 2) / (2 * 3.0 ** 2))
+    return sky + 40.0 * sun[..., None] * np.array([1.0, 0.92, 0.75])
+
+
+def env_scene(folder):
+    from scene_builders import make_scene, material, quad
+    from app.imageio import write_exr
+    from tracer.environment import Environment
+    from tracer.scene import View
+
+    def box_out(lo, hi):
+        from scene_builders import box_inward
+
+        return [[t[0], t[2], t[1]] for t in box_inward(lo, hi)]  # reversed winding: facing out
+
+    mats = [material(rho_d=(0.5, 0.5, 0.5)),  # floor
+            material(rho_d=(0.25, 0.05, 0.05), rho_g=(0.6, 0.6, 0.6), glossy=L.GGX, alpha=0.2),  # glossy box
+            material(rho_d=(0.1, 0.6, 0.15))]  # diffuse box
+    tris, tri_mat = [], []
+    for i, group in enumerate((quad((-2, 0, -2), (0, 0, 4), (4, 0, 0)),
+                               box_out((-1.1, 0.0, -0.5), (-0.1, 1.0, 0.5)),
+                               box_out((0.3, 0.0, -0.1), (1.1, 0.8, 0.7)))):
+        tris += group
+        tri_mat += [i] * len(group)
+    view = View("main", np.array([0.3, 2.2, -4.0]), np.array([0.0, 0.4, 0.0]), np.array([0.0, 1.0, 0.0]),
+                40.0, *RESOLUTION)
+    scene = make_scene(tris, mats, tri_mat, {"main": view}, name="env-oracle")
+    path = folder / "sky.exr"
+    write_exr(path, env_texels())
+    scene.set_environment(Environment.from_map(path))
+    return scene, folder / "sky-for-mitsuba.exr"
+
+
+@pytest.fixture(scope="module")
+def env_renders(tmp_path_factory):
+    scene, env_file = env_scene(tmp_path_factory.mktemp("env"))
+    a = ours(scene, ENV_SPP[0], range(3000, 3000 + OUR_REPLICATES))
+    b = render_mitsuba(scene, "main", spp=ENV_SPP[1], max_bounces=MAX_BOUNCES, resolution=RESOLUTION,
+                       seeds=range(MITSUBA_REPLICATES), env_file=env_file)
+    return scene, a, b
+
+
+def test_environment_map_matches_mitsuba(env_renders):
+    """An equirectangular map with a sharp sun lighting a glossy (GGX) and a diffuse box on a
+    floor: importance sampling, MIS, the map's orientation and lookup, against Mitsuba's envmap."""
+    _, a, b = env_renders
+    assert np.all(np.isfinite(a)) and a.mean() > 0
+    stats = compare(a, b)
+    assert agrees(stats), report("env-map", stats)
+
+
+def test_environment_map_comparison_has_power(env_renders, tmp_path):
+    """The same statistic rejects Mitsuba's render under the map mirrored left-right (the sun on
+    the other side of the scene)."""
+    from app.imageio import write_exr
+    from tracer.environment import Environment
+
+    scene, a, _ = env_renders
+    mirrored = tmp_path / "mirrored.exr"
+    write_exr(mirrored, env_texels()[:, ::-1])
+    flipped = dataclasses.replace(scene, _bvh=None).finalize()
+    flipped.set_environment(Environment.from_map(mirrored))
+    c = render_mitsuba(flipped, "main", spp=ENV_SPP[1] // 2, max_bounces=MAX_BOUNCES, resolution=RESOLUTION,
+                       seeds=range(4), env_file=tmp_path / "mirrored-for-mitsuba.exr")
+    assert not agrees(compare(a, c))
