@@ -8,7 +8,8 @@ import trimesh
 
 from app.cli import main
 from app.imageio import read_exr
-from tracer.environment import DEFAULT_GROUND, DEFAULT_ZENITH, Environment, selection_probability
+from tracer.environment import (DEFAULT_GROUND, DEFAULT_ZENITH, MAX_SELECT, MIN_SELECT, Environment,
+                                selection_probability)
 from tracer.integrator import Integrator
 from tracer.render import render
 from tracer.scene import View
@@ -81,7 +82,7 @@ def test_light_selection_between_triangles_and_the_environment_is_unbiased():
                        [0, 0, 1, 1], {"top": View("top", np.array([0.0, 6.0, 0.01]), np.zeros(3),
                                                   np.array([0.0, 0.0, 1.0]), 30.0, 16, 16)},
                        environment=(0.3, 0.3, 0.3))
-    assert 0.1 <= scene.env_select <= 0.5
+    assert MIN_SELECT <= scene.env_select <= MAX_SELECT
     means, ses = [], []
     for p in (0.1, 0.5, 0.9):
         scene.env_select = p
@@ -97,10 +98,10 @@ def test_selection_probability_by_power():
     env = Environment.constant((1.0, 1.0, 1.0))
     assert selection_probability(env, 0.0, 1.0) == 1.0
     assert selection_probability(Environment.constant((0, 0, 0)), 5.0, 1.0) == 0.0
-    assert selection_probability(env, 1e9, 1.0) == 0.1
-    assert selection_probability(env, 1e-9, 1.0) == 0.5
+    assert selection_probability(env, 1e9, 1.0) == MIN_SELECT
+    assert selection_probability(env, 1e-9, 1.0) == MAX_SELECT
     kitchen = load_scene("kitchen")
-    assert kitchen.env.kind == "constant" and 0.1 <= kitchen.env_select <= 0.5
+    assert kitchen.env.kind == "constant" and MIN_SELECT <= kitchen.env_select <= MAX_SELECT
     assert load_scene("cornell").env_select == 0.0
 
 

@@ -35,7 +35,7 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 # Bounds of the environment's share of next-event estimation when triangles emit too. The power
 # estimate ignores occlusion, so a sky seen only through a room's window (the kitchen's) is
 # overestimated: the triangles, which the scene's author placed, keep at least half.
-MIN_SELECT, MAX_SELECT = 0.1, 0.5
+MIN_SELECT, MAX_SELECT = 0.02, 0.1
 ENV_MAP_SUFFIXES = (".hdr", ".pic", ".exr")
 
 
@@ -213,8 +213,11 @@ def selection_probability(env: Environment, triangle_power: float, radius: float
 
     By estimated power: a triangle emits pi L A (one side), the environment pi r^2 times the
     integral of its luminance over the sphere (the flux through the scene's bounding sphere of
-    radius r); clamped to [0.1, 0.5] when both kinds of light exist (the estimate ignores occlusion:
-    a sky seen through a window is overestimated, so the triangles keep at least half).  Any positive split is
+    radius r); clamped to [0.02, 0.1] when both kinds of light exist.  The estimate ignores
+    occlusion, so a sky seen through a window is overestimated: measured on kitchen (full
+    tracer, 128x128, 4 s, HDR-FLIP), an environment share of 0.5 gave 0.160 on view 2 and 0.19
+    on view 3, 0.1 gave 0.134 and 0.151, and 0.05 gave 0.138.  BSDF sampling (MIS) finds a
+    broad sky well on its own.  Any positive split is
     unbiased; MIS uses the same one.
     """
     if env.is_black:
