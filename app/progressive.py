@@ -37,6 +37,7 @@ from tracer.path_kernels import CLASS_NAMES
 
 CHUNK = 1 << 15  # paths per trace call at most
 MIN_CHUNK = 2048  # ... and at least (the per-bounce overheads of a call are fixed)
+H_FEED_KEEP = 0.1  # survival of a class's paths that only serve H in a frame
 
 
 @dataclass
@@ -134,14 +135,23 @@ class ViewFilms:
             self._throughput[name] = measured if old is None else 0.5 * old + 0.5 * measured
 
     def trace_shared(self, n_paths: int, keep: dict[str, float], deadline: float | None = None,
-                     interrupt=None) -> FrameTrace:
+                     interrupt=None, feed: dict[str, float] | None = None) -> FrameTrace:
         """Trace up to ``n_paths`` shared camera paths with survival probabilities ``keep``
-        (ID, IG, IS, H; missing = 0), stopping early at ``deadline`` (perf_counter seconds)."""
+        (ID, IG, IS, H; missing = 0: not rendered this frame), stopping early at ``deadline``
+        (perf_counter seconds).  ``feed``: the survival of classes that are not rendered but
+        whose paths go on for H (default H_FEED_KEEP)."""
         q = np.zeros(len(CLASS_NAMES))
         q[0] = 1.0
         for c, v in keep.items():
             q[CLASS_NAMES.index(c)] = min(1.0, max(0.0, float(v)))
         records = tuple(c for c in self.components if c == "D" or q[CLASS_NAMES.index(c)] > 0.0)
+        if "H" in records:
+            # A class not rendered this frame still feeds H: its paths go on, thinned to
+            # H_FEED_KEEP (weighted 1/H_FEED_KEEP), instead of bouncing at full cost for H alone.
+            for c in ("ID", "IG", "IS"):
+                i = CLASS_NAMES.index(c)
+                if q[i] <= 0.0:
+                    q[i] = min(1.0, max(H_FEED_KEEP, float((feed or {}).get(c, 0.0))))
         est = Estimator("full", records, L.ALL_LOBES, 5)
         weight = self.class_weights(q, records)
         counts = ClassCounts()
@@ -178,18 +188,17 @@ class ViewFilms:
     def class_weights(self, q: np.ndarray, records) -> np.ndarray:
         """Sample weight per class for a frame with survival probabilities ``q``: D 1; ID/IG/IS
         their q; H its q times the mean survival of the first classes it passes through
-        (weighted by the last frame's arrivals; a class not recorded has no roulette).  Fixed
+        (weighted by the last frame's arrivals).  Fixed
         before the frame's samples are drawn, so the weighted means stay unbiased."""
         w = np.ones(len(CLASS_NAMES))
         through, total = 0.0, 0.0
         for c in ("ID", "IG", "IS"):
             if c in self.components:
                 i = CLASS_NAMES.index(c)
-                rec = c in records
-                if rec:
+                if c in records:
                     w[i] = q[i]
                 a = max(self._arrivals.get(c, 0.0), 1e-9)
-                through += a * (q[i] if rec else 1.0)
+                through += a * q[i]  # every class's paths are thinned by its q before turning H
                 total += a
         if "H" in self.components:
             i = CLASS_NAMES.index("H")

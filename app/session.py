@@ -408,14 +408,17 @@ class Session:
             self._learn(ft)
         else:
             alloc, models = self._allocate(weights, ratio, trace_budget)
-            keep = {c: q for c, q in alloc.keep.items() if q > 0.0}
+            # A component with weight 0 is not rendered; the survival the allocation gives it
+            # (for the H samples its paths feed) only thins those paths.
+            keep = {c: q for c, q in alloc.keep.items() if q > 0.0 and weights.weight.get(c, 0.0) > 0.0}
+            feed = {c: q for c, q in alloc.keep.items() if q > 0.0 and c not in keep}
             if self.h_always and weights.weight.get("H", 0.0) > 0.0 and "H" in self.components:
                 keep["H"] = 1.0
             planned = sum(alloc.seconds.values())
             ded_seconds = sum(m * models[c].dedicated_cost for c, m in alloc.dedicated.items() if m > 0.0)
             shared_end = deadline - (deadline - time.perf_counter()) * (ded_seconds / planned if planned > 0 else 0.0)
             ft = films.trace_shared(self._count(OVERPLAN * alloc.paths * films.n_pix), keep, deadline=shared_end,
-                                    interrupt=stop)
+                                    interrupt=stop, feed=feed)
             self._learn(ft)
             for c, m in alloc.dedicated.items():
                 if m <= 0.0 or stop.is_set() or time.perf_counter() >= deadline:

@@ -62,7 +62,7 @@ def test_survival_probabilities_leave_every_class_unbiased(setup):
 def test_h_stays_unbiased_when_the_classes_it_passes_are_not_recorded(setup):
     integ, cam = setup
     base = [run(COMPS, (1, 1, 1, 1, 1), s, integ, cam) for s in SEEDS]
-    only_h = [run(("D", "H"), (1, 0, 0, 0, 0.5), 200 + s, integ, cam) for s in SEEDS]
+    only_h = [run(("D", "H"), (1, 0.2, 0.3, 0.4, 0.5), 200 + s, integ, cam) for s in SEEDS]
     agree([k["H"] for k in only_h], [b["H"] for b in base])
 
 
@@ -70,3 +70,5 @@ def test_a_recorded_class_with_probability_zero_is_refused(setup):
     integ, cam = setup
     with pytest.raises(ValueError, match="probability 0"):
         run(COMPS, (1, 0, 1, 1, 1), 0, integ, cam)
+    with pytest.raises(ValueError, match="H biased"):  # ID's paths are H's too
+        run(("D", "H"), (1, 0, 0.5, 0.5, 1), 0, integ, cam)

@@ -168,7 +168,9 @@ class Integrator:
           1 / probability of a sample traced with that probability (``tracer.render``'s probes).
         class_keep : optional (5,) survival probability per class (D, ID, IG, IS, H) at the first
           vertex of that class, weighted by its inverse (default all 1: the plain estimator).
-          A class with probability 0 must not be recorded by ``estimator`` (it would be biased).
+          A class with probability 0 must not be recorded by ``estimator`` (it would be biased),
+          and while H is recorded every class must keep a positive probability (their paths
+          are also H's).
         class_weight : (5,) sample weight per class for a weighted ``film`` (``tracer.film``;
           default all 1); it must not depend on the samples of this call.
         ``progress`` is called with the number of paths finished after each batch.
@@ -185,6 +187,10 @@ class Integrator:
         for c in estimator.records:
             if keep[CLASS_NAMES.index(c)] <= 0.0 and c != "D":
                 raise ValueError(f"class {c} is recorded with survival probability 0 (biased)")
+        if "H" in estimator.records and not self.first_lobe:
+            for c in ("ID", "IG", "IS"):  # their paths are H's too: none may be cut for good
+                if keep[CLASS_NAMES.index(c)] <= 0.0:
+                    raise ValueError(f"class {c} has survival probability 0 while H is recorded (H biased)")
         cw = np.ones(N_CLASSES) if class_weight is None else np.ascontiguousarray(class_weight, np.float64)
         if cw.shape != (N_CLASSES,) or not np.all(np.isfinite(cw) & (cw > 0.0)):
             raise ValueError(f"class_weight must be {N_CLASSES} positive finite weights, got {cw}")

@@ -209,8 +209,9 @@ def shade(
         # of its class (ID/IG/IS: the first indirect vertex; H: the first vertex after its
         # lobes mixed) goes on with probability class_keep[class], weighted by the inverse.
         # Everything before that vertex (D, the emission found from the visible point) is
-        # unaffected; a class that is not recorded has no roulette (the path may serve H).
-        if recorded(lab, record_mask) and (v_idx == 2 or (lab == CLASS_H and ecls != CLASS_H)):
+        # unaffected.  A class that is not recorded reaches this point only when H is (its
+        # paths may turn hybrid), and its probability then thins those H-only paths.
+        if v_idx == 2 or (lab == CLASS_H and ecls != CLASS_H):
             qk = class_keep[lab]
             if qk < 1.0:
                 if qk <= 0.0 or uniform(key[pid], vertex_dim(v_idx, DIM_CLASS_KEEP)) >= qk:
