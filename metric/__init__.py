@@ -9,6 +9,7 @@ Typical use, from a G-buffer of per-pixel lobe reflectances::
     result = evaluate(x, load_params("office"))
     result.importance          # (3,) ID, IG, IS after the stability clamps
     result.quality([1, 0, 1])  # eq 14 for D + ID + IS
+    evaluate_h(x, params)      # the H row of a pooled set (None for the paper's sets)
 """
 from .errors import MetricInputError, MetricWarning
 from .indicators import (
@@ -36,11 +37,14 @@ from .model import (
     quality,
 )
 from .params import MetricParams, load_params
+from .pooled import HResult, evaluate_h, pooled_calibration, read_pool_dir
 from .stability import IndicatorSmoother
+from .validation import validate
 
 __all__ = [
     "COMPONENTS",
     "COMPOSITES",
+    "HResult",
     "Indicators",
     "IndicatorSmoother",
     "MetricInputError",
@@ -50,6 +54,7 @@ __all__ = [
     "check_indicators",
     "estimate_r2",
     "evaluate",
+    "evaluate_h",
     "gbuffer_indicators",
     "image_reflectivities",
     "indicators",
@@ -62,6 +67,9 @@ __all__ = [
     "lobe_counts",
     "luminance",
     "pixel_reflectivities",
+    "pooled_calibration",
     "quality",
+    "read_pool_dir",
     "split_gloss",
+    "validate",
 ]
