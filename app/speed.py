@@ -6,9 +6,20 @@ medians of several repeats are reported.  The ceiling replays exactly the
 rays of one such trace call (every closest-hit and shadow batch, recorded
 once) through the same two-thread embree wrapper with no shading, so the
 ratio is the fraction of pure intersection speed the whole tracer keeps.
+
+``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's ``llvm_ad_rgb``
+path tracer.  For one scene at one resolution: a converged reference (``bench.render_reference``: pic's
+full tracer, two independent halves, cached under the bench's key), then for each renderer
+and repeat a progressive render whose samples per pixel double at every checkpoint (1, 2, 4,
+...) until its timed wall clock reaches the budget T.  Only the render calls are timed, all
+after an untimed warm-up render that compiles (or loads) the kernels on both sides.  Every
+checkpoint is scored against the reference (relative MSE with the reference's own noise
+subtracted, HDR-FLIP), and the values at exactly T are interpolated in log-log between the
+two checkpoints around T.
 """
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from dataclasses import dataclass
@@ -122,4 +133,330 @@ def format_rows(rows: list[SpeedRow]) -> str:
         res = f"{r.resolution[0]}x{r.resolution[1]}"
         lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<7}"
                      + "".join(f"{100 * r.stage_share.get(n, 0.0):>9.1f}%" for n in names))
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ pic speed --compare mitsuba
+COMPARE_SCENES = ("cornell", "cornell-glossy")
+PIC_RENDERERS = ("gold", "full")
+MITSUBA_VARIANT = "llvm_ad_rgb"
+MAX_PASS_LANES = 1 << 22  # Mitsuba wavefront (pixels x spp) per render call
+SLOPE_FROM = 1.0 / 16.0  # the power-law fit uses checkpoints from spp(T)/16 on
+
+
+def relmse_corrected(x, a, b, eps: float | None = None) -> tuple[float, float, float]:
+    """Relative MSE of ``x`` against r = (a + b) / 2 with r's own noise subtracted.
+
+    Per pixel and channel t = ((x - r)^2 - (a - b)^2 / 4) / (r^2 + eps).  For independent
+    unbiased x, a, b: E (x - r)^2 = E (x - mu)^2 + Var r and E (a - b)^2 / 4 = Var r, so the
+    mean of t estimates mean((x - mu)^2 / (r^2 + eps)), the relative MSE against the truth.
+    Returns (mean t clamped at 0, its standard error std(t) / sqrt(n), the uncorrected mean
+    of (x - r)^2 / (r^2 + eps)).  The same form as ``bench.Scorer``'s relmse (eps 0.01).
+    """
+    from .bench import RELMSE_EPS
+
+    eps = RELMSE_EPS if eps is None else eps
+    x, a, b = (np.asarray(v, np.float64) for v in (x, a, b))
+    r = 0.5 * (a + b)
+    den = r * r + eps
+    err2 = (x - r) ** 2
+    t = (err2 - 0.25 * (a - b) ** 2) / den
+    return max(float(t.mean()), 0.0), float(t.std(ddof=1) / math.sqrt(t.size)), float((err2 / den).mean())
+
+
+def loglog_at(xs, ys, x: float) -> float:
+    """y at x from the points (xs ascending, all > 0): log-log interpolation between the two
+    around x, extrapolation along the first or last two outside them."""
+    xs = [float(v) for v in xs]
+    ys = [max(float(v), 1e-300) for v in ys]
+    if len(xs) == 1:
+        return ys[0]
+    i = next((k for k in range(1, len(xs)) if xs[k] >= x), len(xs) - 1)
+    x0, x1, y0, y1 = xs[i - 1], xs[i], ys[i - 1], ys[i]
+    if x1 <= x0:
+        return y1
+    f = (math.log(x) - math.log(x0)) / (math.log(x1) - math.log(x0))
+    return math.exp(math.log(y0) + f * (math.log(y1) - math.log(y0)))
+
+
+def power_fit(ts, ys) -> tuple[float, float]:
+    """Least-squares (log c, s) of y = c t^s; (nan, nan) with fewer than two points."""
+    if len(ts) < 2:
+        return math.nan, math.nan
+    lt = np.log(np.asarray(ts, float))
+    ly = np.log(np.maximum(np.asarray(ys, float), 1e-300))
+    s, c = np.polyfit(lt, ly, 1)
+    return float(c), float(s)
+
+
+class PicGold:
+    """pic's gold as ``pic render`` makes it: D + ID + IG + IS + H, each component from its own
+    estimator at the same spp (``tracer.render.render``, G-buffer included, every call)."""
+
+    label = "pic gold"
+
+    def __init__(self, scene, view, max_bounces: int):
+        from tracer.integrator import Integrator
+
+        self.scene, self.view = scene, view
+        self.integ = Integrator(scene, max_bounces=max_bounces)
+
+    def warm(self) -> float:
+        from tracer.render import render
+
+        t0 = time.perf_counter()
+        render(self.scene, self.view, spp=1, seed=999_983, integrator=self.integ)
+        return time.perf_counter() - t0
+
+    def start(self, seed: int) -> None:
+        self.seed, self.passes, self.n, self.sum = seed, 0, 0, None
+
+    def add(self, n: int) -> None:
+        from tracer.render import render
+
+        g = render(self.scene, self.view, spp=n, seed=self.seed * 1009 + self.passes,
+                   integrator=self.integ).image("gold")
+        self.sum = n * g if self.sum is None else self.sum + n * g
+        self.n += n
+        self.passes += 1
+
+    def image(self) -> np.ndarray:
+        return self.sum / self.n
+
+
+class PicFull:
+    """pic's full tracer: one path per pixel sample, every class routed to its film (what the
+    progressive session and the bench's best policy run); samples continue across passes."""
+
+    label = "pic full"
+
+    def __init__(self, scene, view, max_bounces: int):
+        from tracer.camera import camera_basis
+        from tracer.estimators import make_estimator, scene_components
+        from tracer.integrator import Integrator
+
+        self.view = view
+        self.integ = Integrator(scene, max_bounces=max_bounces)
+        self.est = make_estimator("full", scene_components(scene.lobes_present()))
+        self.cam = camera_basis(view)
+
+    def warm(self) -> float:
+        from tracer.render import warm_up
+
+        return warm_up(self.integ, self.est, self.cam)
+
+    def start(self, seed: int) -> None:
+        from tracer.film import Film
+
+        self.seed, self.n = seed, 0
+        self.film = Film.empty(self.est.records, self.view.width, self.view.height)
+
+    def add(self, n: int) -> None:
+        from tracer.render import sample_batches
+
+        pixels = np.arange(self.view.width * self.view.height)
+        for pix, smp in sample_batches(pixels, self.n, n, self.integ.batch):
+            self.integ.trace(self.est, self.cam, pix, smp, self.film, seed=self.seed)
+        self.n += n
+
+    def image(self) -> np.ndarray:
+        return sum(self.film.mean(c) for c in self.est.records)
+
+
+class MitsubaPath:
+    """Mitsuba 3's ``path`` integrator (``llvm_ad_rgb``) on the converted scene
+    (``app.mitsuba_scene``: max_depth = max_bounces + 2, independent sampler, box filter);
+    each pass is ``mi.render`` calls of at most MAX_PASS_LANES pixel samples, distinct seeds."""
+
+    label = f"mitsuba {MITSUBA_VARIANT}"
+
+    def __init__(self, scene, view, max_bounces: int, mi):
+        from .mitsuba_scene import mitsuba_scene_dict
+
+        self.mi, self.view = mi, view
+        t0 = time.perf_counter()
+        self.loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=1))
+        self.load_seconds = time.perf_counter() - t0
+        npix = view.width * view.height
+        self.max_pass = 1 << max(0, int(math.floor(math.log2(max(1, MAX_PASS_LANES // npix)))))
+
+    def _render(self, spp: int, seed: int) -> np.ndarray:
+        return np.array(self.mi.render(self.loaded, spp=int(spp), seed=int(seed)), dtype=np.float64)
+
+    def warm(self) -> float:
+        t0 = time.perf_counter()
+        self._render(1, 2**31 - 1)
+        return time.perf_counter() - t0
+
+    def start(self, seed: int) -> None:
+        self.seed, self.calls, self.n, self.sum = seed, 0, 0, None
+
+    def add(self, n: int) -> None:
+        while n > 0:
+            k = min(n, self.max_pass)
+            img = k * self._render(k, self.seed * 100_003 + self.calls)
+            self.sum = img if self.sum is None else self.sum + img
+            self.n += k
+            self.calls += 1
+            n -= k
+
+    def image(self) -> np.ndarray:
+        return self.sum / self.n
+
+
+def progressive_run(renderer, budget: float, seed: int, score) -> list[dict]:
+    """Checkpoints at 1, 2, 4, ... spp until the timed seconds reach ``budget``; scoring untimed."""
+    renderer.start(seed)
+    points, spp, seconds, n = [], 0, 0.0, 1
+    while True:
+        t0 = time.perf_counter()
+        renderer.add(n)
+        seconds += time.perf_counter() - t0
+        spp += n
+        points.append({"spp": spp, "seconds": seconds, **score(renderer.image())})
+        if seconds >= budget:
+            return points
+        n = spp
+
+
+def summarise_run(points: list[dict], budget: float, npix: int) -> dict:
+    """One run's values at T = budget (log-log between the checkpoints around T)."""
+    ts = [p["seconds"] for p in points]
+    rel = loglog_at(ts, [p["relmse"] for p in points], budget)
+    spp = loglog_at(ts, [p["spp"] for p in points], budget)
+    late = [p for p in points if p["spp"] >= SLOPE_FROM * spp] or points
+    _, slope = power_fit([p["spp"] for p in late], [p["relmse"] for p in late])
+    last = points[-1]
+    return {"spp": spp, "seconds": budget, "samples_per_s": npix * last["spp"] / last["seconds"],
+            "relmse": rel, "relmse_x_spp": rel * spp,
+            "relmse_se": loglog_at(ts, [p["relmse_se"] for p in points], budget),
+            "relmse_raw": loglog_at(ts, [p["relmse_raw"] for p in points], budget),
+            "flip": loglog_at(ts, [p["flip"] for p in points], budget),
+            "efficiency": 1.0 / (max(rel, 1e-300) * budget), "slope": slope,
+            "checkpoints": [{k: (float(f"{v:.6g}") if isinstance(v, float) else v) for k, v in p.items()}
+                            for p in points]}
+
+
+def time_to_reach(run: dict, level: float) -> float:
+    """Seconds the run needs to reach relMSE ``level``: from its value at T along its fitted
+    power law relMSE ~ spp^s at its own samples per second (spp ~ t; a fit against spp is free
+    of the shared machine's timing noise); inf when the fit does not fall."""
+    if not (run["slope"] < 0):
+        return math.inf
+    return run["seconds"] * (max(level, 1e-300) / max(run["relmse"], 1e-300)) ** (1.0 / run["slope"])
+
+
+def _finite(v):
+    """JSON-safe: inf and nan become None, containers recursively."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    return v
+
+
+@dataclass
+class CompareRow:
+    scene: str
+    resolution: tuple[int, int]
+    renderer: str
+    seconds: float  # T, the equal wall-clock budget
+    spp: float  # samples per pixel reached at T (medians over repeats from here on)
+    samples_per_s: float  # pixel samples per second (a gold sample: one of every component estimator)
+    relmse: float  # at T, the reference's own noise subtracted
+    relmse_se: float  # its standard error over pixels
+    relmse_raw: float  # without the subtraction
+    flip: float  # HDR-FLIP at T against the reference
+    efficiency: float  # 1 / (relmse * T)
+    ratio: float  # efficiency / Mitsuba's = Mitsuba's relmse / this relmse, at equal time T
+    relmse_x_spp: float  # relmse * spp at T: the error of one sample per pixel (throughput aside)
+    time_ratio: float  # time to reach Mitsuba's relmse at T, / T (along the fitted slope)
+    slope: float  # fitted d log relmse / d log spp (-1: no bias floor against the reference)
+    warmup_s: float  # the untimed first render (kernel compilation or cache load)
+    load_s: float  # scene build (Mitsuba's load_dict; pic's BVH), untimed
+    repeats: list
+    reference: dict
+
+    def as_dict(self) -> dict:
+        return _finite(dict(self.__dict__))
+
+
+def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp: int, max_bounces: int = 4,
+                    pic: tuple[str, ...] = PIC_RENDERERS, cache=None, mi=None, log=print) -> list[CompareRow]:
+    """Equal-time rows (pic renderers, then Mitsuba) of one scene view; ``mi``: mitsuba with
+    the llvm_ad_rgb variant set (``app.mitsuba_scene.import_mitsuba``)."""
+    from . import bench
+
+    npix = view.width * view.height
+    res = (view.width, view.height)
+    log(f"{scene.name} {res[0]}x{res[1]}: reference, pic full tracer {reference_spp} spp in two halves ...")
+    ref = bench.render_reference(scene, view, spp=reference_spp, max_bounces=max_bounces, cache=cache)
+    scorer = bench.Scorer(ref, use_gl=False)
+    a, b = ref.gold_halves
+    r = 0.5 * (a + b)
+    ref_info = {"renderer": "pic full", "spp": ref.spp, "seconds": round(ref.seconds, 2), "cached": ref.cached,
+                "path": str(ref.path) if ref.path else None, "flip_half_vs_half": scorer.floor_flip,
+                "relmse_subtracted": float(np.mean(0.25 * (a - b) ** 2 / (r * r + bench.RELMSE_EPS)))}
+    log(f"  reference {'cached' if ref.cached else 'rendered'} ({ref.spp} spp, {ref.seconds:.0f} s); its own "
+        f"relMSE {ref_info['relmse_subtracted']:.2e} (subtracted), FLIP half vs half {scorer.floor_flip:.4f}")
+
+    def score(img):
+        rel, se, raw = relmse_corrected(img, a, b)
+        return {"relmse": rel, "relmse_se": se, "relmse_raw": raw, "flip": scorer.flip(img.astype(np.float32))}
+
+    renderers = []
+    for name in pic:
+        t0 = time.perf_counter()
+        rnd = (PicGold if name == "gold" else PicFull)(scene, view, max_bounces)
+        renderers.append((rnd, time.perf_counter() - t0))
+    mit = MitsubaPath(scene, view, max_bounces, mi)
+    renderers.append((mit, mit.load_seconds))
+    runs = {}
+    warm = {}
+    for rnd, _ in renderers:
+        warm[rnd.label] = rnd.warm()
+    for rep in range(repeats):
+        for rnd, _ in renderers:  # interleaved, so slow phases of the shared machine hit all alike
+            pts = progressive_run(rnd, seconds, 1 + rep, score)
+            runs.setdefault(rnd.label, []).append(summarise_run(pts, seconds, npix))
+            s = runs[rnd.label][-1]
+            log(f"  {rnd.label:<22} repeat {rep + 1}/{repeats}: {s['spp']:.0f} spp at {seconds:g} s, "
+                f"relMSE {s['relmse']:.3e}, FLIP {s['flip']:.4f}")
+    mruns = runs[mit.label]
+    mitsuba_rel = statistics.median(run["relmse"] for run in mruns)
+    rows = []
+    for rnd, load in renderers:
+        rr = runs[rnd.label]
+        for i, run in enumerate(rr):  # per repeat, paired with Mitsuba's run of the same repeat
+            run["ratio"] = run["efficiency"] / mruns[i]["efficiency"]
+            run["time_ratio"] = time_to_reach(run, mruns[i]["relmse"]) / seconds
+        med = {k: statistics.median(run[k] for run in rr) for k in
+               ("spp", "samples_per_s", "relmse", "relmse_se", "relmse_raw", "flip", "relmse_x_spp", "slope")}
+        efficiency = 1.0 / (max(med["relmse"], 1e-300) * seconds)
+        ratio = mitsuba_rel / max(med["relmse"], 1e-300)  # = efficiency / Mitsuba's, at equal T
+        time_ratio = time_to_reach({"seconds": seconds, "relmse": med["relmse"], "slope": med["slope"]},
+                                   mitsuba_rel) / seconds
+        rows.append(CompareRow(scene.name, res, rnd.label, seconds, med["spp"], med["samples_per_s"],
+                               med["relmse"], med["relmse_se"], med["relmse_raw"], med["flip"],
+                               efficiency, ratio, med["relmse_x_spp"], time_ratio, med["slope"],
+                               warm[rnd.label], load, rr,
+                               ref_info))
+    return rows
+
+
+def format_compare(rows: list[CompareRow]) -> str:
+    head = (f"{'scene':<19}{'res':>8}  {'renderer':<21}{'spp@T':>7}{'T s':>6}{'Msamp/s':>9}{'relMSE':>10}"
+            f"{'+-se':>9}{'HDR-FLIP':>9}{'1/(relMSE T)':>13}{'vs mitsuba':>11}{'relMSE spp':>11}{'x time':>8}"
+            f"{'slope':>7}"
+            f"{'warm-up s':>10}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        res = f"{r.resolution[0]}x{r.resolution[1]}"
+        xt = f"{r.time_ratio:8.2f}" if math.isfinite(r.time_ratio) else f"{'inf':>8}"
+        lines.append(f"{r.scene:<19}{res:>8}  {r.renderer:<21}{r.spp:>7.0f}{r.seconds:>6g}"
+                     f"{r.samples_per_s / 1e6:>9.3f}{r.relmse:>10.3e}{r.relmse_se:>9.1e}{r.flip:>9.4f}"
+                     f"{r.efficiency:>13.4g}{r.ratio:>11.3f}{r.relmse_x_spp:>11.3f}{xt}{r.slope:>7.2f}"
+                     f"{r.warmup_s:>10.2f}")
     return "\n".join(lines)

@@ -1,24 +1,49 @@
-"""`pic speed`: the tracer's throughput per estimator against the raw embree ceiling."""
+"""`pic speed`: the tracer's throughput per estimator against the raw embree ceiling, or
+(``--compare mitsuba``) error against time next to Mitsuba 3."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from ..cli import UsageError
 
+MISSING_MITSUBA = "pic speed: --compare mitsuba needs the test extra (pip install -e .[test])"
+
 
 def register(sub) -> None:
-    p = sub.add_parser("speed", help="benchmark paths/s and rays/s per component vs raw embree",
+    p = sub.add_parser("speed", help="benchmark paths/s and rays/s per component vs raw embree, "
+                       "or against Mitsuba 3 at equal time (--compare mitsuba)",
                        description="Benchmark: paths/s and rays/s per estimator at each resolution, and "
                        "the raw embree rate on the very same rays (the ceiling), with the ratio. "
-                       "Medians of --repeats runs; kernels are warmed first.")
-    p.add_argument("--scenes", default="cornell,office", help="comma-separated scenes (default cornell,office)")
-    p.add_argument("--res", default="256x256,512x512", help="comma-separated resolutions")
-    p.add_argument("--spp", type=int, default=4, help="passes per timed run (default 4)")
+                       "Medians of --repeats runs; kernels are warmed first. With --compare mitsuba: "
+                       "pic's gold (and its full tracer) and Mitsuba 3's llvm_ad_rgb path tracer render "
+                       "the same scene for the same wall-clock time (--seconds), scored against a cached "
+                       "converged reference with its own noise subtracted: relMSE, HDR-FLIP, samples/s, "
+                       "and the equal-time efficiency 1/(relMSE x seconds) as a ratio to Mitsuba's.")
+    p.add_argument("--scenes", default=None,
+                   help="comma-separated scenes (default cornell,office; with --compare cornell,cornell-glossy, "
+                   "where cornell-glossy's Phong block becomes GGX alpha 0.2: Mitsuba has no Phong)")
+    p.add_argument("--res", default=None,
+                   help="comma-separated resolutions (default 256x256,512x512; with --compare 256x256)")
+    p.add_argument("--spp", type=int, default=None, help="passes per timed run (default 4)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per row; the median is reported")
     p.add_argument("--estimators", default=None,
                    help="subset of D,ID,IG,IS,full (full: the routing path tracer that renders H and "
                    "whose classes add up to gold) [default: all a scene has]")
+    p.add_argument("--compare", choices=("mitsuba",), default=None,
+                   help="equal-time comparison against Mitsuba 3 llvm_ad_rgb (needs the test extra)")
+    p.add_argument("--seconds", type=float, default=4.0,
+                   help="--compare: timed wall-clock seconds per render (equal for every renderer)")
+    p.add_argument("--pic", default="gold,full",
+                   help="--compare: pic renderers, gold (per-component estimators, as pic render) and/or "
+                   "full (the one routing path tracer)")
+    p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
+                   help="--compare: samples per pixel of the cached reference (two independent halves)")
+    p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4,
+                   help="--compare: indirect bounces (Mitsuba max_depth = this + 2)")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="--compare: reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
     p.add_argument("--json", type=Path, default=None,
                    help="also write the rows to this JSON file ({'written_by', 'rows': [...]})")
     p.add_argument("--force", action="store_true", help="replace --json even if pic did not write it")
@@ -26,14 +51,17 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.compare:
+        return run_compare(args)
     from tracer import load_scene
     from tracer.bvh import worker_count
 
     from ..speed import format_rows, measure
     from ..scene_args import parse_resolution
 
-    resolutions = [parse_resolution(r) for r in args.res.split(",") if r]
-    if args.spp < 1 or args.repeats < 1:
+    spp = 4 if args.spp is None else args.spp
+    resolutions = [parse_resolution(r) for r in (args.res or "256x256,512x512").split(",") if r]
+    if spp < 1 or args.repeats < 1:
         raise UsageError("--spp and --repeats must be >= 1")
     from tracer.estimators import ESTIMATORS
 
@@ -50,7 +78,7 @@ def run(args) -> int:
 
     from tracer.estimators import scene_components
 
-    scenes = [load_scene(name) for name in args.scenes.split(",") if name]
+    scenes = [load_scene(name) for name in (args.scenes or "cornell,office").split(",") if name]
     for scene in scenes:
         has = set(scene_components(scene.lobes_present())) | {"full"}
         if ests and not set(ests) & has:
@@ -61,9 +89,82 @@ def run(args) -> int:
     for scene in scenes:
         view = scene.view(None)
         for res in resolutions:
-            rows.extend(measure(scene, view, res, spp=args.spp, repeats=args.repeats, estimators=ests))
+            rows.extend(measure(scene, view, res, spp=spp, repeats=args.repeats, estimators=ests))
     print(format_rows(rows))
     if args.json:
         doc = {"written_by": "pic speed", "rows": [r.as_dict() for r in rows]}
         write_output_file(args.json, json.dumps(doc, indent=2) + "\n", flag="--json", force=args.force)
+    return 0
+
+
+def run_compare(args) -> int:
+    """``pic speed --compare mitsuba``."""
+    import math
+
+    from ..scene_args import parse_resolution
+    from ..speed import COMPARE_SCENES, MITSUBA_VARIANT, PIC_RENDERERS
+
+    if args.spp is not None or args.estimators:
+        raise UsageError("--spp and --estimators do not apply with --compare (it renders for --seconds)")
+    if args.repeats < 1 or args.reference_spp < 2 or args.max_bounces < 0:
+        raise UsageError("--repeats must be >= 1, --reference-spp >= 2 and --max-bounces >= 0")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError(f"--seconds must be a positive number of seconds, got {args.seconds:g}")
+    pic = tuple(p for p in args.pic.split(",") if p)
+    bad = sorted(set(pic) - set(PIC_RENDERERS))
+    if bad or not pic:
+        raise UsageError(f"--pic: unknown {', '.join(bad) or '(none given)'}; "
+                         f"choose from {','.join(PIC_RENDERERS)}")
+    resolutions = [parse_resolution(r) for r in (args.res or "256x256").split(",") if r]
+    names = [n for n in (args.scenes or ",".join(COMPARE_SCENES)).split(",") if n]
+    from ..outputs import check_output_file, write_output_file
+
+    if args.json:
+        check_output_file(args.json, flag="--json", force=args.force)
+    try:
+        import mitsuba  # noqa: F401 - only whether it is installed
+    except ImportError:
+        print(MISSING_MITSUBA, file=sys.stderr)
+        return 2
+    from ..mitsuba_scene import OracleUnsupported, import_mitsuba, load_compare_scene
+
+    scenes = []
+    for name in names:
+        try:
+            scenes.append(load_compare_scene(name))
+        except OracleUnsupported as exc:
+            raise UsageError(f"--scenes {name}: Mitsuba cannot render it as pic does ({exc})") from None
+    try:
+        mi = import_mitsuba((MITSUBA_VARIANT,))
+    except ImportError as exc:
+        raise UsageError(f"--compare mitsuba needs Mitsuba's {MITSUBA_VARIANT} variant ({exc})") from None
+    import drjit as dr
+    import numba
+    from tracer.bvh import worker_count
+
+    from ..speed import compare_mitsuba, format_compare
+
+    mi.set_log_level(mi.LogLevel.Warn)
+    threads = worker_count()
+    dr.set_thread_count(threads)  # Mitsuba's Dr.Jit pool on the cores pic uses
+    print(f"threads: pic embree {worker_count()}, numba {numba.get_num_threads()}; mitsuba {mi.__version__} "
+          f"{mi.variant()}, Dr.Jit {dr.thread_count()}")
+    rows = []
+    for scene in scenes:
+        for res in resolutions:
+            view = scene.view(None).with_resolution(*res)
+            rows.extend(compare_mitsuba(scene, view, seconds=args.seconds, repeats=args.repeats,
+                                        reference_spp=args.reference_spp, max_bounces=args.max_bounces,
+                                        pic=pic, cache=args.cache, mi=mi,
+                                        log=lambda m: print(m, flush=True)))
+    print(format_compare(rows))
+    print(f"(T = {args.seconds:g} s per render; medians of {args.repeats} repeats; relMSE = mean over pixels and "
+          "channels of (x - r)^2 / (r^2 + 0.01), the reference's own noise subtracted; ratio = efficiency / "
+          "Mitsuba's; x time = time to reach Mitsuba's relMSE at T, / T)")
+    if args.json:
+        from ..bench import _json_default
+
+        doc = {"written_by": "pic speed --compare mitsuba", "rows": [r.as_dict() for r in rows]}
+        write_output_file(args.json, json.dumps(doc, indent=2, default=_json_default) + "\n", flag="--json",
+                          force=args.force)
     return 0
