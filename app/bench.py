@@ -223,13 +223,27 @@ def warm_kernels(scene, view, integrator, *, max_bounces: int, classification: s
     return time.perf_counter() - t0
 
 
+# Bench-only policies: the perceptual policy with a fixed importance model, so one table shows
+# the paper's sets against the pooled set beside ``perceptual`` (which uses --importance).
+FIXED_MODEL_POLICIES = {"paper": "paper", "pooled": "pooled"}
+BENCH_POLICIES = ("perceptual", "paper", "pooled", "balanced", "uniform", "full", "oracle")
+
+
+def session_policy(policy: str, importance: str) -> tuple[str, str]:
+    """(Session policy, importance model) of a bench policy name."""
+    if policy in FIXED_MODEL_POLICIES:
+        return "perceptual", FIXED_MODEL_POLICIES[policy]
+    return policy, importance
+
+
 def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Scorer, *, fps: float,
                importance: str, max_bounces: int, classification: str, reference: Reference,
                integrator=None, on_checkpoint=None) -> list[dict]:
     """One policy, one repeat: rows at every checkpoint."""
     from .session import Session, Settings
 
-    settings = Settings(policy=policy, mode="fps", fps=fps, importance=importance)
+    session_name, importance = session_policy(policy, importance)
+    settings = Settings(policy=session_name, mode="fps", fps=fps, importance=importance)
     ref = {c: reference.component(c) for c in reference.components}
     session = Session(scene, view, settings, seed=1 + repeat, max_bounces=max_bounces,
                       classification=classification, integrator=integrator, reference=ref)
@@ -347,8 +361,8 @@ def rows_csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-POLICY_COLOURS = {"perceptual": "#d62728", "balanced": "#1f77b4", "uniform": "#7f7f7f", "full": "#2ca02c",
-                  "oracle": "#9467bd"}
+POLICY_COLOURS = {"perceptual": "#d62728", "paper": "#ff7f0e", "pooled": "#8c564b", "balanced": "#1f77b4",
+                  "uniform": "#7f7f7f", "full": "#2ca02c", "oracle": "#9467bd"}
 
 
 def plot(rows: list[dict], policies: list[str], path: Path, title: str, floor: float | None = None) -> None:
@@ -390,7 +404,8 @@ def frame_rate_run(scene, view, *, fps: float, seconds: float, policy: str, impo
     """Achieved frame times of the constant-frame-rate controller (synchronous frames)."""
     from .session import Session, Settings
 
-    session = Session(scene, view, Settings(policy=policy, mode="fps", fps=fps, importance=importance),
+    session_name, importance = session_policy(policy, importance)
+    session = Session(scene, view, Settings(policy=session_name, mode="fps", fps=fps, importance=importance),
                       max_bounces=max_bounces, classification=classification, integrator=integrator)
     times = []
     metric = []

@@ -1,6 +1,11 @@
 """Importance models: the per-component weights the allocator maximises (DESIGN.md 5, 6).
 
-* ``paper``: eqs 12-13 with the scene's Appendix B parameter set (the default);
+* ``auto`` (the default): the scene's own Appendix B set where its flags show no
+  extrapolation for the current view, the ``pooled`` set otherwise (``Weights.params``
+  says which one each frame used);
+* ``paper``: eqs 12-13 with the scene's Appendix B parameter set;
+* ``pooled``: eqs 12-13 with ``assets/metric/pooled.toml``, the set fitted by
+  ``pic calibrate --pool`` over many views of several scenes (metric/README.md);
 * ``equal``: weight 1 for every component the view has (allocation by noise and cost only);
 * a parameter file (``*.toml``, e.g. a set written by ``pic calibrate``): eqs 12-13 with it;
 * ``oracle`` (bench only): equal weights, with each component's noise constant measured
@@ -12,7 +17,8 @@ The metric predicts importances for ID, IG and IS only.  The allocator also need
   contains it): weight ``max(1, a_ID, a_IG, a_IS)``, so D is never the least important
   component, and with all indirect importances zero D takes the whole budget;
 * **H**, the hybrid paths gold has and silver lacks, which the paper's metric does not
-  model: the mean of the positive importances of the present indirect components.
+  model: the set's own H importance where it has one (the pooled set fits eq 12 for H too),
+  otherwise the mean of the positive importances of the present indirect components.
 """
 from __future__ import annotations
 
@@ -21,7 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-MODELS = ("paper", "equal", "oracle")
+MODELS = ("auto", "paper", "pooled", "equal", "oracle")
+# Models named by a word (anything else is a parameter file path).
+NAMED = ("auto", "paper", "pooled", "equal")
+POOLED = "pooled"
 INDIRECT = ("ID", "IG", "IS")
 
 
@@ -68,8 +77,13 @@ class ImportanceModel:
 
         self.name = name
         self.components = scene_components
-        if name in ("paper",):
+        self.fallback = None  # auto: the pooled set, used where the scene's own set extrapolates
+        if name in ("paper", "auto"):
             self.params = load_params(scene_params)
+            if name == "auto":
+                self.fallback = load_params(POOLED)
+        elif name == POOLED:
+            self.params = load_params(POOLED)
         elif name in ("equal", "oracle"):
             self.params = None
         else:
@@ -86,17 +100,31 @@ class ImportanceModel:
         else:
             from metric import evaluate
 
-            res = evaluate(indicators, self.params)
+            params = self.params
+            res = evaluate(indicators, params)
+            if self.fallback is not None and res.extrapolated:
+                params = self.fallback
+                res = evaluate(indicators, params)
             imp = {c: (float(res.importance[i]) if present[c] else 0.0) for i, c in enumerate(INDIRECT)}
         positive = [v for v in imp.values() if v > 0.0]
         w = dict(imp)
         w["D"] = max([1.0] + positive) if self.params is not None else 1.0
         w["H"] = (float(np.mean(positive)) if positive else 0.0) if has_h else 0.0
+        flags = [] if res is None else list(res.flags)
+        if res is not None and has_h and params.has_h:
+            # A set fitted with an H row (pic calibrate --pool) says how much H matters itself.
+            from metric.pooled import evaluate_h
+
+            h = evaluate_h(indicators, params)
+            w["H"] = float(h.importance)
+            flags += h.flags
+            if w["H"] > 0.0:
+                w["D"] = max(w["D"], w["H"])
         return Weights(
             weight=w, model=self.name, importance=imp,
             r2=None if res is None else float(res.r2),
-            flags=[] if res is None else list(res.flags),
-            params=None if self.params is None else self.params.name,
+            flags=flags,
+            params=None if self.params is None else params.name,
             indicators=tuple(float(v) for v in indicators.as_array()),
         )
 

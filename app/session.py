@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .allocation import Allocation, ComponentModel, allocate
+from .importance import NAMED as NAMED_MODELS
 from .importance import ImportanceModel, Weights, predicted_quality
 from .noise import convergence, display_slope, relative_noise, true_relative_error
 from .progressive import FrameTrace, ViewFilms
@@ -64,7 +65,7 @@ class Settings:
     mode: str = "fps"
     fps: float = 10.0
     target: float = 0.9
-    importance: str = "paper"  # paper | equal | a .toml parameter file
+    importance: str = "auto"  # auto | paper | pooled | equal | a .toml parameter file
     exposure: float | None = None  # display exposure in stops; None: automatic
 
     def validate(self) -> "Settings":
@@ -239,7 +240,7 @@ class Session:
         with self._lock:
             base = self._pending.get("settings", self.settings)  # not yet applied: build on it
         new = replace(base, **settings).validate()
-        if new.importance != self.settings.importance and new.importance not in ("paper", "equal"):
+        if new.importance != self.settings.importance and new.importance not in NAMED_MODELS:
             from .importance import check_model
 
             check_model(new.importance)

@@ -23,7 +23,7 @@ def test_bench_smoke_run_writes_every_output(tmp_path, cache, capsys):
         assert (out / name).is_file(), name
     doc = json.loads((out / "bench.json").read_text())
     assert doc["written_by"] == "pic bench" and not doc["interrupted"]
-    policies = {"perceptual", "balanced", "uniform", "full", "oracle"}
+    policies = {"perceptual", "paper", "pooled", "balanced", "uniform", "full", "oracle"}
     with (out / "bench.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert {r["policy"] for r in rows} == policies

@@ -48,7 +48,7 @@ def test_step_refines_every_policy(scene, policy):
 
 def test_zero_weight_components_get_no_samples(scene):
     # The paper's office set clamps ID to 0 on cornell-glossy: the perceptual policy renders no ID.
-    s = Session(scene, view_of(scene), Settings(policy="perceptual", fps=50))
+    s = Session(scene, view_of(scene), Settings(policy="perceptual", fps=50, importance="paper"))
     snap = s.step(0.4)
     assert snap.weights.weight["ID"] == 0.0 and "importance_clamped:ID" in snap.weights.flags
     assert snap.spp["ID"] == 0.0 and np.all(snap.samples["ID"] == 0)
@@ -222,3 +222,13 @@ def test_a_black_scene_and_a_view_of_nothing_run_without_nan(policy):
         assert np.isfinite(snap.quality) and np.isfinite(snap.predicted_quality)
         s.update(mode="quality", target=0.5)
         assert np.isfinite(s.step(0.1).quality)
+
+
+def test_auto_importance_falls_back_to_pooled_where_the_paper_set_extrapolates(scene):
+    # The default model: on cornell-glossy the office set extrapolates (ID clamped), so the
+    # frame's weights come from the pooled set, which gives every present component weight.
+    s = Session(scene, view_of(scene), Settings(policy="perceptual", fps=50))
+    assert s.settings.importance == "auto"
+    snap = s.step(0.4)
+    assert snap.weights.params == "pooled"
+    assert snap.weights.weight["ID"] > 0 and snap.spp["ID"] > 0

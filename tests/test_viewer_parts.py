@@ -17,7 +17,7 @@ from tracer import load_scene
 @pytest.fixture(scope="module")
 def snap():
     scene = load_scene("cornell-glossy")
-    s = Session(scene, scene.view("main").with_resolution(16, 16), Settings(policy="perceptual", fps=50))
+    s = Session(scene, scene.view("main").with_resolution(16, 16), Settings(policy="perceptual", fps=50, importance="paper"))
     s.frame()
     return s.frame()
 

@@ -195,14 +195,14 @@ def test_controller_settings_reach_the_session(viewer, tmp_path):
     v.apply(ui.Action("settings", {"target": 0.8}))
     v.apply(ui.Action("importance_choice", "file"))
     v.apply(ui.Action("importance", str(tmp_path / "none.toml")))  # refused: shown, nothing changes
-    assert "no such parameter file" in v.state.error and v.settings.importance == "paper"
+    assert "no such parameter file" in v.state.error and v.settings.importance == "auto"
     v.apply(ui.Action("importance", "assets/metric/kitchen.toml"))
     assert v.wait_for(lambda: v.shown.settings.policy == "full" and v.shown.settings.mode == "quality"
                       and v.shown.settings.importance == "assets/metric/kitchen.toml", timeout=10)
     assert v.shown.settings.target == 0.8 and v.shown.allocation is None
     v.apply(ui.Action("dismiss_error"))
-    v.apply(ui.Action("importance_choice", "paper"))
-    v.apply(ui.Action("importance", "paper"))
+    v.apply(ui.Action("importance_choice", "pooled"))
+    v.apply(ui.Action("importance", "pooled"))
     v.apply(ui.Action("settings", {"policy": "perceptual", "mode": "fps"}))
     assert v.wait_for(lambda: v.shown.settings.policy == "perceptual" and v.shown.frame >= 3
                       and v.shown.allocation is not None, timeout=10)

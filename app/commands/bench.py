@@ -10,7 +10,7 @@ from ..cli import UsageError
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
 
 ALL_SCENES = ("office", "kitchen")
-DEFAULT_POLICIES = "perceptual,balanced,uniform,full,oracle"
+DEFAULT_POLICIES = "perceptual,paper,pooled,balanced,uniform,full,oracle"
 
 
 def register(sub) -> None:
@@ -24,10 +24,13 @@ def register(sub) -> None:
     add_scene_arguments(p, required=False)
     p.add_argument("--all", action="store_true", help="every view of office and kitchen, with a summary table")
     p.add_argument("--budget", type=float, default=4.0, help="seconds per policy run")
-    p.add_argument("--policies", default=DEFAULT_POLICIES, help="comma-separated policies")
+    p.add_argument("--policies", default=DEFAULT_POLICIES,
+                   help="comma-separated policies: perceptual (with --importance), paper and pooled (perceptual "
+                   "with that importance model), balanced, uniform, full, oracle")
     p.add_argument("--repeats", type=int, default=3, help="independent runs per policy (seeds 1..R)")
-    p.add_argument("--importance", default="paper",
-                   help="importance model of the perceptual policy: paper, equal or a .toml parameter file")
+    p.add_argument("--importance", default="auto",
+                   help="importance model of the perceptual policy: auto (the scene's set, pooled where it "
+                   "extrapolates), paper, pooled, equal or a .toml parameter file")
     p.add_argument("--fps", type=float, default=10.0,
                    help="frame rate of the sessions (frames are the unit of re-allocation)")
     p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
@@ -56,7 +59,7 @@ def _positive(value: float, flag: str) -> float:
 
 
 def parse_policies(text: str) -> list[str]:
-    from ..session import POLICIES
+    from ..bench import BENCH_POLICIES as POLICIES
 
     names = [p.strip() for p in text.split(",") if p.strip()]
     bad = [p for p in names if p not in POLICIES]

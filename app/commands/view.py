@@ -32,7 +32,9 @@ def register(sub) -> None:
                    help="fps: constant frame rate; quality: refine until --target, then stop")
     p.add_argument("--fps", type=float, default=10.0, help="frame rate of the tracer in fps mode")
     p.add_argument("--target", type=float, default=0.9, help="quality target in quality mode, in (0, 1]")
-    p.add_argument("--importance", default="paper", help="importance model: paper, equal or a .toml file")
+    p.add_argument("--importance", default="auto",
+                   help="importance model: auto (the scene's set, pooled where it extrapolates), paper, pooled, "
+                   "equal or a .toml file")
     p.add_argument("--exposure", type=float, default=None, help="display exposure in stops [default: automatic]")
     p.add_argument("--frames", type=int, default=None,
                    help="scripted run: show this many snapshots, write the outputs and exit")

@@ -14,7 +14,7 @@ POLICIES = ("perceptual", "balanced", "uniform", "full")  # 'oracle' needs a ref
 MODES = ("fps", "quality")
 PRESETS = ("D", "D+ID", "D+ID+IG", "silver", "gold")
 TONEMAPS = ("clip", "reinhard", "aces")
-IMPORTANCE_CHOICES = ("paper", "equal", "file")
+IMPORTANCE_CHOICES = ("auto", "paper", "pooled", "equal", "file")
 RENDER_SCALES = (0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
 PANEL_WIDTH = 380.0
 PIE_SIZE = 190.0
@@ -43,7 +43,7 @@ class Action:
     state.resolutions), settings (dict for Session.update), importance (name or path), preset,
     tonemap, auto_exposure (bool), exposure (stops), pause (bool), reset_camera, screenshot,
     path (text of the scene path field), importance_path (text), pie_source ('measured' or
-    'planned'), importance_choice (the combo: paper, equal or file), dismiss_error, quit."""
+    'planned'), importance_choice (the combo: a named model or file), dismiss_error, quit."""
 
     kind: str
     value: object = None
@@ -61,9 +61,9 @@ class UIState:
     mode: str = "fps"
     fps: float = 10.0
     target: float = 0.9
-    importance: str = "paper"  # paper | equal | a .toml path
+    importance: str = "auto"  # auto | paper | pooled | equal | a .toml path
     importance_path: str = ""
-    importance_choice: str = "paper"  # the combo: paper | equal | file (then importance_path)
+    importance_choice: str = "auto"  # the combo: a named model or file (then importance_path)
     path: str = ""  # the scene path field
     preset: str = "gold"
     tonemap: str = "clip"
@@ -313,7 +313,7 @@ def _controller_section(state: UIState, actions: list) -> None:
         if changed and math.isfinite(target) and 0 < target <= 1:
             actions.append(Action("settings", {"target": float(target)}))
     items = list(IMPORTANCE_CHOICES)
-    current = state.importance_choice if state.importance_choice in items else "paper"
+    current = state.importance_choice if state.importance_choice in items else "auto"
     changed, new = imgui.combo("importance", items.index(current), items)
     if changed and items[new] != current:
         actions.append(Action("importance_choice", items[new]))
@@ -327,7 +327,7 @@ def _controller_section(state: UIState, actions: list) -> None:
         imgui.same_line()
         if (imgui.button("use") or changed) and text.strip():
             actions.append(Action("importance", text.strip()))
-        if state.importance not in ("paper", "equal"):
+        if state.importance not in IMPORTANCE_CHOICES:
             imgui.text_disabled(f"using {state.importance}")
     changed, paused = imgui.checkbox("pause (Space)", state.paused)
     if changed:

@@ -242,7 +242,7 @@ class Viewer:
                                 target=self.settings.target, importance=self.settings.importance,
                                 auto_exposure=self.settings.exposure is None,
                                 exposure=self.settings.exposure or 0.0, camera_speed=self.camera.speed)
-        if self.state.importance not in ("paper", "equal"):
+        if self.state.importance not in ui.IMPORTANCE_CHOICES:
             self.state.importance_path = self.state.importance
             self.state.importance_choice = "file"
         else:
@@ -462,7 +462,7 @@ class Viewer:
     def _update_session(self, **settings) -> None:
         """Change the session's settings (validated: a UsageError leaves everything as it was)."""
         new = replace(self.settings, **settings).validate()
-        if "importance" in settings and new.importance not in ("paper", "equal"):
+        if "importance" in settings and new.importance not in ui.IMPORTANCE_CHOICES:
             from ..importance import check_model
 
             check_model(new.importance)
