@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test venv speed clean-cache clean
+.PHONY: run test venv speed metric-pooled clean-cache clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,6 +24,15 @@ test: $(STAMP)
 
 speed: $(STAMP)
 	$(BIN)/pic speed
+
+# The pooled metric set from scratch (metric/README.md): machine-observer rankings of every
+# shipped view and 6 material variants (about 7 minutes on two cores; cached renders are
+# reused), then the pooled fit and its held-out-scene validation.
+metric-pooled: $(STAMP)
+	$(BIN)/pic observe --scenes office kitchen cornell-glossy cornell --variants 6 --subjects 3 \
+		--spp 16 --res 64x64 --out assets/metric/observations
+	$(BIN)/pic calibrate --pool assets/metric/observations --out assets/metric/pooled.toml \
+		--validate --out-md metric/validation.md
 
 # numba's cache misses changes to functions imported from other files.
 clean-cache:
