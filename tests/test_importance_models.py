@@ -72,3 +72,26 @@ def test_a_fitted_h_row_sets_the_h_weight(tmp_path):
     plain = ImportanceModel("paper", "kitchen", COMPONENTS).weights(x)
     positive = [v for v in plain.importance.values() if v > 0]
     assert plain.weight["H"] == pytest.approx(np.mean(positive) if positive else 0.0)
+
+
+def test_pic_metric_shows_the_h_row_of_the_pooled_set(capsys):
+    import json
+
+    from app.cli import main
+
+    args = ["metric", "--x-d", "0.6", "--x-hg", "0.1", "--x-lg", "0.2", "--params", "pooled"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    h_line = [line for line in text.splitlines() if line.strip().startswith("H ")]
+    x = Indicators.from_values(0.6, 0.1, 0.2, 0.1)
+    h = evaluate_h(x, load_params("pooled"))
+    assert len(h_line) == 1 and f"{h.importance:.6f}" in h_line[0]
+    assert main(args + ["--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (view,) = doc["views"].values()
+    assert view["H"]["importance"] == pytest.approx(h.importance)
+    assert view["quality"]["gold"] == pytest.approx(view["quality"]["D+ID+IG+IS"] + h.importance)
+    # The paper's sets have no H row: no H line, gold = D+ID+IG+IS.
+    assert main(["metric", "--x-d", "0.6", "--x-hg", "0.1", "--x-lg", "0.2", "--params", "kitchen", "--json"]) == 0
+    (view,) = json.loads(capsys.readouterr().out)["views"].values()
+    assert "H" not in view and view["quality"]["gold"] == pytest.approx(view["quality"]["D+ID+IG+IS"])

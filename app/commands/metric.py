@@ -129,7 +129,9 @@ def relay_metric_warnings(command: str):
     return relay()
 
 
-def format_table(view: str, result, a_i: float = 0.0) -> str:
+def format_table(view: str, result, a_i: float = 0.0, h=None) -> str:
+    """The readout of one view; ``h`` the H result of a set with an H row (metric.evaluate_h):
+    its line, and gold's quality with a_H (gold is the only composite with the hybrid paths)."""
     from metric.model import COMPONENTS
 
     x = result.indicators
@@ -147,6 +149,11 @@ def format_table(view: str, result, a_i: float = 0.0) -> str:
                      f"{g[j, 0]:>12.4g}{g[j, 1]:>12.4g}{g[j, 2]:>12.4g}"
                      + ("" if present[j] else "  (absent: no visible lobe, importance 0)"))
     quality = result.composite_qualities(a_i)
+    if h is not None:
+        g = h.gradient
+        lines.append(f"  {'H':<10}{h.importance:>12.6f}{h.raw:>12.6f}{g[0]:>12.4g}{g[1]:>12.4g}{g[2]:>12.4g}"
+                     + ("" if h.present else "  (absent: no indirect component, importance 0)"))
+        quality["gold"] = quality["gold"] + h.importance
     lines.append(f"  quality     (a_i {a_i:g})  " + "  ".join(f"{k} {v:.4f}" for k, v in quality.items()))
     lines.append("  flags       " + (", ".join(result.flags) if result.flags else "none")
                  + ("   EXTRAPOLATED" if result.extrapolated else ""))
@@ -208,7 +215,10 @@ def run(args) -> int:
         indicators = scene_indicators(scene, args.view, parse_resolution(args.res),
                                       args.indicator or params.indicator)
         scene_name = scene.name
+    from metric import evaluate_h
+
     results = {v: evaluate(x, params) for v, x in indicators.items()}
+    h_results = {v: evaluate_h(x, params) for v, x in indicators.items()}  # None without an H row
     if args.indicators_csv is not None:
         write_output_file(args.indicators_csv, indicators_csv_text(indicators, "metric"),
                           flag="--indicators-csv", force=args.force)
@@ -216,8 +226,21 @@ def run(args) -> int:
         doc = {"written_by": "pic metric", "scene": scene_name, "params": params.name,
                "params_file": str(params.path) if params.path else None,
                "indicator": args.indicator or params.indicator,
-               "views": {v: r.as_dict(args.a_i) for v, r in results.items()}}
+               "views": {v: _view_dict(r, h_results[v], args.a_i) for v, r in results.items()}}
         print(json.dumps(doc, indent=2, allow_nan=False))
     else:
-        print("\n".join(format_table(v, r, args.a_i) for v, r in results.items()))
+        print("\n".join(format_table(v, r, args.a_i, h_results[v]) for v, r in results.items()))
     return 0
+
+
+def _view_dict(result, h, a_i: float) -> dict:
+    """``MetricResult.as_dict`` plus, for a set with an H row, H's importance and flags and
+    gold's quality with a_H."""
+    out = result.as_dict(a_i)
+    if h is not None:
+        out["H"] = {"importance": h.importance, "raw": h.raw, "present": h.present,
+                    "gradient": [float(v) for v in h.gradient], "flags": list(h.flags)}
+        quality = out.get("quality")
+        if isinstance(quality, dict) and "gold" in quality:
+            quality["gold"] = quality["gold"] + h.importance
+    return out
