@@ -138,7 +138,7 @@ def format_rows(rows: list[SpeedRow]) -> str:
 
 # ------------------------------------------------------------------ pic speed --compare mitsuba
 COMPARE_SCENES = ("cornell", "cornell-glossy")
-PIC_RENDERERS = ("gold", "full")
+PIC_RENDERERS = ("gold", "gold-separate", "full")
 MITSUBA_VARIANT = "llvm_ad_rgb"
 MAX_PASS_LANES = 1 << 22  # Mitsuba wavefront (pixels x spp) per render call
 SLOPE_FROM = 1.0 / 16.0  # the power-law fit uses checkpoints from spp(T)/16 on
@@ -190,22 +190,24 @@ def power_fit(ts, ys) -> tuple[float, float]:
 
 
 class PicGold:
-    """pic's gold as ``pic render`` makes it: D + ID + IG + IS + H, each component from its own
-    estimator at the same spp (``tracer.render.render``, G-buffer included, every call)."""
+    """pic's gold as ``pic render`` makes it: D + ID + IG + IS + H (``tracer.render.render``,
+    G-buffer included, every call), with ``pic render``'s default shared sampling (one camera
+    path per sample for every component) or, as ``gold-separate``, each component from its own
+    estimator at the same spp."""
 
-    label = "pic gold"
-
-    def __init__(self, scene, view, max_bounces: int):
+    def __init__(self, scene, view, max_bounces: int, sampling: str = "shared"):
         from tracer.integrator import Integrator
 
         self.scene, self.view = scene, view
+        self.sampling = sampling
+        self.label = "pic gold" if sampling == "shared" else "pic gold (separate)"
         self.integ = Integrator(scene, max_bounces=max_bounces)
 
     def warm(self) -> float:
         from tracer.render import render
 
         t0 = time.perf_counter()
-        render(self.scene, self.view, spp=1, seed=999_983, integrator=self.integ)
+        render(self.scene, self.view, spp=1, seed=999_983, integrator=self.integ, estimators=self.sampling)
         return time.perf_counter() - t0
 
     def start(self, seed: int) -> None:
@@ -215,7 +217,7 @@ class PicGold:
         from tracer.render import render
 
         g = render(self.scene, self.view, spp=n, seed=self.seed * 1009 + self.passes,
-                   integrator=self.integ).image("gold")
+                   integrator=self.integ, estimators=self.sampling).image("gold")
         self.sum = n * g if self.sum is None else self.sum + n * g
         self.n += n
         self.passes += 1
@@ -409,7 +411,10 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
     renderers = []
     for name in pic:
         t0 = time.perf_counter()
-        rnd = (PicGold if name == "gold" else PicFull)(scene, view, max_bounces)
+        if name == "full":
+            rnd = PicFull(scene, view, max_bounces)
+        else:
+            rnd = PicGold(scene, view, max_bounces, "shared" if name == "gold" else "separate")
         renderers.append((rnd, time.perf_counter() - t0))
     mit = MitsubaPath(scene, view, max_bounces, mi)
     renderers.append((mit, mit.load_seconds))

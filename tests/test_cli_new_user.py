@@ -86,7 +86,7 @@ def test_component_d_writes_only_d(tmp_path):
     assert exrs == ["D"]
     s = json.loads((out / "summary.json").read_text())
     assert s["components"] == ["D"] and s["images"] == ["D"]
-    assert set(s["estimators"]) == {"D"}
+    assert set(s["estimators"]) == {"full"} and s["estimators"]["full"]["records"] == ["D"]
 
 
 def test_component_the_scene_lacks_is_refused(tmp_path, capsys):
@@ -197,6 +197,9 @@ def test_summary_names_the_materials_and_what_full_serves(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     ids = np.unique(np.load(out / "gbuffer" / "material_id.npy"))
     assert all(str(i) in s["material_names"] for i in ids if i >= 0)
+    assert s["estimators"]["full"]["serves"] == ["D", "ID", "IG", "IS", "H"]  # shared sampling
+    assert main(["render", "--scene", "cornell-glossy", "--out", str(out), "--sampling", "separate", *FAST]) == 0
+    s = json.loads((out / "summary.json").read_text())
     assert s["estimators"]["full"]["serves"] == ["H"]
 
 

@@ -24,8 +24,22 @@ def test_render_writes_components_gold_silver_gbuffer_and_summary(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["components"] == ["D", "ID", "IG", "IS", "H"]
     assert s["resolution"] == [24, 16] and s["seed"] == 3
-    assert s["estimators"]["ID"]["spp"] == 2 and s["estimators"]["ID"]["rays"] > 0
+    # The default: one shared camera path per sample serves every component.
+    assert s["sampling"] == "shared" and list(s["estimators"]) == ["full"]
+    full = s["estimators"]["full"]
+    assert full["serves"] == ["D", "ID", "IG", "IS", "H"] and full["spp"] == 2 and full["rays"] > 0
+    assert full["survival"] == {c: 1.0 for c in ("D", "ID", "IG", "IS", "H")}
     assert s["discarded_samples"] == 0 and s["rays_per_second"] > 0
+
+
+def test_render_separate_runs_one_estimator_per_component(tmp_path):
+    out = tmp_path / "cg"
+    assert main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
+                 "--sampling", "separate", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sampling"] == "separate" and set(s["estimators"]) == {"D", "ID", "IG", "IS", "full"}
+    assert s["estimators"]["ID"]["spp"] == 2 and s["estimators"]["ID"]["rays"] > 0
+    assert s["estimators"]["full"]["serves"] == ["H"]
 
 
 def test_render_component_restriction(tmp_path):
@@ -33,17 +47,27 @@ def test_render_component_restriction(tmp_path):
     assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out),
                  "--component", "D", "--quiet"]) == 0
     s = json.loads((out / "summary.json").read_text())
+    assert list(s["estimators"]) == ["full"] and s["estimators"]["full"]["records"] == ["D"]
+    assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out),
+                 "--component", "D", "--sampling", "separate", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
     assert list(s["estimators"]) == ["D"]
 
 
 def test_samples_per_component(tmp_path):
     out = tmp_path / "s"
     assert main(["render", "--scene", "cornell-glossy", "--spp", "2,IG=3,H=1", "--res", "8x8", "--out", str(out),
-                 "--quiet"]) == 0
+                 "--sampling", "separate", "--quiet"]) == 0
     s = json.loads((out / "summary.json").read_text())
     spp = {name: e["spp"] for name, e in s["estimators"].items()}
     assert spp == {"D": 2, "ID": 2, "IG": 3, "IS": 2, "full": 1}
     assert s["estimators"]["full"]["paths"] == 64 and s["estimators"]["D"]["paths"] == 128
+    # Shared: as many camera paths as the largest spp, each class surviving with spp_c / N.
+    assert main(["render", "--scene", "cornell-glossy", "--spp", "2,IG=3,H=1", "--res", "8x8", "--out", str(out),
+                 "--quiet"]) == 0
+    full = json.loads((out / "summary.json").read_text())["estimators"]["full"]
+    assert full["spp"] == 3 and full["paths"] == 3 * 64
+    assert full["survival"] == pytest.approx({"D": 2 / 3, "ID": 2 / 3, "IG": 1.0, "IS": 2 / 3, "H": 1 / 3}, abs=1e-6)
 
 
 def test_bare_obj_with_camera_flags(tmp_path):

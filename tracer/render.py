@@ -1,9 +1,22 @@
 """One-call rendering by components: ``render(scene, view, spp=64)``.
 
-Each component gets its own estimator and sample budget (DESIGN.md section 3):
-D from the direct estimator, ID / IG / IS from the dedicated lobe-restricted
-estimators, H from the full path tracer that routes every contribution to its
-class (its other classes are kept too, for the consistency tests).
+Two ways to spend the samples (``estimators``):
+
+* ``separate`` (the default of :func:`render`): each component gets its own estimator and
+  sample budget (DESIGN.md section 3): D from the direct estimator, ID / IG / IS from the
+  dedicated lobe-restricted estimators, H from the full path tracer that routes every
+  contribution to its class (its other classes are kept too, for the consistency tests).
+  The estimators are independent, which the decomposition tests need.
+* ``shared`` (the default of ``pic render``): one camera path per pixel sample serves every
+  component: the full tracer, each contribution routed to its class.  Per-component
+  sample counts become survival probabilities at the first vertex of each class,
+  q_c = spp_c / N with N = the largest spp asked, weighted 1 / q_c (as the progressive
+  session does), so each component is unbiased with about spp_c samples on average.  The
+  primary ray, the first hit, the direct light and every shared bounce are traced once
+  instead of once per estimator; a component gets fewer useful samples per path than
+  its dedicated estimator would (the path chose one lobe), which is what
+  ``pic speed --compare`` measures.
+
 gold = D + ID + IG + IS + H, silver = D + ID + IG + IS.
 """
 from __future__ import annotations
@@ -33,15 +46,17 @@ class RenderResult:
     components: tuple[str, ...]  # components the scene has
     films: dict[str, Film]  # estimator name -> film ("D", "ID", "IG", "IS", "full")
     gbuffer: GBuffer
+    estimators: str = "separate"  # "shared": every component is the full film's routed class
+    survival: dict[str, float] = field(default_factory=dict)  # shared: q_c of each recorded class
     stats: dict[str, TraceStats] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     spp: dict[str, int] = field(default_factory=dict)
     warmup_seconds: float = 0.0  # kernel compilation / cache loading, kept out of ``seconds``
 
     def _source(self, name: str) -> tuple[Film, str] | None:
-        if name == "H":
+        if name == "H" or self.estimators == "shared":
             f = self.films.get("full")
-            return (f, "H") if f is not None and "H" in f.names else None
+            return (f, name) if f is not None and name in f.names else None
         f = self.films.get(name)
         return (f, name) if f is not None else None
 
@@ -60,7 +75,9 @@ class RenderResult:
         return film.mean(cls)
 
     def mean_variance(self, name: str) -> np.ndarray:
-        """(H, W, 3) variance of the mean of a component (or gold/silver: sum of independent parts)."""
+        """(H, W, 3) variance of the mean of a component (or gold/silver: the sum of the parts'
+        variances, exact for independent estimators; with ``shared`` the classes of one path
+        are correlated and the sum is only an estimate)."""
         if name in ("gold", "silver"):
             parts = COMPONENTS if name == "gold" else COMPONENTS[:-1]
             return sum(self.mean_variance(c) for c in parts)
@@ -241,10 +258,73 @@ def warm_up(integrator: Integrator, estimator, camera) -> float:
     return time.perf_counter() - t0
 
 
+ESTIMATOR_MODES = ("separate", "shared")
+
+
+def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str, int],
+                first_lobe: bool) -> tuple[int, np.ndarray, tuple[str, ...]]:
+    """Camera paths per pixel N, survival per class (D, ID, IG, IS, H) and the recorded
+    classes of a ``shared`` render.
+
+    A recorded class c survives its first vertex with q_c = spp_c / N.  A class that is not
+    recorded (not wanted, or spp 0) is cut at its first vertex (q = 0), except while H is
+    recorded under ``pure`` classification: its paths are H's too, so it keeps q_H.
+    """
+    records = tuple(c for c in wanted if spp_of[c] > 0)
+    n = max((spp_of[c] for c in records), default=0)
+    keep = np.zeros(len(COMPONENTS))
+    if n == 0:
+        return 0, keep, records
+    for i, c in enumerate(COMPONENTS):
+        if c in records:
+            keep[i] = spp_of[c] / n
+    if "H" in records and not first_lobe:
+        q_h = keep[COMPONENTS.index("H")]
+        for c in ("ID", "IG", "IS"):
+            i = COMPONENTS.index(c)
+            if c in have and keep[i] == 0.0:
+                keep[i] = q_h
+    return n, keep, records
+
+
+def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
+                   progress: bool) -> RenderResult:
+    """The ``shared`` mode of :func:`render`: the full tracer with per-class survival."""
+    from .estimators import Estimator
+
+    result = RenderResult(v.width, v.height, have, {}, gb, estimators="shared")
+    n, keep, records = shared_plan(wanted, have, spp_of, integrator.first_lobe)
+    if not records:
+        return result
+    est = Estimator("full", records, L.ALL_LOBES, 5)
+    result.warmup_seconds += warm_up(integrator, est, cam)
+    film = Film.empty(est.records, v.width, v.height)
+    result.films["full"] = film
+    pixels = np.arange(v.width * v.height)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(pixels.size * n), unit="path", unit_scale=True, desc=f"{scene.name}:{v.name}",
+                   mininterval=0.5)
+    t0 = time.perf_counter()
+    stats = TraceStats()
+    for pix, sample in sample_batches(pixels, 0, n, integrator.batch):
+        stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed, class_keep=keep,
+                                   progress=bar.update if bar else None))
+    if bar:
+        bar.close()
+    result.seconds["full"] = time.perf_counter() - t0
+    result.stats["full"] = stats
+    result.spp["full"] = n
+    result.survival = {c: float(keep[COMPONENTS.index(c)]) for c in records}
+    return result
+
+
 def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DEFAULT_SPP,
            components=None, seed: int = 0, classification: str = "pure", max_bounces: int = 4,
            resolution=None, progress: bool = False, integrator: Integrator | None = None,
-           routed: bool = False) -> RenderResult:
+           routed: bool = False, estimators: str = "separate") -> RenderResult:
     """Render a view by components.
 
     spp : samples per pixel, one number for every estimator or a dict per component;
@@ -253,7 +333,9 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
       Components the scene lacks get no film, no rays and no samples.
     classification : "pure" (paper; H = mixed eye-side lobes) or "first-lobe" (H empty)
     routed : also run the full tracer when H is not wanted (its routed classes, for comparison);
-      it runs anyway whenever H is rendered.
+      it runs anyway whenever H is rendered (``separate`` only).
+    estimators : "separate" (one estimator per component) or "shared" (one camera path per
+      sample for every component; the module docstring says how spp becomes survival).
     Compilation of the kernels (first use in a process) is done before any timing starts and
     reported as ``RenderResult.warmup_seconds``.
     """
@@ -265,6 +347,8 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
         raise ValueError(f"unknown component(s) {unknown}; choose from {COMPONENTS}")
     wanted = tuple(c for c in (components or COMPONENTS) if c in have)
     spp_of = spp_per_component(spp)
+    if estimators not in ESTIMATOR_MODES:
+        raise ValueError(f"estimators must be one of {ESTIMATOR_MODES}, got {estimators!r}")
     if integrator is None:
         integrator = Integrator(scene, max_bounces=max_bounces, classification=classification)
     gb = render_gbuffer_with(scene, cam)
@@ -272,6 +356,9 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     n_pix = v.width * v.height
     all_pixels = np.arange(n_pix)
     no_pixels = all_pixels[:0]
+
+    if estimators == "shared":
+        return _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed, progress=progress)
 
     jobs = []  # (estimator name, fully sampled pixels, probed pixels, spp)
     for c in wanted:

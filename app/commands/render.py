@@ -39,6 +39,10 @@ def register(sub) -> None:
                    help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes, H empty")
     p.add_argument("--exposure", type=float, default=None,
                    help="PNG exposure in stops [default: automatic, from the rendered sum]")
+    p.add_argument("--sampling", choices=("shared", "separate"), default="shared",
+                   help="shared: one camera path per sample serves every component (the full tracer, "
+                   "each contribution routed to its class; per-component spp become survival "
+                   "probabilities); separate: one independent estimator per component, as the paper")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.set_defaults(func=run)
 
@@ -131,7 +135,7 @@ def run(args) -> int:
         t0 = time.perf_counter()
         result = render(scene, view, spp=spp, components=comps, seed=args.seed,
                         classification=args.classification, max_bounces=args.max_bounces,
-                        progress=not args.quiet)
+                        progress=not args.quiet, estimators=args.sampling)
         seconds = time.perf_counter() - t0 - result.warmup_seconds
         written = write_outputs(out, scene, view, result, comps, args, seconds)
         out.commit()
@@ -181,7 +185,10 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
 
     ``estimators`` is keyed by estimator: D, ID, IG, IS are the dedicated estimators of those
     components; ``full`` is the routing path tracer whose H class is the H image (``serves``).
+    With ``--sampling shared`` only ``full`` runs and serves every component; its ``spp`` is
+    camera paths per pixel and ``survival`` each class's q_c (expected spp = q_c x spp).
     """
+    shared = result.estimators == "shared"
     per = {}
     total_rays = 0
     for name, st in result.stats.items():
@@ -189,7 +196,7 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
         total_rays += rays
         secs = result.seconds.get(name, 0.0)
         per[name] = {
-            "serves": ["H"] if name == "full" else [name],
+            "serves": (list(result.films[name].names) if shared else ["H"]) if name == "full" else [name],
             "spp": result.spp.get(name, 0),
             "records": list(result.films[name].names),
             "paths": st.paths,
@@ -200,6 +207,8 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
             "paths_per_second": round(st.paths / secs, 1) if secs > 0 else None,
             "discarded_samples": st.discarded,
         }
+        if shared and name == "full":
+            per[name]["survival"] = {c: round(q, 6) for c, q in result.survival.items()}
     return {
         "written_by": "pic render",
         "scene": scene.name,
@@ -212,6 +221,7 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
         "seed": args.seed,
         "max_bounces": args.max_bounces,
         "classification": args.classification,
+        "sampling": result.estimators,
         "scene_components": list(result.components),
         "components": list(comps),
         "images": list(images),
