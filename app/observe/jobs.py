@@ -22,7 +22,6 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -258,19 +257,14 @@ class JobCache:
         self._write(self._judgement_path(key), lambda f: f.write(text))
 
     def _write(self, path: Path, write) -> None:
+        from ..outputs import atomic_write
+
+        def to_file(tmp):
+            with open(tmp, "wb") as f:
+                write(f)
+
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-            try:
-                with os.fdopen(fd, "wb") as f:
-                    write(f)
-                os.replace(tmp, path)
-            except BaseException:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
-                raise
+            atomic_write(path, to_file)
         except OSError:
             pass  # a cache that cannot be written only costs a rerun
 
