@@ -26,10 +26,10 @@ speed: $(STAMP)
 	$(BIN)/pic speed
 
 # The pooled metric set from scratch (metric/README.md): machine-observer rankings of every
-# shipped view and 6 material variants (about 7 minutes on two cores; cached renders are
+# shipped view and 8 material variants, 5 subjects (about 11 minutes on two cores; cached renders are
 # reused), then the pooled fit and its held-out-scene validation.
 metric-pooled: $(STAMP)
-	$(BIN)/pic observe --scenes office kitchen cornell-glossy cornell --variants 6 --subjects 3 \
+	$(BIN)/pic observe --scenes office kitchen cornell-glossy cornell --variants 8 --subjects 5 \
 		--spp 16 --res 64x64 --out assets/metric/observations
 	$(BIN)/pic calibrate --pool assets/metric/observations --out assets/metric/pooled.toml \
 		--validate --out-md metric/validation.md
