@@ -25,7 +25,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import maximum_filter
 
 from . import lobes as L
 from .camera import camera_basis
@@ -133,6 +132,8 @@ def dedicated_pixels(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) ->
 
 def _qualified(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) -> np.ndarray:
     has = (gbuffer.lobe_mask(material_lobes) & lobe) != 0
+    from scipy.ndimage import maximum_filter  # here: scipy.ndimage costs 0.2 s to import
+
     return maximum_filter(has, size=3, mode="nearest").ravel()
 
 
