@@ -231,7 +231,7 @@ def _toml_scalar(value) -> str | None:
     if isinstance(value, (float, np.floating)):
         return _fmt(value) if math.isfinite(value) else None
     if isinstance(value, str):
-        # JSON's string escapes (\\, \", \n, \uXXXX, ...) are all valid in a TOML basic string.
+        # Every escape JSON writes (backslash, quote, newline, \u plus four hex digits) is valid in a TOML basic string.
         return json.dumps(value, ensure_ascii=False)
     return None
 

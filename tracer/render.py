@@ -291,13 +291,11 @@ def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str
 def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
                    progress: bool) -> RenderResult:
     """The ``shared`` mode of :func:`render`: the full tracer with per-class survival."""
-    from .estimators import Estimator
-
     result = RenderResult(v.width, v.height, have, {}, gb, estimators="shared")
     n, keep, records = shared_plan(wanted, have, spp_of, integrator.first_lobe)
     if not records:
         return result
-    est = Estimator("full", records, L.ALL_LOBES, 5)
+    est = make_estimator("full", records)  # records only what was asked for
     result.warmup_seconds += warm_up(integrator, est, cam)
     film = Film.empty(est.records, v.width, v.height)
     result.films["full"] = film
