@@ -2,10 +2,12 @@
 
 Each estimator runs ``spp`` passes over its pixels, batched as ``render``
 batches them (several sample indices per trace call when few pixels qualify);
-medians of several repeats are reported.  The ceiling replays exactly the
-rays of one such trace call (every closest-hit and shadow batch, recorded
-once) through the same two-thread embree wrapper with no shading, so the
-ratio is the fraction of pure intersection speed the whole tracer keeps.
+medians of several repeats are reported, for both loops of the integrator (the
+megakernel that ``pic`` uses and the wavefront loop, whose per-stage clock gives
+the share-of-time table).  The ceiling replays exactly the rays of one such trace
+call (every closest-hit and shadow batch, recorded once) through the same Embree
+calls, over the same numba threads, with no shading, so the ratio is the fraction
+of pure intersection speed the whole tracer keeps.
 
 ``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's ``llvm_ad_rgb``
 path tracer.  For one scene at one resolution: a converged reference (``bench.render_reference``: pic's
@@ -26,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracer.integrator import STAGES
+from tracer.integrator import LOOPS, MEGAKERNEL_STAGES, STAGES
 
 
 @dataclass
@@ -34,13 +36,14 @@ class SpeedRow:
     scene: str
     resolution: tuple[int, int]
     estimator: str
+    loop: str  # "megakernel" or "wavefront" (tracer.integrator.LOOPS)
     spp: int
     paths_per_s: float
     rays_per_s: float  # closest-hit + shadow rays per second, whole tracer
     raw_rays_per_s: float  # the same rays through embree alone
     ratio: float
     rays_per_path: float
-    stage_share: dict  # fraction of the timed wall time per stage of the wavefront loop (+ "other")
+    stage_share: dict  # fraction of the timed wall time per stage of the loop (+ "other")
 
     def as_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -72,7 +75,8 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
     v = view.with_resolution(*resolution)
     cam = camera_basis(v)
     comps = scene_components(scene.lobes_present())
-    integ = Integrator(scene)
+    integrators = {loop: Integrator(scene, loop=loop) for loop in LOOPS
+                   if loop == "wavefront" or scene.bvh.native is not None}
     gb = render_gbuffer(scene, v)
     mat_lobes = L.material_lobes(scene.materials)
     names = [n for n in ESTIMATORS if n in comps or n == "full"]
@@ -87,49 +91,59 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
         else:
             pixels = dedicated_pixels(gb, mat_lobes, LOBE_OF_COMPONENT[name])
         film = Film.empty(est.records, v.width, v.height)
-        # Warm-up (compilation, caches) and one recorded trace call, batched like the timed
-        # ones, for the ceiling.
-        integ.ray_log = []
-        integ.trace(est, cam, *next(sample_batches(pixels, 0, spp, integ.batch)), film)
-        log, integ.ray_log = integ.ray_log, None
-        path_rates, ray_rates, raw_rates, rpp = [], [], [], []
-        integ.stage_seconds, timed = {}, 0.0
+        # Warm-up (compilation, caches) of both loops and one recorded trace call, batched
+        # like the timed ones, for the ceiling.
+        first = next(sample_batches(pixels, 0, spp, integrators["wavefront"].batch))
+        for loop, integ in integrators.items():
+            integ.ray_log = [] if loop == "wavefront" else None
+            integ.trace(est, cam, *first, film)
+        log, integrators["wavefront"].ray_log = integrators["wavefront"].ray_log, None
+        rates = {loop: ([], [], []) for loop in integrators}  # paths/s, rays/s, rays/path
+        raw_rates, timed = [], dict.fromkeys(integrators, 0.0)
+        for integ in integrators.values():
+            integ.stage_seconds = {}
         for rep in range(repeats):
-            t0 = time.perf_counter()
-            st = None
-            for pix, sample in sample_batches(pixels, 1 + rep * spp, spp, integ.batch):
-                r = integ.trace(est, cam, pix, sample, film)
-                if st is None:
-                    st = r
-                else:
-                    st.add(r)
-            dt = time.perf_counter() - t0
-            timed += dt
-            path_rates.append(st.paths / dt)
-            ray_rates.append((st.rays + st.shadow_rays) / dt)
-            rpp.append((st.rays + st.shadow_rays) / max(st.paths, 1))
-            raw_rates.append(replay_rate(integ.bvh, log))  # embree alone: adds to no stage
-        stages, integ.stage_seconds = integ.stage_seconds, None
-        share = {k: stages.get(k, 0.0) / timed for k in STAGES}
-        share["other"] = max(0.0, 1.0 - sum(share.values()))
-        pr, rr, raw = (statistics.median(x) for x in (path_rates, ray_rates, raw_rates))
-        rows.append(SpeedRow(scene.name, tuple(resolution), name, spp, pr, rr, raw, rr / raw,
-                             statistics.median(rpp), share))
+            for loop, integ in integrators.items():  # interleaved: noise of the machine hits both
+                t0 = time.perf_counter()
+                st = None
+                for pix, sample in sample_batches(pixels, 1 + rep * spp, spp, integ.batch):
+                    r = integ.trace(est, cam, pix, sample, film)
+                    if st is None:
+                        st = r
+                    else:
+                        st.add(r)
+                dt = time.perf_counter() - t0
+                timed[loop] += dt
+                rates[loop][0].append(st.paths / dt)
+                rates[loop][1].append((st.rays + st.shadow_rays) / dt)
+                rates[loop][2].append((st.rays + st.shadow_rays) / max(st.paths, 1))
+            raw_rates.append(replay_rate(integrators["wavefront"].bvh, log))  # embree alone
+        raw = statistics.median(raw_rates)
+        for loop, integ in integrators.items():
+            stages, integ.stage_seconds = integ.stage_seconds, None
+            keys = STAGES if loop == "wavefront" else MEGAKERNEL_STAGES
+            share = {k: stages.get(k, 0.0) / timed[loop] for k in keys}
+            share["other"] = max(0.0, 1.0 - sum(share.values()))
+            pr, rr, rpp = (statistics.median(x) for x in rates[loop])
+            rows.append(SpeedRow(scene.name, tuple(resolution), name, loop, spp, pr, rr, raw, rr / raw, rpp, share))
     return rows
 
 
 def format_rows(rows: list[SpeedRow]) -> str:
-    head = f"{'scene':<16}{'res':>9}  {'estimator':<9}{'Mpaths/s':>9}{'Mrays/s':>9}{'raw Mrays/s':>12}{'ratio':>7}{'rays/path':>10}"
+    head = (f"{'scene':<16}{'res':>9}  {'estimator':<9} {'loop':<11}{'Mpaths/s':>9}{'Mrays/s':>9}"
+            f"{'raw Mrays/s':>12}{'ratio':>7}{'rays/path':>10}")
     lines = [head, "-" * len(head)]
     for r in rows:
         res = f"{r.resolution[0]}x{r.resolution[1]}"
-        lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<9}{r.paths_per_s / 1e6:>9.3f}{r.rays_per_s / 1e6:>9.2f}"
-                     f"{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}{r.rays_per_path:>10.2f}")
+        lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<9} {r.loop:<11}{r.paths_per_s / 1e6:>9.3f}"
+                     f"{r.rays_per_s / 1e6:>9.2f}{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}{r.rays_per_path:>10.2f}")
     names = list(STAGES) + ["other"]
     short = {"compact_shadows": "cmp_sh", "compact_rays": "cmp_rays"}
-    head = f"{'share of wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
+    head = f"{'share of wavefront wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
     lines += ["", head, "-" * len(head)]
     for r in rows:
+        if r.loop != "wavefront":
+            continue
         res = f"{r.resolution[0]}x{r.resolution[1]}"
         lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<7}"
                      + "".join(f"{100 * r.stage_share.get(n, 0.0):>9.1f}%" for n in names))
@@ -138,7 +152,8 @@ def format_rows(rows: list[SpeedRow]) -> str:
 
 # ------------------------------------------------------------------ pic speed --compare mitsuba
 COMPARE_SCENES = ("cornell", "cornell-glossy")
-PIC_RENDERERS = ("gold", "gold-separate", "full")
+PIC_RENDERERS = ("gold", "gold-separate", "gold-primary", "full")
+_GOLD_SAMPLING = {"gold": "shared", "gold-separate": "separate", "gold-primary": "shared-primary"}
 MITSUBA_VARIANT = "llvm_ad_rgb"
 MAX_PASS_LANES = 1 << 22  # Mitsuba wavefront (pixels x spp) per render call
 SLOPE_FROM = 1.0 / 16.0  # the power-law fit uses checkpoints from spp(T)/16 on
@@ -193,14 +208,15 @@ class PicGold:
     """pic's gold as ``pic render`` makes it: D + ID + IG + IS + H (``tracer.render.render``,
     G-buffer included, every call), with ``pic render``'s default shared sampling (one camera
     path per sample for every component) or, as ``gold-separate``, each component from its own
-    estimator at the same spp."""
+    estimator at the same spp, or, as ``gold-primary``, those estimators sharing each sample's
+    camera ray and first hit."""
 
     def __init__(self, scene, view, max_bounces: int, sampling: str = "shared"):
         from tracer.integrator import Integrator
 
         self.scene, self.view = scene, view
         self.sampling = sampling
-        self.label = "pic gold" if sampling == "shared" else "pic gold (separate)"
+        self.label = "pic gold" if sampling == "shared" else f"pic gold ({sampling})"
         self.integ = Integrator(scene, max_bounces=max_bounces)
 
     def warm(self) -> float:
@@ -414,7 +430,7 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
         if name == "full":
             rnd = PicFull(scene, view, max_bounces)
         else:
-            rnd = PicGold(scene, view, max_bounces, "shared" if name == "gold" else "separate")
+            rnd = PicGold(scene, view, max_bounces, _GOLD_SAMPLING[name])
         renderers.append((rnd, time.perf_counter() - t0))
     mit = MitsubaPath(scene, view, max_bounces, mi)
     renderers.append((mit, mit.load_seconds))

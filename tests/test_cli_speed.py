@@ -2,7 +2,7 @@
 import json
 
 from app.cli import main
-from tracer.integrator import STAGES
+from tracer.integrator import LOOPS, MEGAKERNEL_STAGES, STAGES
 
 
 def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
@@ -13,7 +13,9 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["written_by"] == "pic speed"
     rows = doc["rows"]
-    assert [r["estimator"] for r in rows] == ["D", "ID", "IG", "IS", "full"]
+    # One row per estimator and loop of the integrator.
+    assert [(r["estimator"], r["loop"]) for r in rows] == [(e, loop) for e in ["D", "ID", "IG", "IS", "full"]
+                                                           for loop in LOOPS]
     for r in rows:
         assert r["estimator"] in table
         assert r["paths_per_s"] > 0 and r["rays_per_s"] > 0 and r["raw_rays_per_s"] > 0
@@ -22,8 +24,16 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
         assert r["rays_per_path"] >= 1.0
         # Stage shares of the timed wall time: every stage of the loop, none negative, summing to 1.
         share = r["stage_share"]
-        assert set(share) == set(STAGES) | {"other"} and min(share.values()) >= 0.0
-        assert abs(sum(share.values()) - 1.0) < 1e-9 and share["intersect"] > 0 and share["shade"] > 0
+        stages = STAGES if r["loop"] == "wavefront" else MEGAKERNEL_STAGES
+        assert set(share) == set(stages) | {"other"} and min(share.values()) >= 0.0
+        assert abs(sum(share.values()) - 1.0) < 1e-9
+        if r["loop"] == "wavefront":
+            assert share["intersect"] > 0 and share["shade"] > 0
+        else:
+            assert share["paths"] > 0
+    # Both loops trace the very same paths.
+    for a, b in zip(rows[::2], rows[1::2]):
+        assert a["rays_per_path"] == b["rays_per_path"]
     assert rows[-1]["rays_per_path"] > rows[0]["rays_per_path"] > 1.0
 
 

@@ -37,7 +37,7 @@ def table_rho_g(materials, m):
     return materials[m, L.RHO_G], materials[m, L.RHO_G + 1], materials[m, L.RHO_G + 2]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def lobe_probabilities(materials, m, rho_d, mask):
     """``(p_d, p_g, p_s)``: lobe selection probabilities, proportional to reflectance luminance.
 
@@ -47,7 +47,7 @@ def lobe_probabilities(materials, m, rho_d, mask):
     return lobe_probabilities_rho(materials, m, rho_d, table_rho_g(materials, m), mask)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def lobe_probabilities_rho(materials, m, rho_d, rho_g, mask):
     """:func:`lobe_probabilities` with the glossy reflectance ``rho_g`` given."""
     a_d = 0.0
@@ -65,7 +65,7 @@ def lobe_probabilities_rho(materials, m, rho_d, rho_g, mask):
     return a_d / total, a_g / total, a_s / total
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _glossy_value_pdf(materials, m, wo, wi):
     """Scalar f_g / rho_g and pdf_g of the material's glossy lobe at (wo, wi)."""
     model = int(materials[m, L.GLOSSY_MODEL])
@@ -83,7 +83,7 @@ def _glossy_value_pdf(materials, m, wo, wi):
     return 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _glossy_sample(materials, m, wo, u1, u2):
     model = int(materials[m, L.GLOSSY_MODEL])
     if model == L.WARD:
@@ -95,7 +95,7 @@ def _glossy_sample(materials, m, wo, u1, u2):
     return (0.0, 0.0, 1.0), 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _non_delta_pdf(materials, m, p_d, p_g, wo, wi):
     """sum_k p_k pdf_k(wi) over the diffuse and glossy lobes (the p_k already encode the mask)."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
@@ -108,14 +108,14 @@ def _non_delta_pdf(materials, m, p_d, p_g, wo, wi):
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def bsdf_eval(materials, m, rho_d, wo, wi, mask):
     """``(f_r, f_g, f_b, pdf)``: the non-delta lobes in ``mask`` summed (no cosine), and the
     solid-angle density with which ``bsdf_sample`` generates wi through a non-delta lobe."""
     return bsdf_eval_rho(materials, m, rho_d, table_rho_g(materials, m), wo, wi, mask)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def bsdf_eval_rho(materials, m, rho_d, rho_g, wo, wi, mask):
     """:func:`bsdf_eval` with the glossy reflectance ``rho_g`` given."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
@@ -140,13 +140,13 @@ def bsdf_eval_rho(materials, m, rho_d, rho_g, wo, wi, mask):
     return f_r, f_g, f_b, density
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def bsdf_sample(materials, m, rho_d, wo, mask, u0, u1, u2):
     """:func:`bsdf_sample_rho` with the glossy reflectance of the RHO_G column."""
     return bsdf_sample_rho(materials, m, rho_d, table_rho_g(materials, m), wo, mask, u0, u1, u2)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def bsdf_sample_rho(materials, m, rho_d, rho_g, wo, mask, u0, u1, u2):
     """Sample one lobe, then a direction from it alone.
 
@@ -198,7 +198,7 @@ def bsdf_sample_rho(materials, m, rho_d, rho_g, wo, mask, u0, u1, u2):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def glossy_is_high(materials, m):
     """Paper section 5.4 gloss split: True for high gloss.
 

@@ -1,10 +1,13 @@
-"""Embree BVH with ray queries split over a thread pool.
+"""Embree BVH with closest-hit and occlusion queries over batches of rays.
 
-One ``run()`` is a single-threaded nogil loop inside embreex, so a batch is
-cut into one slice per worker and the slices run concurrently (STACK-NOTES:
-throughput doubles on two cores).  Inputs are C-contiguous float32 (n, 3);
-outputs are written into caller-owned arrays, so a wavefront loop allocates
-nothing per bounce.
+The queries run in numba kernels that call Embree 4 directly (``tracer.embree_native``),
+split over the numba threads; the megakernel of ``tracer.integrator`` calls the same
+functions ray by ray.  Where the native library cannot be loaded (a platform whose
+embreex wheel keeps it elsewhere) the batches fall back to embreex's ``run()`` on a thread
+pool (one ``run()`` is a single-threaded nogil loop, so a batch is cut into one slice per
+worker), and the integrator to its wavefront loop.  Inputs are C-contiguous float32 (n, 3);
+outputs are written into caller-owned arrays, so a wavefront loop allocates nothing per
+bounce.
 """
 from __future__ import annotations
 
@@ -12,9 +15,10 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from embreex import mesh_construction, rtcore_scene
 
-# Below this many rays the thread hand-off costs more than it saves.
+from . import embree_native
+
+# Below this many rays the thread hand-off costs more than it saves (embreex fallback).
 _MIN_RAYS_PER_THREAD = 4096
 
 
@@ -30,20 +34,31 @@ class Bvh:
 
     vertices : (T, 3, 3) float64 world-space triangle corners; the BVH holds a
     float32 copy, primitive ids are triangle indices.
+    native : use Embree through numba (default where the library loads); False forces embreex.
     """
 
-    def __init__(self, tri_vertices: np.ndarray, threads: int | None = None):
+    def __init__(self, tri_vertices: np.ndarray, threads: int | None = None, native: bool | None = None):
+        self.threads = threads or worker_count()
+        self.rays_traced = 0  # closest-hit rays
+        self.shadow_rays_traced = 0
+        self.native = None
+        if native is None:
+            native = native_available()
+        if native:
+            self.native = embree_native.NativeScene(tri_vertices)
+            self.handle = self.native.handle
+            return
+        from embreex import mesh_construction, rtcore_scene
+
+        self.handle = None
         self._scene = rtcore_scene.EmbreeScene()
         self._verts32 = np.ascontiguousarray(tri_vertices, dtype=np.float32)
         self._mesh = mesh_construction.TriangleMesh(self._scene, self._verts32)
-        self.threads = threads or worker_count()
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         # The first run() commits the scene; two threads must not race on it.
         o = np.zeros((1, 3), np.float32)
         d = np.array([[0.0, 0.0, 1.0]], np.float32)
         self._scene.run(o, d, output=1)
-        self.rays_traced = 0  # closest-hit rays
-        self.shadow_rays_traced = 0
 
     def _slices(self, n: int) -> list[slice]:
         k = min(self.threads, max(1, n // _MIN_RAYS_PER_THREAD))
@@ -62,6 +77,9 @@ class Bvh:
         self.rays_traced += n
         if n == 0:
             return
+        if self.native is not None:
+            embree_native.intersect_batch(self.handle, origins, dirs, out_t, out_prim, out_u, out_v)
+            return
 
         def job(s: slice) -> None:
             r = self._scene.run(origins[s], dirs[s], output=1)
@@ -76,15 +94,18 @@ class Bvh:
                  out_blocked: np.ndarray) -> None:
         """Shadow rays: ``out_blocked[i]`` = True when anything lies on (0, tmax[i]).
 
-        tmax : (n,) float32 (copied: embree writes into the array it is given).
+        tmax : (n,) float32 (never written).
         """
         n = origins.shape[0]
         self.shadow_rays_traced += n
         if n == 0:
             return
+        if self.native is not None:
+            embree_native.occluded_batch(self.handle, origins, dirs, tmax, out_blocked)
+            return
 
         def job(s: slice) -> None:
-            dist = np.array(tmax[s], dtype=np.float32, copy=True)
+            dist = np.array(tmax[s], dtype=np.float32, copy=True)  # embreex writes into it
             r = self._scene.run(origins[s], dirs[s], query="OCCLUDED", dists=dist)
             out_blocked[s] = r != -1
 
@@ -98,3 +119,8 @@ class Bvh:
             return
         for f in [self._pool.submit(job, s) for s in slices]:
             f.result()
+
+
+def native_available() -> bool:
+    """Whether Embree can be called from the kernels here (``PIC_EMBREE=embreex`` turns it off)."""
+    return embree_native.LOAD_ERROR is None and os.environ.get("PIC_EMBREE", "native") != "embreex"

@@ -87,7 +87,7 @@ def _texel(texels, w, h, i, j):
     return texels[t, 0], texels[t, 1], texels[t, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def map_lookup(params, texels, u, v):
     """Bilinear radiance at (u, v): texel centres at ((i + 0.5) / w, (j + 0.5) / h), j from the top."""
     w = int(params[ENV_WIDTH])
@@ -112,7 +112,7 @@ def map_lookup(params, texels, u, v):
             w00 * b00 + w10 * b10 + w01 * b01 + w11 * b11)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def env_radiance(params, texels, dx, dy, dz):
     """Radiance arriving along -d from the environment, for a ray leaving the scene along d."""
     kind = int(params[ENV_KIND])
@@ -137,7 +137,7 @@ def _pick(cdf, lo, hi, u):
     return lo
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def map_pdf_uv(params, row_cdf, col_cdf, u, v):
     """Density over [0, 1)^2 of :func:`map_sample_uv` at (u, v)."""
     w = int(params[ENV_WIDTH])
@@ -150,7 +150,7 @@ def map_pdf_uv(params, row_cdf, col_cdf, u, v):
     return p_row * p_col * w * h
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def map_sample_uv(params, row_cdf, col_cdf, u1, u2):
     """(u, v, density over [0, 1)^2): a row by the marginal, a column by that row's conditional,
     uniform within the texel."""
@@ -170,7 +170,7 @@ def map_sample_uv(params, row_cdf, col_cdf, u1, u2):
     return (i + fu) / w, (j + fv) / h, p_row * p_col * w * h
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def map_pdf(params, row_cdf, col_cdf, dx, dy, dz):
     """Solid-angle density of :func:`map_sample` for the world direction d (0 at the poles)."""
     u, v, st = map_uv(params, dx, dy, dz)
@@ -179,7 +179,7 @@ def map_pdf(params, row_cdf, col_cdf, dx, dy, dz):
     return map_pdf_uv(params, row_cdf, col_cdf, u, v) / (TWO_PI_SQUARED * st)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def map_sample(params, row_cdf, col_cdf, u1, u2):
     """(dx, dy, dz, solid-angle pdf) of a direction sampled from the map's distribution;
     pdf 0 (reject the sample) at a pole, where the map has no area."""

@@ -10,15 +10,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import lobes as L
 from .camera import CameraBasis, generate_camera_rays
+from .embree_native import rayhit_buffers
 from .estimators import Estimator
 from .film import Film
-from .path_kernels import (CLASS_NAMES, N_CLASSES, compact_rays, compact_shadows, flush_paths, flush_paths_weighted,
-                           resolve_shadows, shade)
+from .path_kernels import (CLASS_NAMES, COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, N_CLASSES,
+                           compact_rays, compact_shadows, flush_paths, flush_paths_weighted, resolve_shadows, shade,
+                           trace_paths)
+from .rng import path_keys
 from .scene import Scene
 
 DEFAULT_BATCH = 1 << 17
+PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (theirs are 1-5)
+LOOPS = ("megakernel", "wavefront")
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
+_MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (interleaved blocks of paths)
+MEGAKERNEL_STAGES = ("camera", "paths", "flush")
 
 
 class _StageClock:
@@ -80,6 +88,12 @@ class ClassCounts:
         self.arrivals[N_CLASSES - 1] += int(first_h.sum())
         self.hybrid_from += np.bincount(prev[first_h], minlength=N_CLASSES)[:N_CLASSES]
 
+    def add_counts(self, counts: np.ndarray) -> None:
+        """Add the megakernel's (4, 5) counter rows (``path_kernels.COUNT_*``)."""
+        self.rays += counts[COUNT_RAYS]
+        self.arrivals += counts[COUNT_ARRIVALS]
+        self.hybrid_from += counts[COUNT_HYBRID_FROM]
+
     def count_shadows(self, nee_class, slots) -> None:
         self.rays += np.bincount(nee_class[slots], minlength=N_CLASSES)[:N_CLASSES]
 
@@ -95,17 +109,26 @@ class Integrator:
     max_bounces : indirect bounces (Cycles' convention: at most 1 + max_bounces
     scattering vertices; Mitsuba's max_depth = max_bounces + 2).
     classification : "pure" (the paper's) or "first-lobe" (Cycles/LuxCore passes).
+    loop : "megakernel" (default where Embree is called natively: each path followed to its end
+      in one numba thread, ``path_kernels.trace_paths``) or "wavefront" (one stage at a time over
+      the whole batch, with compaction; per-stage timing and ray logging use it).  Both run
+      the same shading code in the same order per path and give bit-identical films.
     """
 
     def __init__(self, scene: Scene, *, max_bounces: int = 4, classification: str = "pure",
-                 batch_size: int = DEFAULT_BATCH, rr_start: int = 4):
+                 batch_size: int = DEFAULT_BATCH, rr_start: int = 4, loop: str | None = None):
         if max_bounces < 0:
             raise ValueError("max_bounces must be >= 0")
+        if loop is not None and loop not in LOOPS:
+            raise ValueError(f"loop must be one of {LOOPS}, got {loop!r}")
         self.scene = scene
         self.max_vertex = 1 + int(max_bounces)
         self.first_lobe = classification == "first-lobe"
         self.rr_start = int(rr_start)
         self.bvh = scene.bvh
+        if loop == "megakernel" and self.bvh.native is None:
+            raise ValueError("the megakernel loop needs Embree called natively (tracer.embree_native)")
+        self.loop = loop or ("megakernel" if self.bvh.native is not None else "wavefront")
         self.batch = int(batch_size)
         # Set to a list to record copies of every ray batch (for `pic speed`'s raw-embree ceiling).
         self.ray_log: list | None = None
@@ -121,6 +144,7 @@ class Integrator:
                 np.concatenate([[0.0], scene.emitter_cdf]))
         self.tri_light_pdf = light_pdf
         self._alloc(self.batch)
+        self._rayhits = rayhit_buffers(_MEGAKERNEL_CHUNKS)
 
     def _alloc(self, b: int) -> None:
         f32, f64 = np.float32, np.float64
@@ -157,6 +181,105 @@ class Integrator:
         self.shc_d32 = np.zeros((b, 3), f32)
         self.shc_t = np.zeros(b, f32)
         self.sh_blocked = np.zeros(b, np.bool_)
+        # The shared camera rays and their hits (trace_shared_primary).
+        self.primary_o32 = np.zeros((b, 3), f32)
+        self.primary_d32 = np.zeros((b, 3), f32)
+        self.primary_d64 = np.zeros((b, 3), f64)
+        self.primary_t = np.zeros(b, f32)
+        self.primary_prim = np.zeros(b, np.int32)
+        self.primary_u = np.zeros(b, f32)
+        self.primary_v = np.zeros(b, f32)
+
+    def _reset_paths(self, m: int) -> None:
+        """State of paths 0..m-1 at their camera vertex (throughput set by the caller)."""
+        self.label[:m] = 0
+        self.emit_class[:m] = 0
+        self.prev_pdf[:m] = 0.0
+        self.prev_env_pdf[:m] = 0.0
+        self.prev_delta[:m] = True
+        self.vertex[:m] = 1
+        self.acc[:m] = 0.0
+
+    def _scene_args(self) -> tuple:
+        sc = self.scene
+        env_params, env_texels, env_row_cdf, env_col_cdf = sc.env_arrays
+        return (sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
+                sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
+                sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
+                env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon)
+
+    def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, first_hit_given: bool = False) -> None:
+        """Paths 0..m-1 (camera rays in ``ray_*``, and their hits in ``hit_*`` if
+        ``first_hit_given``) to their ends in ``path_kernels.trace_paths``."""
+        counts = np.zeros((_MEGAKERNEL_CHUNKS, 4, N_CLASSES), np.int64)
+        trace_paths(self.bvh.handle, self._rayhits, *self._scene_args(),
+                    estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
+                    self.rr_start, keep, bool(first_hit_given),
+                    self.key[:m], self.throughput[:m], self.label[:m], self.emit_class[:m], self.prev_pdf[:m],
+                    self.prev_env_pdf[:m], self.prev_delta[:m], self.vertex[:m], self.acc[:m],
+                    self.ray_d64[:m], self.ray_o32[:m], self.ray_d32[:m], self.hit_t[:m], self.hit_prim[:m],
+                    self.hit_u[:m], self.hit_v[:m], self.next_d64[:m], self.next_o32[:m], self.next_d32[:m],
+                    self.next_alive[:m], self.sh_o32[:m], self.sh_d32[:m], self.sh_t[:m], self.sh_has[:m],
+                    self.nee_val[:m], self.nee_class[:m], counts)
+        total = counts.sum(axis=0)
+        self.bvh.rays_traced += int(total[COUNT_TOTALS, 0])
+        self.bvh.shadow_rays_traced += int(total[COUNT_TOTALS, 1])
+        if self.class_counts is not None:
+            self.class_counts.add_counts(total)
+
+    def _trace_wavefront(self, estimator: Estimator, keep: np.ndarray, m: int, clock: "_StageClock",
+                         first_hit_given: bool = False) -> None:
+        """Paths 0..m-1 (camera rays in ``ray_*``, and their hits in ``hit_*`` if
+        ``first_hit_given``) a stage at a time over the whole batch."""
+        scene_args = self._scene_args()
+        active = self.active
+        spare = self.active2
+        active[:m] = np.arange(m, dtype=np.int32)
+        k = m
+        clock.mark("camera")
+        while k > 0:
+            if self.ray_log is not None:
+                self.ray_log.append(("hit", self.ray_o32[:k].copy(), self.ray_d32[:k].copy(), None))
+                clock.mark("log")
+            traced, first_hit_given = not first_hit_given, False
+            if traced:
+                self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
+                                   self.hit_u[:k], self.hit_v[:k])
+            clock.mark("intersect")
+            if self.class_counts is not None and traced:
+                self.class_counts.count_hits(self.label, self.emit_class, self.vertex, active[:k],
+                                             self.hit_prim[:k])
+            shade(*scene_args, estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
+                  self.rr_start, keep,
+                  self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
+                  self.prev_env_pdf, self.prev_delta, self.vertex, self.acc,
+                  active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
+                  self.hit_u[:k], self.hit_v[:k],
+                  self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],
+                  self.next_alive[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
+                  self.sh_has[:k], self.nee_val[:k], self.nee_class[:k])
+            clock.mark("shade")
+            ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
+                                 self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
+            clock.mark("compact_shadows")
+            if self.class_counts is not None and ns:
+                self.class_counts.count_shadows(self.nee_class, self.sh_slot[:ns])
+            if ns:
+                if self.ray_log is not None:
+                    self.ray_log.append(("shadow", self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
+                                         self.shc_t[:ns].copy()))
+                    clock.mark("log")
+                self.bvh.occluded(self.shc_o32[:ns], self.shc_d32[:ns], self.shc_t[:ns],
+                                  self.sh_blocked[:ns])
+                clock.mark("occluded")
+                resolve_shadows(self.sh_slot[:ns], self.sh_blocked[:ns], active[:k], self.nee_val[:k],
+                                self.nee_class[:k], self.acc)
+                clock.mark("resolve")
+            k = compact_rays(active[:k], self.next_alive[:k], self.next_d64[:k],
+                             self.next_o32[:k], self.next_d32[:k], spare, self.ray_d64,
+                             self.ray_o32, self.ray_d32)
+            active, spare = spare, active
+            clock.mark("compact_rays")
 
     def trace(self, estimator: Estimator, camera: CameraBasis, pixel: np.ndarray, sample: np.ndarray,
               film: Film, *, seed: int = 0, progress=None, weight: np.ndarray | None = None,
@@ -196,12 +319,8 @@ class Integrator:
             raise ValueError(f"class_weight must be {N_CLASSES} positive finite weights, got {cw}")
         if class_weight is not None and not film.weighted:
             raise ValueError("class_weight needs a weighted film (Film.empty(..., weighted=True))")
-        slots = np.full(N_CLASSES, -1, np.int32)
-        for c, s in zip(estimator.records, range(len(estimator.records))):
-            slots[list(("D", "ID", "IG", "IS", "H")).index(c)] = film.slot(c)
+        slots = film_slots(estimator, film)
         stats = TraceStats()
-        sc = self.scene
-        env_params, env_texels, env_row_cdf, env_col_cdf = sc.env_arrays
         for start in range(0, pixel.shape[0], self.batch):
             pix = pixel[start:start + self.batch]
             smp = sample[start:start + self.batch]
@@ -215,63 +334,13 @@ class Integrator:
                 self.throughput[:m] = 1.0
             else:
                 self.throughput[:m] = weight[start:start + m, None]
-            self.label[:m] = 0
-            self.emit_class[:m] = 0
-            self.prev_pdf[:m] = 0.0
-            self.prev_env_pdf[:m] = 0.0
-            self.prev_delta[:m] = True
-            self.vertex[:m] = 1
-            self.acc[:m] = 0.0
-            active = self.active
-            spare = self.active2
-            active[:m] = np.arange(m, dtype=np.int32)
-            k = m
-            clock.mark("camera")
-            while k > 0:
-                if self.ray_log is not None:
-                    self.ray_log.append(("hit", self.ray_o32[:k].copy(), self.ray_d32[:k].copy(), None))
-                    clock.mark("log")
-                self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
-                                   self.hit_u[:k], self.hit_v[:k])
-                clock.mark("intersect")
-                if self.class_counts is not None:
-                    self.class_counts.count_hits(self.label, self.emit_class, self.vertex, active[:k],
-                                                 self.hit_prim[:k])
-                shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
-                      sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
-                      sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
-                      env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon,
-                      estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
-                      self.rr_start, keep,
-                      self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
-                      self.prev_env_pdf, self.prev_delta, self.vertex, self.acc,
-                      active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
-                      self.hit_u[:k], self.hit_v[:k],
-                      self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],
-                      self.next_alive[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
-                      self.sh_has[:k], self.nee_val[:k], self.nee_class[:k])
-                clock.mark("shade")
-                ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
-                                     self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
-                clock.mark("compact_shadows")
-                if self.class_counts is not None and ns:
-                    self.class_counts.count_shadows(self.nee_class, self.sh_slot[:ns])
-                if ns:
-                    if self.ray_log is not None:
-                        self.ray_log.append(("shadow", self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
-                                             self.shc_t[:ns].copy()))
-                        clock.mark("log")
-                    self.bvh.occluded(self.shc_o32[:ns], self.shc_d32[:ns], self.shc_t[:ns],
-                                      self.sh_blocked[:ns])
-                    clock.mark("occluded")
-                    resolve_shadows(self.sh_slot[:ns], self.sh_blocked[:ns], active[:k], self.nee_val[:k],
-                                    self.nee_class[:k], self.acc)
-                    clock.mark("resolve")
-                k = compact_rays(active[:k], self.next_alive[:k], self.next_d64[:k],
-                                 self.next_o32[:k], self.next_d32[:k], spare, self.ray_d64,
-                                 self.ray_o32, self.ray_d32)
-                active, spare = spare, active
-                clock.mark("compact_rays")
+            self._reset_paths(m)
+            if self.loop == "megakernel" and self.ray_log is None:
+                clock.mark("camera")
+                self._trace_megakernel(estimator, keep, m)
+                clock.mark("paths")
+            else:
+                self._trace_wavefront(estimator, keep, m, clock)
             if film.weighted:
                 d = flush_paths_weighted(pix, self.acc[:m], slots, cw, film.sum, film.sumsq, film.count,
                                          film.wsum, film.w2sum)
@@ -283,3 +352,83 @@ class Integrator:
             if progress is not None:
                 progress(m)
         return stats
+
+    def trace_shared_primary(self, estimators: list[Estimator], camera: CameraBasis, pixel: np.ndarray,
+                             sample: np.ndarray, films: list[Film], *, seed: int = 0,
+                             progress=None) -> list[TraceStats]:
+        """One camera ray and first hit per (pixel[i], sample[i]), shared by every estimator.
+
+        Each estimator then follows its own path from that hit with its own random numbers
+        (its stream's keys for every vertex; only the position in the pixel is common) and
+        adds it to its film (``films[j]`` for ``estimators[j]``, unweighted).  A dedicated
+        estimator (first lobe restricted) is traced only from hits whose material has its
+        lobe: from any other hit its path is exactly zero, so that sample counts as a zero
+        sample without being traced.  Sharing the pixel position correlates the estimators'
+        results at one pixel (``tracer.render``'s ``shared-primary`` mode says how much).
+
+        Returns one TraceStats per estimator; the camera rays are counted once, in the first.
+        """
+        pixel = np.ascontiguousarray(pixel, np.int64)
+        sample = np.ascontiguousarray(sample, np.int64)
+        if len(films) != len(estimators) or not estimators:
+            raise ValueError("trace_shared_primary needs one film per estimator")
+        if any(f.weighted for f in films):
+            raise ValueError("trace_shared_primary adds to unweighted films only")
+        keep = np.ones(N_CLASSES)
+        lobes_of = L.material_lobes(self.scene.materials)
+        stats = [TraceStats() for _ in estimators]
+        for start in range(0, pixel.shape[0], self.batch):
+            pix = pixel[start:start + self.batch]
+            smp = sample[start:start + self.batch]
+            m = pix.shape[0]
+            rays0 = self.bvh.rays_traced
+            generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
+                                 camera.height, pix, smp, int(seed), PRIMARY_STREAM, True,
+                                 self.key[:m], self.primary_o32[:m], self.primary_d32[:m], self.primary_d64[:m])
+            self.bvh.intersect(self.primary_o32[:m], self.primary_d32[:m], self.primary_t[:m],
+                               self.primary_prim[:m], self.primary_u[:m], self.primary_v[:m])
+            if self.class_counts is not None:
+                self.class_counts.rays[0] += m  # camera rays belong to every class's base cost
+            stats[0].add(TraceStats(0, self.bvh.rays_traced - rays0, 0, 0))
+            prim = self.primary_prim[:m]
+            lobes_at = np.where(prim >= 0, lobes_of[self.scene.tri_material[np.maximum(prim, 0)]], 0)
+            for est, film, st in zip(estimators, films, stats):
+                if est.first_mask == L.ALL_LOBES:
+                    sel = np.arange(m)
+                else:
+                    sel = np.flatnonzero(lobes_at & est.first_mask)
+                    skipped = np.ones(m, np.bool_)
+                    skipped[sel] = False
+                    np.add.at(film.count, (slice(None), pix[skipped]), 1)  # exact zero samples
+                k = sel.size
+                if k == 0:
+                    continue
+                rays0, sh0 = self.bvh.rays_traced, self.bvh.shadow_rays_traced
+                self.key[:k] = path_keys(seed, est.stream, pix[sel], smp[sel])
+                self.ray_o32[:k] = self.primary_o32[sel]
+                self.ray_d32[:k] = self.primary_d32[sel]
+                self.ray_d64[:k] = self.primary_d64[sel]
+                self.hit_t[:k] = self.primary_t[sel]
+                self.hit_prim[:k] = prim[sel]
+                self.hit_u[:k] = self.primary_u[sel]
+                self.hit_v[:k] = self.primary_v[sel]
+                self.throughput[:k] = 1.0
+                self._reset_paths(k)
+                if self.loop == "megakernel" and self.ray_log is None:
+                    self._trace_megakernel(est, keep, k, first_hit_given=True)
+                else:
+                    self._trace_wavefront(est, keep, k, _StageClock(self.stage_seconds), first_hit_given=True)
+                d = flush_paths(pix[sel], self.acc[:k], film_slots(est, film), film.sum, film.sumsq, film.count)
+                film.discarded += d
+                st.add(TraceStats(k, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))
+            if progress is not None:
+                progress(m * len(estimators))
+        return stats
+
+
+def film_slots(estimator: Estimator, film: Film) -> np.ndarray:
+    """(5,) int32 slot in ``film`` of each class ``estimator`` records, -1 for the others."""
+    slots = np.full(N_CLASSES, -1, np.int32)
+    for c in estimator.records:
+        slots[CLASS_NAMES.index(c)] = film.slot(c)
+    return slots

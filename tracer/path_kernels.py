@@ -26,6 +26,7 @@ from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V
 from .env_kernels import ENV_KIND, ENV_MAP, ENV_NONE, ENV_SELECT, ENV_SKY, env_radiance, map_pdf, map_sample
 from .texture_kernels import texture_factor
 from .warp import square_to_cosine_hemisphere, square_to_uniform_triangle
+from .embree_native import intersect1, occluded1, rayhit_view
 
 CLASS_D = 0
 CLASS_ID = 1
@@ -112,7 +113,271 @@ def _pick_emitter(cdf, u):
     return lo
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
+def shade_vertex(
+    k, pid,
+    tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+    materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+    env_params, env_texels, env_row_cdf, env_col_cdf,
+    eps,
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+    ray_d64, hit_t, hit_prim, hit_u, hit_v,
+    next_d64, next_o32, next_d32, next_alive,
+    sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
+):
+    """Shade the hit of path ``pid`` held in slot ``k`` of the ray, hit and output arrays:
+    emission, next-event estimation, roulette, BSDF sampling (see :func:`shade`)."""
+    n_emit = emitter_tri.shape[0]
+    env_kind = int(env_params[ENV_KIND])
+    env_on = env_kind != ENV_NONE
+    p_env = env_params[ENV_SELECT]
+    next_alive[k] = False
+    sh_has[k] = False
+    v_idx = vertex[pid]
+    ecls = emit_class[pid]
+    prim = hit_prim[k]
+    tr = throughput[pid, 0]
+    tg = throughput[pid, 1]
+    tb = throughput[pid, 2]
+    dx = ray_d64[k, 0]
+    dy = ray_d64[k, 1]
+    dz = ray_d64[k, 2]
+    if prim < 0:  # escaped: the environment
+        if env_on and recorded(ecls, record_mask):
+            lr, lg, lb = env_radiance(env_params, env_texels, dx, dy, dz)
+            w = 1.0
+            if v_idx > 1 and not prev_delta[pid] and p_env > 0.0:
+                w = mis_power(prev_pdf[pid], prev_env_pdf[pid])
+            acc[pid, ecls, 0] += tr * lr * w
+            acc[pid, ecls, 1] += tg * lg * w
+            acc[pid, ecls, 2] += tb * lb * w
+        return
+    m = tri_material[prim]
+    bu = np.float64(hit_u[k])
+    bv = np.float64(hit_v[k])
+    bw = 1.0 - bu - bv
+    px, py, pz = interpolate3(tri_vertices, prim, bw, bu, bv)
+    gx = tri_geo_normal[prim, 0]
+    gy = tri_geo_normal[prim, 1]
+    gz = tri_geo_normal[prim, 2]
+    wox = -dx
+    woy = -dy
+    woz = -dz
+    cos_go = _dot(gx, gy, gz, wox, woy, woz)
+    tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
+
+    # Emission reaching the previous vertex (or the camera), times the emission texture there.
+    er = materials[m, L.EMIT]
+    eg = materials[m, L.EMIT + 1]
+    eb = materials[m, L.EMIT + 2]
+    if (er > 0.0 or eg > 0.0 or eb > 0.0) and recorded(ecls, record_mask):
+        if cos_go > 0.0 or materials[m, L.TWO_SIDED_EMIT] > 0.5:
+            cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                        int(materials[m, L.TEX_E]) - 1, tu, tv)
+            er *= cr
+            eg *= cg
+            eb *= cb
+            w = 1.0
+            if v_idx > 1 and not prev_delta[pid]:
+                # The light pmf is per triangle (its power with the texture averaged over it);
+                # a triangle that is no emitter (tri_light_pdf 0) is found by BSDF sampling alone.
+                dist = hit_t[k]
+                p_light = tri_light_pdf[prim] / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
+                w = mis_power(prev_pdf[pid], p_light)
+            acc[pid, ecls, 0] += tr * er * w
+            acc[pid, ecls, 1] += tg * eg * w
+            acc[pid, ecls, 2] += tb * eb * w
+
+    lab = label[pid]
+    if v_idx > max_vertex or not reachable(lab, record_mask, first_lobe_mode):
+        return
+
+    # Per-class survival (a progressive session's allocation): a path at the first vertex
+    # of its class (ID/IG/IS: the first indirect vertex; H: the first vertex after its
+    # lobes mixed) goes on with probability class_keep[class], weighted by the inverse.
+    # Everything before that vertex (D, the emission found from the visible point) is
+    # unaffected.  A class that is not recorded reaches this point only when H is (its
+    # paths may turn hybrid), and its probability then thins those H-only paths.
+    if v_idx == 2 or (lab == CLASS_H and ecls != CLASS_H):
+        qk = class_keep[lab]
+        if qk < 1.0:
+            if qk <= 0.0 or uniform(key[pid], vertex_dim(v_idx, DIM_CLASS_KEEP)) >= qk:
+                return
+            tr /= qk
+            tg /= qk
+            tb /= qk
+
+    # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
+    dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC
+    nx, ny, nz = interpolate3(tri_normals, prim, bw, bu, bv)
+    nl = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nl > 1e-12:
+        nx /= nl
+        ny /= nl
+        nz /= nl
+    else:
+        nx, ny, nz = gx, gy, gz
+    if _dot(nx, ny, nz, gx, gy, gz) < 0.0:  # shading normal must share the geometric side
+        nx, ny, nz = -nx, -ny, -nz
+    if not dielectric and cos_go < 0.0:
+        gx, gy, gz = -gx, -gy, -gz
+        nx, ny, nz = -nx, -ny, -nz
+    if not dielectric and _dot(nx, ny, nz, wox, woy, woz) <= 0.0:
+        nx, ny, nz = gx, gy, gz  # wo below the shading hemisphere: fall back to flat shading
+    n = (nx, ny, nz)
+    t_ax, b_ax = shading_frame(materials, m, n, tri_vertices, tri_uvs, tri_geo_normal, prim)
+    wo_l = to_local(t_ax, b_ax, n, (wox, woy, woz))
+
+    cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                int(materials[m, L.TEX_D]), tu, tv)
+    rho_d = (materials[m, L.RHO_D] * cr, materials[m, L.RHO_D + 1] * cg, materials[m, L.RHO_D + 2] * cb)
+    cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                int(materials[m, L.TEX_G]) - 1, tu, tv)
+    rho_g = (materials[m, L.RHO_G] * cr, materials[m, L.RHO_G + 1] * cg, materials[m, L.RHO_G + 2] * cb)
+    pkey = key[pid]
+
+    # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted:
+    # the environment with probability p_env, else an emissive triangle.
+    u_pick = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK))
+    if p_env > 0.0 and u_pick < p_env and recorded(lab, record_mask):
+        ul = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U))
+        vl = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V))
+        if env_kind == ENV_SKY:  # cosine-weighted about the shading normal
+            wi_l = square_to_cosine_hemisphere(ul, vl)
+            lx, ly, lz = to_world(t_ax, b_ax, n, wi_l)
+            pdf_dir = wi_l[2] / math.pi
+        else:
+            lx, ly, lz, pdf_dir = map_sample(env_params, env_row_cdf, env_col_cdf, ul, vl)
+            wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
+        cos_g = _dot(gx, gy, gz, lx, ly, lz)
+        if pdf_dir > 0.0 and (dielectric or cos_g > 0.0):
+            fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
+            if fr > 0.0 or fg > 0.0 or fb > 0.0:
+                er, eg, eb = env_radiance(env_params, env_texels, lx, ly, lz)
+                if er > 0.0 or eg > 0.0 or eb > 0.0:
+                    p_light = p_env * pdf_dir
+                    w = mis_power(p_light, pdf_b)
+                    c = abs(wi_l[2]) * w / p_light
+                    nee_val[k, 0] = tr * fr * er * c
+                    nee_val[k, 1] = tg * fg * eg * c
+                    nee_val[k, 2] = tb * fb * eb * c
+                    nee_class[k] = lab
+                    side = 1.0 if cos_g > 0.0 else -1.0
+                    sh_o32[k, 0] = px + side * eps * gx
+                    sh_o32[k, 1] = py + side * eps * gy
+                    sh_o32[k, 2] = pz + side * eps * gz
+                    sh_d32[k, 0] = lx
+                    sh_d32[k, 1] = ly
+                    sh_d32[k, 2] = lz
+                    sh_t[k] = 1e30
+                    sh_has[k] = True
+    elif n_emit > 0 and recorded(lab, record_mask):
+        u_tri = (u_pick - p_env) / (1.0 - p_env) if p_env > 0.0 else u_pick
+        j = _pick_emitter(emitter_cdf, min(max(u_tri, 0.0), 1.0))
+        lt = emitter_tri[j]
+        b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
+                                            uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
+        b2 = 1.0 - b0 - b1
+        qx, qy, qz = interpolate3(tri_vertices, lt, b0, b1, b2)
+        lx = qx - px
+        ly = qy - py
+        lz = qz - pz
+        d2 = lx * lx + ly * ly + lz * lz
+        if d2 > 0.0:
+            dist = math.sqrt(d2)
+            lx /= dist
+            ly /= dist
+            lz /= dist
+            lm = tri_material[lt]
+            cos_l = -_dot(tri_geo_normal[lt, 0], tri_geo_normal[lt, 1], tri_geo_normal[lt, 2], lx, ly, lz)
+            if materials[lm, L.TWO_SIDED_EMIT] > 0.5:
+                cos_l = abs(cos_l)
+            cos_g = _dot(gx, gy, gz, lx, ly, lz)
+            # Emission of the texel actually sampled (the pdf is the triangle pmf's).
+            lu, lv = interpolate2(tri_uvs, lt, b0, b1, b2)
+            er, eg, eb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
+                                        int(materials[lm, L.TEX_E]) - 1, lu, lv)
+            lit = er > 0.0 or eg > 0.0 or eb > 0.0
+            if lit and cos_l > 1e-9 and (dielectric or cos_g > 0.0):
+                wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
+                fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
+                if fr > 0.0 or fg > 0.0 or fb > 0.0:
+                    p_light = tri_light_pdf[lt] / tri_area[lt] * d2 / cos_l
+                    w = mis_power(p_light, pdf_b)
+                    c = abs(wi_l[2]) * w / p_light
+                    nee_val[k, 0] = tr * fr * materials[lm, L.EMIT] * er * c
+                    nee_val[k, 1] = tg * fg * materials[lm, L.EMIT + 1] * eg * c
+                    nee_val[k, 2] = tb * fb * materials[lm, L.EMIT + 2] * eb * c
+                    nee_class[k] = lab
+                    side = 1.0 if cos_g > 0.0 else -1.0
+                    sh_o32[k, 0] = px + side * eps * gx
+                    sh_o32[k, 1] = py + side * eps * gy
+                    sh_o32[k, 2] = pz + side * eps * gz
+                    sh_d32[k, 0] = lx
+                    sh_d32[k, 1] = ly
+                    sh_d32[k, 2] = lz
+                    sh_t[k] = dist - 4.0 * eps
+                    sh_has[k] = sh_t[k] > 0.0
+
+    # Russian roulette on the throughput, after a minimum depth; unbiased (divide by survival).
+    if v_idx >= rr_start:
+        q = min(0.95, max(tr, max(tg, tb)))
+        if q <= 0.0 or uniform(pkey, vertex_dim(v_idx, DIM_ROULETTE)) >= q:
+            return
+        tr /= q
+        tg /= q
+        tb /= q
+
+    # BSDF sampling: only the first lobe is restricted (dedicated estimators).
+    mask = first_mask if v_idx == 1 else L.ALL_LOBES
+    wi_l, wr, wg, wb, pdf_s, lobe, delta = bsdf_sample_rho(
+        materials, m, rho_d, rho_g, wo_l, mask,
+        uniform(pkey, vertex_dim(v_idx, DIM_LOBE)),
+        uniform(pkey, vertex_dim(v_idx, DIM_DIR_U)),
+        uniform(pkey, vertex_dim(v_idx, DIM_DIR_V)))
+    if lobe == 0 or not (wr > 0.0 or wg > 0.0 or wb > 0.0):
+        return
+    wix, wiy, wiz = to_world(t_ax, b_ax, n, wi_l)
+    cos_gi = _dot(gx, gy, gz, wix, wiy, wiz)
+    if not dielectric and cos_gi <= 0.0:
+        return  # shading-normal sample that would pass through the surface
+    new_label = next_label(lab, lobe, first_lobe_mode)
+    if not (recorded(lab, record_mask) or reachable(new_label, record_mask, first_lobe_mode)):
+        return
+    throughput[pid, 0] = tr * wr
+    throughput[pid, 1] = tg * wg
+    throughput[pid, 2] = tb * wb
+    emit_class[pid] = lab
+    label[pid] = new_label
+    prev_pdf[pid] = pdf_s
+    # The environment's next-event density of this direction at this vertex, for MIS on escape.
+    p_env_dir = 0.0
+    if p_env > 0.0 and not delta:
+        if env_kind == ENV_SKY:
+            p_env_dir = p_env * max(wi_l[2], 0.0) / math.pi
+        elif env_kind == ENV_MAP:
+            p_env_dir = p_env * map_pdf(env_params, env_row_cdf, env_col_cdf, wix, wiy, wiz)
+    prev_env_pdf[pid] = p_env_dir
+    prev_delta[pid] = delta
+    vertex[pid] = v_idx + 1
+    side = 1.0 if cos_gi > 0.0 else -1.0
+    ox = px + side * eps * gx
+    oy = py + side * eps * gy
+    oz = pz + side * eps * gz
+    next_d64[k, 0] = wix
+    next_d64[k, 1] = wiy
+    next_d64[k, 2] = wiz
+    next_o32[k, 0] = ox
+    next_o32[k, 1] = oy
+    next_o32[k, 2] = oz
+    next_d32[k, 0] = wix
+    next_d32[k, 1] = wiy
+    next_d32[k, 2] = wiz
+    next_alive[k] = True
+
+
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
 def shade(
     # scene
     tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
@@ -137,256 +402,116 @@ def shade(
     of its BSDF density ``prev_pdf`` against the environment's ``prev_env_pdf`` (both recorded at
     the vertex that sampled it).
     """
-    n_active = active.shape[0]
-    n_emit = emitter_tri.shape[0]
-    env_kind = int(env_params[ENV_KIND])
-    env_on = env_kind != ENV_NONE
-    p_env = env_params[ENV_SELECT]
-    for k in prange(n_active):
-        pid = active[k]
-        next_alive[k] = False
-        sh_has[k] = False
-        v_idx = vertex[pid]
-        ecls = emit_class[pid]
-        prim = hit_prim[k]
-        tr = throughput[pid, 0]
-        tg = throughput[pid, 1]
-        tb = throughput[pid, 2]
-        dx = ray_d64[k, 0]
-        dy = ray_d64[k, 1]
-        dz = ray_d64[k, 2]
-        if prim < 0:  # escaped: the environment
-            if env_on and recorded(ecls, record_mask):
-                lr, lg, lb = env_radiance(env_params, env_texels, dx, dy, dz)
-                w = 1.0
-                if v_idx > 1 and not prev_delta[pid] and p_env > 0.0:
-                    w = mis_power(prev_pdf[pid], prev_env_pdf[pid])
-                acc[pid, ecls, 0] += tr * lr * w
-                acc[pid, ecls, 1] += tg * lg * w
-                acc[pid, ecls, 2] += tb * lb * w
-            continue
-        m = tri_material[prim]
-        bu = np.float64(hit_u[k])
-        bv = np.float64(hit_v[k])
-        bw = 1.0 - bu - bv
-        px, py, pz = interpolate3(tri_vertices, prim, bw, bu, bv)
-        gx = tri_geo_normal[prim, 0]
-        gy = tri_geo_normal[prim, 1]
-        gz = tri_geo_normal[prim, 2]
-        wox = -dx
-        woy = -dy
-        woz = -dz
-        cos_go = _dot(gx, gy, gz, wox, woy, woz)
-        tu, tv = interpolate2(tri_uvs, prim, bw, bu, bv)
+    for k in prange(active.shape[0]):
+        shade_vertex(k, active[k],
+                     tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+                     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+                     env_params, env_texels, env_row_cdf, env_col_cdf, eps,
+                     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
+                     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+                     ray_d64, hit_t, hit_prim, hit_u, hit_v,
+                     next_d64, next_o32, next_d32, next_alive,
+                     sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class)
 
-        # Emission reaching the previous vertex (or the camera), times the emission texture there.
-        er = materials[m, L.EMIT]
-        eg = materials[m, L.EMIT + 1]
-        eb = materials[m, L.EMIT + 2]
-        if (er > 0.0 or eg > 0.0 or eb > 0.0) and recorded(ecls, record_mask):
-            if cos_go > 0.0 or materials[m, L.TWO_SIDED_EMIT] > 0.5:
-                cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
-                                            int(materials[m, L.TEX_E]) - 1, tu, tv)
-                er *= cr
-                eg *= cg
-                eb *= cb
-                w = 1.0
-                if v_idx > 1 and not prev_delta[pid]:
-                    # The light pmf is per triangle (its power with the texture averaged over it);
-                    # a triangle that is no emitter (tri_light_pdf 0) is found by BSDF sampling alone.
-                    dist = hit_t[k]
-                    p_light = tri_light_pdf[prim] / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
-                    w = mis_power(prev_pdf[pid], p_light)
-                acc[pid, ecls, 0] += tr * er * w
-                acc[pid, ecls, 1] += tg * eg * w
-                acc[pid, ecls, 2] += tb * eb * w
 
-        lab = label[pid]
-        if v_idx > max_vertex or not reachable(lab, record_mask, first_lobe_mode):
-            continue
+# Rows of the megakernel's per-chunk counters: ClassCounts' rays, arrivals and hybrid_from
+# per class, then [closest-hit rays, shadow rays, 0, 0, 0].
+COUNT_RAYS = 0
+COUNT_ARRIVALS = 1
+COUNT_HYBRID_FROM = 2
+COUNT_TOTALS = 3
+_PATH_BLOCK = 16  # consecutive paths one thread follows before taking the next block
 
-        # Per-class survival (a progressive session's allocation): a path at the first vertex
-        # of its class (ID/IG/IS: the first indirect vertex; H: the first vertex after its
-        # lobes mixed) goes on with probability class_keep[class], weighted by the inverse.
-        # Everything before that vertex (D, the emission found from the visible point) is
-        # unaffected.  A class that is not recorded reaches this point only when H is (its
-        # paths may turn hybrid), and its probability then thins those H-only paths.
-        if v_idx == 2 or (lab == CLASS_H and ecls != CLASS_H):
-            qk = class_keep[lab]
-            if qk < 1.0:
-                if qk <= 0.0 or uniform(key[pid], vertex_dim(v_idx, DIM_CLASS_KEEP)) >= qk:
-                    continue
-                tr /= qk
-                tg /= qk
-                tb /= qk
 
-        # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
-        dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC
-        nx, ny, nz = interpolate3(tri_normals, prim, bw, bu, bv)
-        nl = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if nl > 1e-12:
-            nx /= nl
-            ny /= nl
-            nz /= nl
-        else:
-            nx, ny, nz = gx, gy, gz
-        if _dot(nx, ny, nz, gx, gy, gz) < 0.0:  # shading normal must share the geometric side
-            nx, ny, nz = -nx, -ny, -nz
-        if not dielectric and cos_go < 0.0:
-            gx, gy, gz = -gx, -gy, -gz
-            nx, ny, nz = -nx, -ny, -nz
-        if not dielectric and _dot(nx, ny, nz, wox, woy, woz) <= 0.0:
-            nx, ny, nz = gx, gy, gz  # wo below the shading hemisphere: fall back to flat shading
-        n = (nx, ny, nz)
-        t_ax, b_ax = shading_frame(materials, m, n, tri_vertices, tri_uvs, tri_geo_normal, prim)
-        wo_l = to_local(t_ax, b_ax, n, (wox, woy, woz))
+@njit(cache=True, _nrt=False)
+def _count_hit(counts, c, lab, ecls, v_idx, prim):
+    """One closest-hit ray of a path in the megakernel: ``ClassCounts.count_hits`` per ray."""
+    counts[c, COUNT_TOTALS, 0] += 1
+    if v_idx <= 2:
+        counts[c, COUNT_RAYS, 0] += 1
+    else:
+        counts[c, COUNT_RAYS, lab] += 1
+    if prim >= 0:
+        if v_idx == 2 and lab != CLASS_D:
+            counts[c, COUNT_ARRIVALS, lab] += 1
+        if lab == CLASS_H and ecls != CLASS_H:
+            counts[c, COUNT_ARRIVALS, CLASS_H] += 1
+            counts[c, COUNT_HYBRID_FROM, ecls] += 1
 
-        cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
-                                    int(materials[m, L.TEX_D]), tu, tv)
-        rho_d = (materials[m, L.RHO_D] * cr, materials[m, L.RHO_D + 1] * cg, materials[m, L.RHO_D + 2] * cb)
-        cr, cg, cb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
-                                    int(materials[m, L.TEX_G]) - 1, tu, tv)
-        rho_g = (materials[m, L.RHO_G] * cr, materials[m, L.RHO_G + 1] * cg, materials[m, L.RHO_G + 2] * cb)
-        pkey = key[pid]
 
-        # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted:
-        # the environment with probability p_env, else an emissive triangle.
-        u_pick = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK))
-        if p_env > 0.0 and u_pick < p_env and recorded(lab, record_mask):
-            ul = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U))
-            vl = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V))
-            if env_kind == ENV_SKY:  # cosine-weighted about the shading normal
-                wi_l = square_to_cosine_hemisphere(ul, vl)
-                lx, ly, lz = to_world(t_ax, b_ax, n, wi_l)
-                pdf_dir = wi_l[2] / math.pi
-            else:
-                lx, ly, lz, pdf_dir = map_sample(env_params, env_row_cdf, env_col_cdf, ul, vl)
-                wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
-            cos_g = _dot(gx, gy, gz, lx, ly, lz)
-            if pdf_dir > 0.0 and (dielectric or cos_g > 0.0):
-                fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
-                if fr > 0.0 or fg > 0.0 or fb > 0.0:
-                    er, eg, eb = env_radiance(env_params, env_texels, lx, ly, lz)
-                    if er > 0.0 or eg > 0.0 or eb > 0.0:
-                        p_light = p_env * pdf_dir
-                        w = mis_power(p_light, pdf_b)
-                        c = abs(wi_l[2]) * w / p_light
-                        nee_val[k, 0] = tr * fr * er * c
-                        nee_val[k, 1] = tg * fg * eg * c
-                        nee_val[k, 2] = tb * fb * eb * c
-                        nee_class[k] = lab
-                        side = 1.0 if cos_g > 0.0 else -1.0
-                        sh_o32[k, 0] = px + side * eps * gx
-                        sh_o32[k, 1] = py + side * eps * gy
-                        sh_o32[k, 2] = pz + side * eps * gz
-                        sh_d32[k, 0] = lx
-                        sh_d32[k, 1] = ly
-                        sh_d32[k, 2] = lz
-                        sh_t[k] = 1e30
-                        sh_has[k] = True
-        elif n_emit > 0 and recorded(lab, record_mask):
-            u_tri = (u_pick - p_env) / (1.0 - p_env) if p_env > 0.0 else u_pick
-            j = _pick_emitter(emitter_cdf, min(max(u_tri, 0.0), 1.0))
-            lt = emitter_tri[j]
-            b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
-                                                uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
-            b2 = 1.0 - b0 - b1
-            qx, qy, qz = interpolate3(tri_vertices, lt, b0, b1, b2)
-            lx = qx - px
-            ly = qy - py
-            lz = qz - pz
-            d2 = lx * lx + ly * ly + lz * lz
-            if d2 > 0.0:
-                dist = math.sqrt(d2)
-                lx /= dist
-                ly /= dist
-                lz /= dist
-                lm = tri_material[lt]
-                cos_l = -_dot(tri_geo_normal[lt, 0], tri_geo_normal[lt, 1], tri_geo_normal[lt, 2], lx, ly, lz)
-                if materials[lm, L.TWO_SIDED_EMIT] > 0.5:
-                    cos_l = abs(cos_l)
-                cos_g = _dot(gx, gy, gz, lx, ly, lz)
-                # Emission of the texel actually sampled (the pdf is the triangle pmf's).
-                lu, lv = interpolate2(tri_uvs, lt, b0, b1, b2)
-                er, eg, eb = texture_factor(tex_data, tex_offset, tex_width, tex_height,
-                                            int(materials[lm, L.TEX_E]) - 1, lu, lv)
-                lit = er > 0.0 or eg > 0.0 or eb > 0.0
-                if lit and cos_l > 1e-9 and (dielectric or cos_g > 0.0):
-                    wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
-                    fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
-                    if fr > 0.0 or fg > 0.0 or fb > 0.0:
-                        p_light = tri_light_pdf[lt] / tri_area[lt] * d2 / cos_l
-                        w = mis_power(p_light, pdf_b)
-                        c = abs(wi_l[2]) * w / p_light
-                        nee_val[k, 0] = tr * fr * materials[lm, L.EMIT] * er * c
-                        nee_val[k, 1] = tg * fg * materials[lm, L.EMIT + 1] * eg * c
-                        nee_val[k, 2] = tb * fb * materials[lm, L.EMIT + 2] * eb * c
-                        nee_class[k] = lab
-                        side = 1.0 if cos_g > 0.0 else -1.0
-                        sh_o32[k, 0] = px + side * eps * gx
-                        sh_o32[k, 1] = py + side * eps * gy
-                        sh_o32[k, 2] = pz + side * eps * gz
-                        sh_d32[k, 0] = lx
-                        sh_d32[k, 1] = ly
-                        sh_d32[k, 2] = lz
-                        sh_t[k] = dist - 4.0 * eps
-                        sh_has[k] = sh_t[k] > 0.0
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
+def trace_paths(
+    rtc_scene, rayhits,
+    # scene
+    tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+    materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+    env_params, env_texels, env_row_cdf, env_col_cdf,
+    eps,
+    # estimator parameters
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep, first_hit_given,
+    # per-path state (indexed by path id), the camera rays in ray_*
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+    ray_d64, ray_o32, ray_d32, hit_t, hit_prim, hit_u, hit_v,
+    next_d64, next_o32, next_d32, next_alive,
+    sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
+    counts,
+):
+    """The whole loop of :class:`tracer.integrator.Integrator` for ``n`` paths at once: each
+    path is followed to its end in one thread, Embree called ray by ray
+    (``tracer.embree_native``), with no compaction between bounces.
 
-        # Russian roulette on the throughput, after a minimum depth; unbiased (divide by survival).
-        if v_idx >= rr_start:
-            q = min(0.95, max(tr, max(tg, tb)))
-            if q <= 0.0 or uniform(pkey, vertex_dim(v_idx, DIM_ROULETTE)) >= q:
-                continue
-            tr /= q
-            tg /= q
-            tb /= q
-
-        # BSDF sampling: only the first lobe is restricted (dedicated estimators).
-        mask = first_mask if v_idx == 1 else L.ALL_LOBES
-        wi_l, wr, wg, wb, pdf_s, lobe, delta = bsdf_sample_rho(
-            materials, m, rho_d, rho_g, wo_l, mask,
-            uniform(pkey, vertex_dim(v_idx, DIM_LOBE)),
-            uniform(pkey, vertex_dim(v_idx, DIM_DIR_U)),
-            uniform(pkey, vertex_dim(v_idx, DIM_DIR_V)))
-        if lobe == 0 or not (wr > 0.0 or wg > 0.0 or wb > 0.0):
-            continue
-        wix, wiy, wiz = to_world(t_ax, b_ax, n, wi_l)
-        cos_gi = _dot(gx, gy, gz, wix, wiy, wiz)
-        if not dielectric and cos_gi <= 0.0:
-            continue  # shading-normal sample that would pass through the surface
-        new_label = next_label(lab, lobe, first_lobe_mode)
-        if not (recorded(lab, record_mask) or reachable(new_label, record_mask, first_lobe_mode)):
-            continue
-        throughput[pid, 0] = tr * wr
-        throughput[pid, 1] = tg * wg
-        throughput[pid, 2] = tb * wb
-        emit_class[pid] = lab
-        label[pid] = new_label
-        prev_pdf[pid] = pdf_s
-        # The environment's next-event density of this direction at this vertex, for MIS on escape.
-        p_env_dir = 0.0
-        if p_env > 0.0 and not delta:
-            if env_kind == ENV_SKY:
-                p_env_dir = p_env * max(wi_l[2], 0.0) / math.pi
-            elif env_kind == ENV_MAP:
-                p_env_dir = p_env * map_pdf(env_params, env_row_cdf, env_col_cdf, wix, wiy, wiz)
-        prev_env_pdf[pid] = p_env_dir
-        prev_delta[pid] = delta
-        vertex[pid] = v_idx + 1
-        side = 1.0 if cos_gi > 0.0 else -1.0
-        ox = px + side * eps * gx
-        oy = py + side * eps * gy
-        oz = pz + side * eps * gz
-        next_d64[k, 0] = wix
-        next_d64[k, 1] = wiy
-        next_d64[k, 2] = wiz
-        next_o32[k, 0] = ox
-        next_o32[k, 1] = oy
-        next_o32[k, 2] = oz
-        next_d32[k, 0] = wix
-        next_d32[k, 1] = wiy
-        next_d32[k, 2] = wiz
-        next_alive[k] = True
+    Every stage is the wavefront's (the same :func:`shade_vertex`, the shadow ray resolved
+    right after the vertex that cast it), so the film gets bit-identical sums.  Path ``i`` uses
+    slot ``i`` of every array.  first_hit_given : the hits of the camera rays are in ``hit_*``
+    already (shared by several estimators: not traced or counted again).
+    rayhits : ``embree_native.rayhit_buffers(chunks)``.
+    counts : (chunks, 4, 5) int64, zeroed, one row block per chunk of paths (chunk c takes the blocks of ``_PATH_BLOCK`` paths c, c + chunks, ...: interleaved,
+    so every thread gets a fair share of long and short paths); rows as ``COUNT_*``.
+    """
+    n = key.shape[0]
+    chunks = counts.shape[0]
+    blocks = (n + _PATH_BLOCK - 1) // _PATH_BLOCK
+    for c in prange(chunks):
+        f, u, addr = rayhit_view(rayhits, c)
+        for blk in range(c, blocks, chunks):
+            for pid in range(blk * _PATH_BLOCK, min(n, (blk + 1) * _PATH_BLOCK)):
+                given = first_hit_given
+                while True:
+                    if given:  # the camera ray's hit is already in hit_* (shared primary)
+                        given = False
+                    else:
+                        t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ray_o32[pid, 0], ray_o32[pid, 1],
+                                                     ray_o32[pid, 2], ray_d32[pid, 0], ray_d32[pid, 1],
+                                                     ray_d32[pid, 2])
+                        hit_t[pid] = t
+                        hit_prim[pid] = prim
+                        hit_u[pid] = bu
+                        hit_v[pid] = bv
+                        _count_hit(counts, c, label[pid], emit_class[pid], vertex[pid], prim)
+                    shade_vertex(pid, pid,
+                                 tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area,
+                                 tri_light_pdf, materials, tex_data, tex_offset, tex_width, tex_height,
+                                 emitter_tri, emitter_cdf, env_params, env_texels, env_row_cdf, env_col_cdf, eps,
+                                 record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
+                                 key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+                                 ray_d64, hit_t, hit_prim, hit_u, hit_v,
+                                 next_d64, next_o32, next_d32, next_alive,
+                                 sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class)
+                    if sh_has[pid]:
+                        cls = nee_class[pid]
+                        counts[c, COUNT_TOTALS, 1] += 1
+                        counts[c, COUNT_RAYS, cls] += 1
+                        if not occluded1(rtc_scene, f, u, addr, sh_o32[pid, 0], sh_o32[pid, 1], sh_o32[pid, 2],
+                                         sh_d32[pid, 0], sh_d32[pid, 1], sh_d32[pid, 2], sh_t[pid]):
+                            acc[pid, cls, 0] += nee_val[pid, 0]
+                            acc[pid, cls, 1] += nee_val[pid, 1]
+                            acc[pid, cls, 2] += nee_val[pid, 2]
+                    if not next_alive[pid]:
+                        break
+                    for j in range(3):
+                        ray_d64[pid, j] = next_d64[pid, j]
+                        ray_o32[pid, j] = next_o32[pid, j]
+                        ray_d32[pid, j] = next_d32[pid, j]
 
 
 @njit(cache=True)

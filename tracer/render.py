@@ -1,6 +1,6 @@
 """One-call rendering by components: ``render(scene, view, spp=64)``.
 
-Two ways to spend the samples (``estimators``):
+Three ways to spend the samples (``estimators``):
 
 * ``separate`` (the default of :func:`render`): each component gets its own estimator and
   sample budget (DESIGN.md section 3): D from the direct estimator, ID / IG / IS from the
@@ -16,6 +16,15 @@ Two ways to spend the samples (``estimators``):
   instead of once per estimator; a component gets fewer useful samples per path than
   its dedicated estimator would (the path chose one lobe), which is what
   ``pic speed --compare`` measures.
+
+* ``shared-primary``: ``separate``'s estimators, but one camera ray and first hit per pixel
+  sample feeds all of them (``Integrator.trace_shared_primary``), and a dedicated estimator
+  traces on only from hits whose material has its lobe (elsewhere its sample is exactly
+  zero: no G-buffer selection or probes are needed).  Beyond the first hit every estimator
+  draws its own random numbers, so the components are independent given the position in
+  the pixel; that shared position correlates them at a pixel (edges, texture detail).
+  :meth:`RenderResult.mean_variance` of gold sums the components' variances and leaves that
+  covariance out: ``tests/test_shared_primary.py`` measures how much it misses.
 
 gold = D + ID + IG + IS + H, silver = D + ID + IG + IS.
 """
@@ -45,7 +54,7 @@ class RenderResult:
     components: tuple[str, ...]  # components the scene has
     films: dict[str, Film]  # estimator name -> film ("D", "ID", "IG", "IS", "full")
     gbuffer: GBuffer
-    estimators: str = "separate"  # "shared": every component is the full film's routed class
+    estimators: str = "separate"  # or "shared" (every component is the full film's routed class), "shared-primary"
     survival: dict[str, float] = field(default_factory=dict)  # shared: q_c of each recorded class
     stats: dict[str, TraceStats] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
@@ -76,7 +85,8 @@ class RenderResult:
     def mean_variance(self, name: str) -> np.ndarray:
         """(H, W, 3) variance of the mean of a component (or gold/silver: the sum of the parts'
         variances, exact for independent estimators; with ``shared`` the classes of one path
-        are correlated and the sum is only an estimate)."""
+        are correlated, and with ``shared-primary`` the estimators share the position in the
+        pixel, so the sum is only an estimate)."""
         if name in ("gold", "silver"):
             parts = COMPONENTS if name == "gold" else COMPONENTS[:-1]
             return sum(self.mean_variance(c) for c in parts)
@@ -259,7 +269,7 @@ def warm_up(integrator: Integrator, estimator, camera) -> float:
     return time.perf_counter() - t0
 
 
-ESTIMATOR_MODES = ("separate", "shared")
+ESTIMATOR_MODES = ("separate", "shared", "shared-primary")
 
 
 def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str, int],
@@ -320,6 +330,52 @@ def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed:
     return result
 
 
+def _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
+                           progress: bool, routed: bool) -> RenderResult:
+    """The ``shared-primary`` mode of :func:`render`: ``separate``'s estimators, one camera ray
+    and first hit per pixel sample for all of them (``Integrator.trace_shared_primary``).
+
+    Sample s of a pixel is traced by every estimator whose spp exceeds s, so the estimators
+    share their first min(spp) samples' positions in the pixel.
+    """
+    result = RenderResult(v.width, v.height, have, {}, gb, estimators="shared-primary")
+    names = [c for c in wanted if c != "H"]
+    if "H" in wanted or routed:
+        names.append("full")
+    spp = {n: spp_of["H" if n == "full" else n] for n in names}
+    names = [n for n in names if spp[n] > 0]
+    ests = {n: make_estimator(n, have) for n in names}
+    for est in ests.values():
+        result.warmup_seconds += warm_up(integrator, est, cam)
+    for n in names:
+        result.films[n] = Film.empty(ests[n].records, v.width, v.height)
+        result.stats[n] = TraceStats()
+        result.spp[n] = spp[n]
+    pixels = np.arange(v.width * v.height)
+    bar = None
+    if progress and names:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(pixels.size * sum(spp.values())), unit="path", unit_scale=True,
+                   desc=f"{scene.name}:{v.name}", mininterval=0.5)
+    t0 = time.perf_counter()
+    s0 = 0
+    for s1 in sorted({spp[n] for n in names}):
+        group = [n for n in names if spp[n] >= s1]
+        for pix, sample in sample_batches(pixels, s0, s1 - s0, integrator.batch):
+            stats = integrator.trace_shared_primary([ests[n] for n in group], cam, pix, sample,
+                                                    [result.films[n] for n in group], seed=seed,
+                                                    progress=bar.update if bar else None)
+            for n, st in zip(group, stats):
+                result.stats[n].add(st)
+        s0 = s1
+    if bar:
+        bar.close()
+    # One clock for all: the estimators' paths are interleaved batch by batch.
+    result.seconds["shared-primary"] = time.perf_counter() - t0
+    return result
+
+
 def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DEFAULT_SPP,
            components=None, seed: int = 0, classification: str = "pure", max_bounces: int = 4,
            resolution=None, progress: bool = False, integrator: Integrator | None = None,
@@ -333,8 +389,9 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     classification : "pure" (paper; H = mixed eye-side lobes) or "first-lobe" (H empty)
     routed : also run the full tracer when H is not wanted (its routed classes, for comparison);
       it runs anyway whenever H is rendered (``separate`` only).
-    estimators : "separate" (one estimator per component) or "shared" (one camera path per
-      sample for every component; the module docstring says how spp becomes survival).
+    estimators : "separate" (one estimator per component), "shared" (one camera path per
+      sample for every component; the module docstring says how spp becomes survival) or
+      "shared-primary" (separate estimators sharing each sample's camera ray and first hit).
     Compilation of the kernels (first use in a process) is done before any timing starts and
     reported as ``RenderResult.warmup_seconds``.
     """
@@ -358,6 +415,9 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
 
     if estimators == "shared":
         return _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed, progress=progress)
+    if estimators == "shared-primary":
+        return _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed,
+                                      progress=progress, routed=routed)
 
     jobs = []  # (estimator name, fully sampled pixels, probed pixels, spp)
     for c in wanted:

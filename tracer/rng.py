@@ -60,15 +60,21 @@ def _mix64_np(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
+def path_keys(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray) -> np.ndarray:
+    """numpy twin of ``path_key`` for whole arrays: (n,) uint64 keys."""
+    with np.errstate(over="ignore"):
+        k = _mix64_np(np.uint64(seed) * _GOLDEN + np.uint64(stream))
+        k = _mix64_np(k ^ (np.asarray(pixel).astype(np.uint64) * _C1))
+        return _mix64_np(k ^ (np.asarray(sample).astype(np.uint64) * _C2))
+
+
 def uniform_array(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray, dim: int) -> np.ndarray:
     """numpy twin of ``uniform(path_key(seed, stream, pixel, sample), dim)`` for whole arrays.
 
     Used outside the kernels for per-sample decisions (e.g. which skipped pixels are
     probed) that must be as reproducible as the paths themselves.
     """
+    k = path_keys(seed, stream, pixel, sample)
     with np.errstate(over="ignore"):
-        k = _mix64_np(np.uint64(seed) * _GOLDEN + np.uint64(stream))
-        k = _mix64_np(k ^ (np.asarray(pixel).astype(np.uint64) * _C1))
-        k = _mix64_np(k ^ (np.asarray(sample).astype(np.uint64) * _C2))
         z = _mix64_np(k + np.uint64(dim + 1) * _GOLDEN)
     return (z >> np.uint64(11)).astype(np.float64) * _INV_2_53

@@ -21,7 +21,7 @@ def interpolate2(corners, prim, bw, bu, bv):
             bw * corners[prim, 0, 1] + bu * corners[prim, 1, 1] + bv * corners[prim, 2, 1])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def triangle_tangent(tri_vertices, tri_uvs, tri_geo_normal, prim):
     """Tangent direction (not normalised) of triangle ``prim`` for anisotropic lobes.
 
@@ -77,7 +77,7 @@ def is_anisotropic(materials, m):
     return (model == L.WARD or model == L.GGX) and materials[m, L.ALPHA_X] != materials[m, L.ALPHA_Y]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def shading_frame(materials, m, n, tri_vertices, tri_uvs, tri_geo_normal, prim):
     """``(t, b)`` completing the unit shading normal ``n`` at a hit on triangle ``prim``.
 

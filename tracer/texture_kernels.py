@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _texel(data, offset, width, height, k, i, j):
     """Texel at column i, row j from the bottom, with wrap (repeat) addressing."""
     w = width[k]
@@ -23,7 +23,7 @@ def _texel(data, offset, width, height, k, i, j):
     return data[t, 0], data[t, 1], data[t, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def sample_texture(data, offset, width, height, k, u, v):
     """Bilinearly interpolated linear RGB of texture ``k`` at (u, v), repeat addressing.
 

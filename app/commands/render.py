@@ -39,10 +39,11 @@ def register(sub) -> None:
                    help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes, H empty")
     p.add_argument("--exposure", type=float, default=None,
                    help="PNG exposure in stops [default: automatic, from the rendered sum]")
-    p.add_argument("--sampling", choices=("shared", "separate"), default="shared",
+    p.add_argument("--sampling", choices=("shared", "separate", "shared-primary"), default="shared",
                    help="shared: one camera path per sample serves every component (the full tracer, "
                    "each contribution routed to its class; per-component spp become survival "
-                   "probabilities); separate: one independent estimator per component, as the paper")
+                   "probabilities); separate: one independent estimator per component, as the paper; "
+                   "shared-primary: separate's estimators sharing each sample's camera ray and first hit")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.set_defaults(func=run)
 
@@ -187,6 +188,9 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
     components; ``full`` is the routing path tracer whose H class is the H image (``serves``).
     With ``--sampling shared`` only ``full`` runs and serves every component; its ``spp`` is
     camera paths per pixel and ``survival`` each class's q_c (expected spp = q_c x spp).
+    With ``--sampling shared-primary`` the estimators' paths are interleaved batch by batch, so
+    one clock covers them all (each estimator's ``seconds`` is null) and D's rays include the
+    shared camera rays.
     """
     shared = result.estimators == "shared"
     per = {}
@@ -194,7 +198,7 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
     for name, st in result.stats.items():
         rays = st.rays + st.shadow_rays
         total_rays += rays
-        secs = result.seconds.get(name, 0.0)
+        secs = result.seconds.get(name)
         per[name] = {
             "serves": (list(result.films[name].names) if shared else ["H"]) if name == "full" else [name],
             "spp": result.spp.get(name, 0),
@@ -202,9 +206,9 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
             "paths": st.paths,
             "rays": st.rays,
             "shadow_rays": st.shadow_rays,
-            "seconds": round(secs, 4),
-            "rays_per_second": round(rays / secs, 1) if secs > 0 else None,
-            "paths_per_second": round(st.paths / secs, 1) if secs > 0 else None,
+            "seconds": round(secs, 4) if secs is not None else None,
+            "rays_per_second": round(rays / secs, 1) if secs else None,
+            "paths_per_second": round(st.paths / secs, 1) if secs else None,
             "discarded_samples": st.discarded,
         }
         if shared and name == "full":

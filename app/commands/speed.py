@@ -35,10 +35,12 @@ def register(sub) -> None:
                    help="equal-time comparison against Mitsuba 3 llvm_ad_rgb (needs the test extra)")
     p.add_argument("--seconds", type=float, default=4.0,
                    help="--compare: timed wall-clock seconds per render (equal for every renderer)")
-    p.add_argument("--pic", default="gold,gold-separate,full",
+    p.add_argument("--pic", default="gold,gold-separate,gold-primary,full",
                    help="--compare: pic renderers: gold (as pic render makes it: shared sampling, one "
                    "camera path per sample for every component), gold-separate (one estimator per "
-                   "component, pic render --sampling separate), full (the routing path tracer alone)")
+                   "component, pic render --sampling separate), gold-primary (those estimators sharing "
+                   "each sample's camera ray and first hit, --sampling shared-primary), full (the "
+                   "routing path tracer alone)")
     p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
                    help="--compare: samples per pixel of the cached reference (two independent halves)")
     p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4,

@@ -1,0 +1,127 @@
+"""Embree called from the kernels (``tracer.embree_native``) and the megakernel loop.
+
+The megakernel follows each path to its end in one thread and the wavefront loop runs one
+stage at a time over the whole batch; both run the same shading code in the same order per
+path, so their films must agree bit for bit, as must the ray and class counts.  The native
+Embree queries must return exactly what embreex returns for the same rays.
+"""
+import numpy as np
+import pytest
+
+from tracer.bvh import Bvh
+from tracer.camera import camera_basis
+from tracer.environment import Environment
+from tracer.estimators import make_estimator, scene_components
+from tracer.film import Film
+from tracer.integrator import ClassCounts, Integrator
+from tracer.scene_file import load_scene
+
+from scene_builders import box_inward, make_scene, material, quad
+from tracer.scene import View
+
+pytestmark = pytest.mark.skipif(not load_scene("cornell").bvh.native, reason="Embree not callable natively here")
+
+
+def _random_rays(tri, n, seed):
+    rng = np.random.default_rng(seed)
+    pts = tri.reshape(-1, 3)
+    lo, hi = pts.min(0), pts.max(0)
+    o = (lo + (hi - lo) * (0.05 + 0.9 * rng.random((n, 3)))).astype(np.float32)
+    d = rng.normal(size=(n, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    return o, d
+
+
+@pytest.mark.parametrize("name", ["cornell", "kitchen"])
+def test_native_queries_equal_embreex(name):
+    tri = load_scene(name).tri_vertices
+    native, wrapped = Bvh(tri, native=True), Bvh(tri, native=False)
+    assert native.native is not None and wrapped.native is None
+    n = 20000
+    o, d = _random_rays(tri, n, 1)
+    got = [np.zeros(n, np.float32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)]
+    ref = [np.zeros(n, np.float32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)]
+    native.intersect(o, d, *got)
+    wrapped.intersect(o, d, *ref)
+    hit = ref[1] >= 0
+    assert 0.2 < hit.mean() <= 1.0
+    np.testing.assert_array_equal(got[1], ref[1])
+    for g, r in zip((got[0], got[2], got[3]), (ref[0], ref[2], ref[3])):
+        np.testing.assert_array_equal(g[hit], r[hit])
+    # Shadow rays to half of each hit distance (unblocked) and beyond it (blocked), and to misses.
+    tmax = np.where(hit, ref[0] * np.where(np.arange(n) % 2 == 0, 0.5, 1.5), 1e30).astype(np.float32)
+    kept = tmax.copy()
+    b_native, b_wrapped = np.zeros(n, np.bool_), np.zeros(n, np.bool_)
+    native.occluded(o, d, tmax, b_native)
+    wrapped.occluded(o, d, tmax, b_wrapped)
+    np.testing.assert_array_equal(b_native, b_wrapped)
+    np.testing.assert_array_equal(tmax, kept)  # the caller's distances are never written
+    assert b_native[hit & (np.arange(n) % 2 == 1)].mean() > 0.99 and not b_native[~hit].any()
+
+
+def _env_scene():
+    """An open box under an environment map: escapes, map NEE and MIS on escape, all lobes."""
+    mats = [material(rho_d=(0.5, 0.4, 0.3)), material(rho_d=(0.2, 0.2, 0.2), rho_g=(0.5, 0.5, 0.5), glossy=3,
+                                                     alpha=0.2),
+            material(rho_s=(0.9, 0.9, 0.9), specular=1)]
+    tris = box_inward((-1, -1, -1), (1, 1, 1))[:-2]  # no ceiling
+    tris += quad((-0.5, -0.99, -0.5), (1, 0, 0), (0, 0, 1))
+    tri_mat = [0] * 8 + [1] * 2 + [2] * (len(tris) - 10)
+    img = np.full((16, 32, 3), 0.2)
+    img[2:4, 10:12] = 40.0  # a sun
+    view = View("main", np.array([0.0, 0.0, 0.9]), np.array([0.0, -0.3, -1.0]), np.array([0.0, 1.0, 0.0]),
+                70.0, 32, 24)
+    scene = make_scene(tris, mats, tri_mat, {"main": view}, name="env-box")
+    scene.set_environment(Environment("map", texels=img))
+    assert scene.env_select > 0.0
+    return scene
+
+
+def _scene(name):
+    return _env_scene() if name == "env-box" else load_scene(name)
+
+
+@pytest.mark.parametrize("name,estimator,keep,weighted", [
+    ("cornell-glossy", "full", None, False),
+    ("cornell-glossy", "IG", None, False),
+    ("kitchen", "full", (1.0, 0.5, 0.25, 1.0, 0.5), True),
+    ("env-box", "full", (1.0, 0.7, 0.6, 0.5, 0.8), False),
+    ("env-box", "D", None, False),
+])
+def test_megakernel_equals_wavefront_bit_for_bit(name, estimator, keep, weighted):
+    scene = _scene(name)
+    view = scene.view(None).with_resolution(40, 30) if name != "env-box" else scene.view(None)
+    cam = camera_basis(view)
+    comps = scene_components(scene.lobes_present())
+    est = make_estimator(estimator, comps)
+    n = view.width * view.height
+    spp = 3
+    pix = np.tile(np.arange(n), spp)
+    smp = np.repeat(np.arange(spp), n)
+    weight = np.linspace(0.5, 2.0, pix.size)
+    results = {}
+    for loop in ("wavefront", "megakernel"):
+        integ = Integrator(scene, loop=loop, batch_size=1000)  # several batches, a short last one
+        integ.class_counts = ClassCounts()
+        film = Film.empty(est.records, view.width, view.height, weighted=weighted)
+        cw = np.array([1.0, 2.0, 0.5, 1.5, 1.0]) if weighted else None
+        stats = integ.trace(est, cam, pix, smp, film, seed=7, weight=weight, class_keep=keep, class_weight=cw)
+        results[loop] = (film, stats, integ.class_counts)
+    (fa, sa, ca), (fb, sb, cb) = results["wavefront"], results["megakernel"]
+    assert sa.rays > sa.paths and (sa.rays, sa.shadow_rays, sa.paths, sa.discarded) == (
+        sb.rays, sb.shadow_rays, sb.paths, sb.discarded)
+    np.testing.assert_array_equal(fa.sum, fb.sum)
+    np.testing.assert_array_equal(fa.sumsq, fb.sumsq)
+    np.testing.assert_array_equal(fa.count, fb.count)
+    assert fa.sum.any()
+    for field in ("rays", "arrivals", "hybrid_from"):
+        np.testing.assert_array_equal(getattr(ca, field), getattr(cb, field))
+    assert ca.rays.sum() == sa.rays + sa.shadow_rays
+
+
+def test_default_loop_is_the_megakernel():
+    scene = load_scene("cornell")
+    assert Integrator(scene).loop == "megakernel"
+    assert Integrator(scene, loop="wavefront").loop == "wavefront"
+    with pytest.raises(ValueError, match="loop"):
+        Integrator(scene, loop="packets")

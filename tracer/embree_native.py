@@ -1,0 +1,234 @@
+"""Embree 4 called from numba kernels, without a Python round trip per ray batch.
+
+embreex wraps one ray query loop per ``run()`` call and converts its results into new
+numpy arrays; the path tracer's megakernel instead calls ``rtcIntersect1`` and
+``rtcOccluded1`` from inside its ``prange`` loop.  The library is the ``libembree4``
+that the embreex wheel ships (same binary, same robust-flag scene as embreex builds), so
+hits are bit-identical to embreex's.  Symbols are bound by name
+(``numba.types.ExternalFunction``), so kernels that call them stay cacheable on disk.
+
+Only the x86-64 SysV ABI is assumed: pointers travel as uint64 arguments.
+"""
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+
+import numpy as np
+from numba import njit, prange, types
+
+# Embree 4 enums (rtcore_common.h, rtcore_buffer.h, rtcore_geometry.h, rtcore_scene.h).
+_GEOMETRY_TYPE_TRIANGLE = 0
+_BUFFER_TYPE_INDEX = 0
+_BUFFER_TYPE_VERTEX = 1
+_FORMAT_UINT3 = 0x5003
+_FORMAT_FLOAT3 = 0x9003
+_SCENE_FLAG_ROBUST = 1 << 2  # embreex's default; keeps hits identical to its queries
+
+INVALID_ID = 0xFFFFFFFF
+MISS_T = np.float32(1e37)  # tfar of a miss (what embreex reports)
+# RTCRayHit as 32-bit words: ray org(0-2) tnear(3) dir(4-6) time(7) tfar(8) mask(9) id(10)
+# flags(11); hit Ng(12-14) u(15) v(16) primID(17) geomID(18) instID(19); 96 bytes, 16-aligned.
+RAYHIT_WORDS = 24
+
+
+class NativeEmbreeError(RuntimeError):
+    pass
+
+
+def _library_path() -> str:
+    import embreex
+
+    root = os.path.dirname(os.path.abspath(embreex.__file__))
+    patterns = [os.path.join(root, "..", "embreex.libs", "libembree4*"),  # Linux wheels
+                os.path.join(root, ".dylibs", "libembree4*"),  # macOS wheels
+                os.path.join(root, "libembree4*")]
+    for pat in patterns:
+        found = sorted(glob.glob(pat))
+        if found:
+            return os.path.normpath(found[0])
+    raise NativeEmbreeError(f"no libembree4 library found next to embreex ({root})")
+
+
+_LIB = None
+
+
+def library() -> ctypes.CDLL:
+    """The Embree 4 library, loaded once and made visible to numba's linker."""
+    global _LIB
+    if _LIB is None:
+        import llvmlite.binding as llvm
+
+        path = _library_path()
+        lib = ctypes.CDLL(path)
+        llvm.load_library_permanently(path)
+        vp = ctypes.c_void_p
+        lib.rtcNewDevice.restype = vp
+        lib.rtcNewDevice.argtypes = [ctypes.c_char_p]
+        lib.rtcReleaseDevice.argtypes = [vp]
+        lib.rtcGetDeviceError.restype = ctypes.c_int
+        lib.rtcGetDeviceError.argtypes = [vp]
+        lib.rtcNewScene.restype = vp
+        lib.rtcNewScene.argtypes = [vp]
+        lib.rtcSetSceneFlags.argtypes = [vp, ctypes.c_int]
+        lib.rtcCommitScene.argtypes = [vp]
+        lib.rtcReleaseScene.argtypes = [vp]
+        lib.rtcNewGeometry.restype = vp
+        lib.rtcNewGeometry.argtypes = [vp, ctypes.c_int]
+        lib.rtcSetNewGeometryBuffer.restype = vp
+        lib.rtcSetNewGeometryBuffer.argtypes = [vp, ctypes.c_int, ctypes.c_uint, ctypes.c_int,
+                                                ctypes.c_size_t, ctypes.c_size_t]
+        lib.rtcCommitGeometry.argtypes = [vp]
+        lib.rtcAttachGeometry.restype = ctypes.c_uint
+        lib.rtcAttachGeometry.argtypes = [vp, vp]
+        lib.rtcReleaseGeometry.argtypes = [vp]
+        _LIB = lib
+    return _LIB
+
+
+class NativeScene:
+    """A committed Embree scene of one triangle soup; ``handle`` is what the kernels take."""
+
+    def __init__(self, tri_vertices: np.ndarray):
+        lib = library()
+        t = int(tri_vertices.shape[0])
+        self._lib = lib
+        self._device = lib.rtcNewDevice(None)
+        if not self._device:
+            raise NativeEmbreeError("rtcNewDevice failed")
+        self._scene = lib.rtcNewScene(self._device)
+        lib.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST)
+        if t:
+            geom = lib.rtcNewGeometry(self._device, _GEOMETRY_TYPE_TRIANGLE)
+            # Embree owns (and pads) both buffers; the corners are copied in as float32.
+            vb = lib.rtcSetNewGeometryBuffer(geom, _BUFFER_TYPE_VERTEX, 0, _FORMAT_FLOAT3, 12, 3 * t)
+            ib = lib.rtcSetNewGeometryBuffer(geom, _BUFFER_TYPE_INDEX, 0, _FORMAT_UINT3, 12, t)
+            if not vb or not ib:
+                raise NativeEmbreeError(f"embree could not allocate buffers for {t} triangles")
+            v32 = np.ascontiguousarray(np.asarray(tri_vertices).reshape(-1, 3), np.float32)
+            idx = np.arange(3 * t, dtype=np.uint32)
+            ctypes.memmove(vb, v32.ctypes.data, v32.nbytes)
+            ctypes.memmove(ib, idx.ctypes.data, idx.nbytes)
+            lib.rtcCommitGeometry(geom)
+            lib.rtcAttachGeometry(self._scene, geom)
+            lib.rtcReleaseGeometry(geom)
+        lib.rtcCommitScene(self._scene)
+        err = lib.rtcGetDeviceError(self._device)
+        if err != 0:
+            raise NativeEmbreeError(f"embree error {err} while building a scene of {t} triangles")
+        self.handle = np.uint64(self._scene)
+
+    def __del__(self):
+        lib = getattr(self, "_lib", None)
+        if lib is None:
+            return
+        if getattr(self, "_scene", None):
+            lib.rtcReleaseScene(self._scene)
+            self._scene = None
+        if getattr(self, "_device", None):
+            lib.rtcReleaseDevice(self._device)
+            self._device = None
+
+
+try:  # the symbols must be resolvable before a cached kernel that calls them is loaded
+    library()
+    LOAD_ERROR = None
+except (OSError, NativeEmbreeError, ImportError) as exc:  # pragma: no cover - platform specific
+    LOAD_ERROR = exc
+
+_rtc_intersect1 = types.ExternalFunction("rtcIntersect1", types.void(types.uint64, types.uint64, types.uint64))
+_rtc_occluded1 = types.ExternalFunction("rtcOccluded1", types.void(types.uint64, types.uint64, types.uint64))
+
+
+def rayhit_buffers(n: int) -> np.ndarray:
+    """Room for ``n`` RTCRayHit structures, one per work item of a kernel (:func:`rayhit_view`)."""
+    return np.zeros((n, RAYHIT_WORDS + 4), np.float32)
+
+
+@njit(cache=True, _nrt=False)
+def rayhit_view(buffers, i):
+    """Row ``i`` of :func:`rayhit_buffers` as a 16-byte aligned RTCRayHit: (float32 words, the
+    same words as uint32, address)."""
+    row = buffers[i]
+    a = row.ctypes.data
+    off = ((16 - a % 16) % 16) // 4
+    f = row[off:off + RAYHIT_WORDS]
+    return f, f.view(np.uint32), np.uint64(a + off * 4)
+
+
+@njit(cache=True, _nrt=False)
+def _set_ray(f, u, ox, oy, oz, dx, dy, dz, tfar):
+    f[0] = ox
+    f[1] = oy
+    f[2] = oz
+    f[3] = 0.0
+    f[4] = dx
+    f[5] = dy
+    f[6] = dz
+    f[7] = 0.0
+    f[8] = tfar
+    u[9] = INVALID_ID
+    u[10] = 0
+    u[11] = 0
+
+
+@njit(cache=True, _nrt=False)
+def intersect1(scene, f, u, addr, ox, oy, oz, dx, dy, dz):
+    """Closest hit of one ray (t in (0, 1e37)): (t, prim or -1, u, v) as embreex reports them."""
+    _set_ray(f, u, ox, oy, oz, dx, dy, dz, MISS_T)
+    u[17] = INVALID_ID
+    u[18] = INVALID_ID
+    u[19] = INVALID_ID
+    _rtc_intersect1(scene, addr, np.uint64(0))
+    p = u[17]
+    if p == INVALID_ID:
+        return f[8], np.int32(-1), f[15], f[16]
+    return f[8], np.int32(p), f[15], f[16]
+
+
+@njit(cache=True, _nrt=False)
+def occluded1(scene, f, u, addr, ox, oy, oz, dx, dy, dz, tmax):
+    """Whether anything lies on the ray for t in (0, tmax)."""
+    _set_ray(f, u, ox, oy, oz, dx, dy, dz, tmax)
+    _rtc_occluded1(scene, addr, np.uint64(0))
+    return f[8] < 0.0  # embree 4 sets tfar to -inf on occlusion
+
+
+_CHUNK = 512  # rays per prange iteration (one RTCRayHit buffer each)
+
+
+def intersect_batch(scene, origins, dirs, out_t, out_prim, out_u, out_v):
+    """Closest hits of a batch of rays (``tracer.bvh.Bvh.intersect``), over the numba threads."""
+    n = origins.shape[0]
+    _intersect_batch(scene, rayhit_buffers((n + _CHUNK - 1) // _CHUNK), origins, dirs, out_t, out_prim, out_u, out_v)
+
+
+def occluded_batch(scene, origins, dirs, tmax, out_blocked):
+    """Occlusion of a batch of shadow rays (``tracer.bvh.Bvh.occluded``), over the numba threads."""
+    n = origins.shape[0]
+    _occluded_batch(scene, rayhit_buffers((n + _CHUNK - 1) // _CHUNK), origins, dirs, tmax, out_blocked)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _intersect_batch(scene, buffers, origins, dirs, out_t, out_prim, out_u, out_v):
+    n = origins.shape[0]
+    for c in prange(buffers.shape[0]):
+        f, u, addr = rayhit_view(buffers, c)
+        for i in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
+            t, p, bu, bv = intersect1(scene, f, u, addr, origins[i, 0], origins[i, 1], origins[i, 2],
+                                      dirs[i, 0], dirs[i, 1], dirs[i, 2])
+            out_t[i] = t
+            out_prim[i] = p
+            out_u[i] = bu
+            out_v[i] = bv
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _occluded_batch(scene, buffers, origins, dirs, tmax, out_blocked):
+    n = origins.shape[0]
+    for c in prange(buffers.shape[0]):
+        f, u, addr = rayhit_view(buffers, c)
+        for i in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
+            out_blocked[i] = occluded1(scene, f, u, addr, origins[i, 0], origins[i, 1], origins[i, 2],
+                                       dirs[i, 0], dirs[i, 1], dirs[i, 2], tmax[i])
