@@ -113,21 +113,23 @@ def _pick_emitter(cdf, u):
     return lo
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def shade_vertex(
-    k, pid,
-    tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
-    materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
-    env_params, env_texels, env_row_cdf, env_col_cdf,
-    eps,
-    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
-    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
-    ray_d64, hit_t, hit_prim, hit_u, hit_v,
-    next_d64, next_o32, next_d32, next_alive,
-    sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
-):
+@njit(cache=True, inline="always", error_model="numpy", _nrt=False)
+def shade_vertex(k, pid, scene, params, state, hits, outs):
     """Shade the hit of path ``pid`` held in slot ``k`` of the ray, hit and output arrays:
-    emission, next-event estimation, roulette, BSDF sampling (see :func:`shade`)."""
+    emission, next-event estimation, roulette, BSDF sampling (see :func:`shade`).
+
+    The arguments come packed in five tuples (``scene``, ``params``, ``state``, ``hits``,
+    ``outs``, in :func:`shade`'s order) so that the call stays under CPython's limit for plain
+    calls and numba can inline it: called out of line, passing some fifty arrays by value cost
+    as much as the shading itself.
+    """
+    (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+     env_params, env_texels, env_row_cdf, env_col_cdf, eps) = scene
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep = params
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc = state
+    ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
+    next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     n_emit = emitter_tri.shape[0]
     env_kind = int(env_params[ENV_KIND])
     env_on = env_kind != ENV_NONE
@@ -402,16 +404,29 @@ def shade(
     of its BSDF density ``prev_pdf`` against the environment's ``prev_env_pdf`` (both recorded at
     the vertex that sampled it).
     """
-    for k in prange(active.shape[0]):
-        shade_vertex(k, active[k],
-                     tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
-                     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
-                     env_params, env_texels, env_row_cdf, env_col_cdf, eps,
-                     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
-                     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
-                     ray_d64, hit_t, hit_prim, hit_u, hit_v,
-                     next_d64, next_o32, next_d32, next_alive,
-                     sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class)
+    n = active.shape[0]
+    for c in prange((n + _SHADE_CHUNK - 1) // _SHADE_CHUNK):
+        _shade_range(c * _SHADE_CHUNK, min(n, (c + 1) * _SHADE_CHUNK), active,
+                     (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+                      materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+                      env_params, env_texels, env_row_cdf, env_col_cdf, eps),
+                     (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep),
+                     (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc),
+                     (ray_d64, hit_t, hit_prim, hit_u, hit_v),
+                     (next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class))
+
+
+# Work items of the parallel kernels call a serial function per range of paths, which inlines
+# shade_vertex: numba's parallel loops lose writes made through arrays that an inlined
+# function unpacks from a tuple (numba 0.68), and an out-of-line call per vertex would pass
+# fifty arrays by value.
+_SHADE_CHUNK = 256
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _shade_range(k0, k1, active, scene, params, state, hits, outs):
+    for k in range(k0, k1):
+        shade_vertex(k, active[k], scene, params, state, hits, outs)
 
 
 # Rows of the megakernel's per-chunk counters: ClassCounts' rays, arrivals and hybrid_from
@@ -468,50 +483,58 @@ def trace_paths(
     counts : (chunks, 4, 5) int64, zeroed, one row block per chunk of paths (chunk c takes the blocks of ``_PATH_BLOCK`` paths c, c + chunks, ...: interleaved,
     so every thread gets a fair share of long and short paths); rows as ``COUNT_*``.
     """
+    for c in prange(counts.shape[0]):
+        _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d32,
+                     (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
+                      materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
+                      env_params, env_texels, env_row_cdf, env_col_cdf, eps),
+                     (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep),
+                     (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc),
+                     (ray_d64, hit_t, hit_prim, hit_u, hit_v),
+                     (next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d32, scene, params, state, hits,
+                 outs):
+    """Work item ``c`` of :func:`trace_paths`: its interleaved blocks of paths, each to its end."""
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc = state
+    ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
+    next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     n = key.shape[0]
     chunks = counts.shape[0]
     blocks = (n + _PATH_BLOCK - 1) // _PATH_BLOCK
-    for c in prange(chunks):
-        f, u, addr = rayhit_view(rayhits, c)
-        for blk in range(c, blocks, chunks):
-            for pid in range(blk * _PATH_BLOCK, min(n, (blk + 1) * _PATH_BLOCK)):
-                given = first_hit_given
-                while True:
-                    if given:  # the camera ray's hit is already in hit_* (shared primary)
-                        given = False
-                    else:
-                        t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ray_o32[pid, 0], ray_o32[pid, 1],
-                                                     ray_o32[pid, 2], ray_d32[pid, 0], ray_d32[pid, 1],
-                                                     ray_d32[pid, 2])
-                        hit_t[pid] = t
-                        hit_prim[pid] = prim
-                        hit_u[pid] = bu
-                        hit_v[pid] = bv
-                        _count_hit(counts, c, label[pid], emit_class[pid], vertex[pid], prim)
-                    shade_vertex(pid, pid,
-                                 tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area,
-                                 tri_light_pdf, materials, tex_data, tex_offset, tex_width, tex_height,
-                                 emitter_tri, emitter_cdf, env_params, env_texels, env_row_cdf, env_col_cdf, eps,
-                                 record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
-                                 key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
-                                 ray_d64, hit_t, hit_prim, hit_u, hit_v,
-                                 next_d64, next_o32, next_d32, next_alive,
-                                 sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class)
-                    if sh_has[pid]:
-                        cls = nee_class[pid]
-                        counts[c, COUNT_TOTALS, 1] += 1
-                        counts[c, COUNT_RAYS, cls] += 1
-                        if not occluded1(rtc_scene, f, u, addr, sh_o32[pid, 0], sh_o32[pid, 1], sh_o32[pid, 2],
-                                         sh_d32[pid, 0], sh_d32[pid, 1], sh_d32[pid, 2], sh_t[pid]):
-                            acc[pid, cls, 0] += nee_val[pid, 0]
-                            acc[pid, cls, 1] += nee_val[pid, 1]
-                            acc[pid, cls, 2] += nee_val[pid, 2]
-                    if not next_alive[pid]:
-                        break
-                    for j in range(3):
-                        ray_d64[pid, j] = next_d64[pid, j]
-                        ray_o32[pid, j] = next_o32[pid, j]
-                        ray_d32[pid, j] = next_d32[pid, j]
+    f, u, addr = rayhit_view(rayhits, c)
+    for blk in range(c, blocks, chunks):
+        for pid in range(blk * _PATH_BLOCK, min(n, (blk + 1) * _PATH_BLOCK)):
+            given = first_hit_given
+            while True:
+                if given:  # the camera ray's hit is already in hit_* (shared primary)
+                    given = False
+                else:
+                    t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ray_o32[pid, 0], ray_o32[pid, 1],
+                                                 ray_o32[pid, 2], ray_d32[pid, 0], ray_d32[pid, 1], ray_d32[pid, 2])
+                    hit_t[pid] = t
+                    hit_prim[pid] = prim
+                    hit_u[pid] = bu
+                    hit_v[pid] = bv
+                    _count_hit(counts, c, label[pid], emit_class[pid], vertex[pid], prim)
+                shade_vertex(pid, pid, scene, params, state, hits, outs)
+                if sh_has[pid]:
+                    cls = nee_class[pid]
+                    counts[c, COUNT_TOTALS, 1] += 1
+                    counts[c, COUNT_RAYS, cls] += 1
+                    if not occluded1(rtc_scene, f, u, addr, sh_o32[pid, 0], sh_o32[pid, 1], sh_o32[pid, 2],
+                                     sh_d32[pid, 0], sh_d32[pid, 1], sh_d32[pid, 2], sh_t[pid]):
+                        acc[pid, cls, 0] += nee_val[pid, 0]
+                        acc[pid, cls, 1] += nee_val[pid, 1]
+                        acc[pid, cls, 2] += nee_val[pid, 2]
+                if not next_alive[pid]:
+                    break
+                for j in range(3):
+                    ray_d64[pid, j] = next_d64[pid, j]
+                    ray_o32[pid, j] = next_o32[pid, j]
+                    ray_d32[pid, j] = next_d32[pid, j]
 
 
 @njit(cache=True)
