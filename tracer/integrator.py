@@ -25,7 +25,7 @@ DEFAULT_BATCH = 1 << 17
 PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (theirs are 1-5)
 LOOPS = ("megakernel", "wavefront")
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
-_MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (interleaved blocks of paths)
+_MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (contiguous ranges of paths)
 MEGAKERNEL_STAGES = ("camera", "paths", "flush")
 
 
@@ -210,7 +210,8 @@ class Integrator:
 
     def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, first_hit_given: bool = False) -> None:
         """Paths 0..m-1 (camera rays in ``ray_*``, and their hits in ``hit_*`` if
-        ``first_hit_given``) to their ends in ``path_kernels.trace_paths``."""
+        ``first_hit_given``) to their ends in ``path_kernels.trace_paths``, which also sets
+        their state (all but key and throughput)."""
         counts = np.zeros((_MEGAKERNEL_CHUNKS, 4, N_CLASSES), np.int64)
         trace_paths(self.bvh.handle, self._rayhits, *self._scene_args(),
                     estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
@@ -334,12 +335,12 @@ class Integrator:
                 self.throughput[:m] = 1.0
             else:
                 self.throughput[:m] = weight[start:start + m, None]
-            self._reset_paths(m)
             if self.loop == "megakernel" and self.ray_log is None:
                 clock.mark("camera")
                 self._trace_megakernel(estimator, keep, m)
                 clock.mark("paths")
             else:
+                self._reset_paths(m)
                 self._trace_wavefront(estimator, keep, m, clock)
             if film.weighted:
                 d = flush_paths_weighted(pix, self.acc[:m], slots, cw, film.sum, film.sumsq, film.count,
@@ -413,10 +414,10 @@ class Integrator:
                 self.hit_u[:k] = self.primary_u[sel]
                 self.hit_v[:k] = self.primary_v[sel]
                 self.throughput[:k] = 1.0
-                self._reset_paths(k)
                 if self.loop == "megakernel" and self.ray_log is None:
                     self._trace_megakernel(est, keep, k, first_hit_given=True)
                 else:
+                    self._reset_paths(k)
                     self._trace_wavefront(est, keep, k, _StageClock(self.stage_seconds), first_hit_given=True)
                 d = flush_paths(pix[sel], self.acc[:k], film_slots(est, film), film.sum, film.sumsq, film.count)
                 film.discarded += d

@@ -435,7 +435,6 @@ COUNT_RAYS = 0
 COUNT_ARRIVALS = 1
 COUNT_HYBRID_FROM = 2
 COUNT_TOTALS = 3
-_PATH_BLOCK = 16  # consecutive paths one thread follows before taking the next block
 
 
 @njit(cache=True, _nrt=False)
@@ -477,11 +476,13 @@ def trace_paths(
 
     Every stage is the wavefront's (the same :func:`shade_vertex`, the shadow ray resolved
     right after the vertex that cast it), so the film gets bit-identical sums.  Path ``i`` uses
-    slot ``i`` of every array.  first_hit_given : the hits of the camera rays are in ``hit_*``
-    already (shared by several estimators: not traced or counted again).
+    slot ``i`` of every array; the kernel sets every path's state at its camera vertex except
+    ``throughput`` (the caller's initial weights) and ``key``.  first_hit_given : the hits of
+    the camera rays are in ``hit_*`` already (shared by several estimators: not traced or
+    counted again).
     rayhits : ``embree_native.rayhit_buffers(chunks)``.
-    counts : (chunks, 4, 5) int64, zeroed, one row block per chunk of paths (chunk c takes the blocks of ``_PATH_BLOCK`` paths c, c + chunks, ...: interleaved,
-    so every thread gets a fair share of long and short paths); rows as ``COUNT_*``.
+    counts : (chunks, 4, 5) int64, zeroed, one row block per chunk of paths (chunk c takes the
+    contiguous paths c n / chunks .. (c + 1) n / chunks - 1); rows as ``COUNT_*``.
     """
     for c in prange(counts.shape[0]):
         _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d32,
@@ -497,44 +498,53 @@ def trace_paths(
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d32, scene, params, state, hits,
                  outs):
-    """Work item ``c`` of :func:`trace_paths`: its interleaved blocks of paths, each to its end."""
+    """Work item ``c`` of :func:`trace_paths`: its range of paths, each to its end."""
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc = state
     ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     n = key.shape[0]
     chunks = counts.shape[0]
-    blocks = (n + _PATH_BLOCK - 1) // _PATH_BLOCK
     f, u, addr = rayhit_view(rayhits, c)
-    for blk in range(c, blocks, chunks):
-        for pid in range(blk * _PATH_BLOCK, min(n, (blk + 1) * _PATH_BLOCK)):
-            given = first_hit_given
-            while True:
-                if given:  # the camera ray's hit is already in hit_* (shared primary)
-                    given = False
-                else:
-                    t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ray_o32[pid, 0], ray_o32[pid, 1],
-                                                 ray_o32[pid, 2], ray_d32[pid, 0], ray_d32[pid, 1], ray_d32[pid, 2])
-                    hit_t[pid] = t
-                    hit_prim[pid] = prim
-                    hit_u[pid] = bu
-                    hit_v[pid] = bv
-                    _count_hit(counts, c, label[pid], emit_class[pid], vertex[pid], prim)
-                shade_vertex(pid, pid, scene, params, state, hits, outs)
-                if sh_has[pid]:
-                    cls = nee_class[pid]
-                    counts[c, COUNT_TOTALS, 1] += 1
-                    counts[c, COUNT_RAYS, cls] += 1
-                    if not occluded1(rtc_scene, f, u, addr, sh_o32[pid, 0], sh_o32[pid, 1], sh_o32[pid, 2],
-                                     sh_d32[pid, 0], sh_d32[pid, 1], sh_d32[pid, 2], sh_t[pid]):
-                        acc[pid, cls, 0] += nee_val[pid, 0]
-                        acc[pid, cls, 1] += nee_val[pid, 1]
-                        acc[pid, cls, 2] += nee_val[pid, 2]
-                if not next_alive[pid]:
-                    break
-                for j in range(3):
-                    ray_d64[pid, j] = next_d64[pid, j]
-                    ray_o32[pid, j] = next_o32[pid, j]
-                    ray_d32[pid, j] = next_d32[pid, j]
+    for pid in range(c * n // chunks, (c + 1) * n // chunks):
+        # The path's state at its camera vertex, set here rather than by the caller so that
+        # its cache lines are fresh when the path needs them (a batch's state is ~20 MB).
+        label[pid] = CLASS_D
+        emit_class[pid] = CLASS_D
+        prev_pdf[pid] = 0.0
+        prev_env_pdf[pid] = 0.0
+        prev_delta[pid] = True
+        vertex[pid] = 1
+        for i in range(N_CLASSES):
+            for j in range(3):
+                acc[pid, i, j] = 0.0
+        given = first_hit_given
+        while True:
+            if given:  # the camera ray's hit is already in hit_* (shared primary)
+                given = False
+            else:
+                t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ray_o32[pid, 0], ray_o32[pid, 1],
+                                             ray_o32[pid, 2], ray_d32[pid, 0], ray_d32[pid, 1], ray_d32[pid, 2])
+                hit_t[pid] = t
+                hit_prim[pid] = prim
+                hit_u[pid] = bu
+                hit_v[pid] = bv
+                _count_hit(counts, c, label[pid], emit_class[pid], vertex[pid], prim)
+            shade_vertex(pid, pid, scene, params, state, hits, outs)
+            if sh_has[pid]:
+                cls = nee_class[pid]
+                counts[c, COUNT_TOTALS, 1] += 1
+                counts[c, COUNT_RAYS, cls] += 1
+                if not occluded1(rtc_scene, f, u, addr, sh_o32[pid, 0], sh_o32[pid, 1], sh_o32[pid, 2],
+                                 sh_d32[pid, 0], sh_d32[pid, 1], sh_d32[pid, 2], sh_t[pid]):
+                    acc[pid, cls, 0] += nee_val[pid, 0]
+                    acc[pid, cls, 1] += nee_val[pid, 1]
+                    acc[pid, cls, 2] += nee_val[pid, 2]
+            if not next_alive[pid]:
+                break
+            for j in range(3):
+                ray_d64[pid, j] = next_d64[pid, j]
+                ray_o32[pid, j] = next_o32[pid, j]
+                ray_d32[pid, j] = next_d32[pid, j]
 
 
 @njit(cache=True)
