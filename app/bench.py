@@ -290,7 +290,9 @@ def _loglog(a: dict, b: dict, level: float) -> float:
     f0, f1 = math.log(a["flip"]), math.log(max(b["flip"], 1e-12))
     if f1 == f0:
         return b["seconds"]
-    return math.exp(t0 + (math.log(level) - f0) * (t1 - t0) / (f1 - f0))
+    x = t0 + (math.log(level) - f0) * (t1 - t0) / (f1 - f0)
+    # An almost flat pair extrapolates to times past any float: out of reach, not an error.
+    return math.exp(x) if x < 700.0 else math.inf
 
 
 def runs_of(rows, scene, view, policy):

@@ -95,3 +95,14 @@ def test_bench_bad_input_is_one_line_and_writes_nothing(tmp_path, cache, capsys,
 def test_bench_unknown_scene(tmp_path, cache, capsys):
     assert main(["bench", "--scene", "nowhere", "--out", str(tmp_path / "b")]) == 2
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_extrapolating_a_nearly_flat_run_is_out_of_reach_not_an_overflow():
+    from app.bench import time_to_reach
+
+    # FLIP falls by one part in 1e6 between the last two checkpoints: the power law through
+    # them reaches a level 10 % lower only after e^(huge) seconds.
+    rows = [{"seconds": 0.1, "flip": 0.5}, {"seconds": 0.2, "flip": 0.5 * (1 - 1e-6)}]
+    assert time_to_reach(rows, 0.45, extrapolate=True) == float("inf")
+    rows = [{"seconds": 0.1, "flip": 0.5}, {"seconds": 0.2, "flip": 0.4}]
+    assert 0.2 < time_to_reach(rows, 0.3, extrapolate=True) < 1.0

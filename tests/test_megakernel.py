@@ -125,3 +125,25 @@ def test_default_loop_is_the_megakernel():
     assert Integrator(scene, loop="wavefront").loop == "wavefront"
     with pytest.raises(ValueError, match="loop"):
         Integrator(scene, loop="packets")
+
+
+def test_shared_primary_is_the_same_in_both_loops():
+    scene = load_scene("cornell-glossy")
+    view = scene.view(None).with_resolution(24, 18)
+    cam = camera_basis(view)
+    comps = scene_components(scene.lobes_present())
+    ests = [make_estimator(n, comps) for n in ("D", "ID", "IG", "IS", "full")]
+    n = view.width * view.height
+    pix, smp = np.tile(np.arange(n), 3), np.repeat(np.arange(3), n)
+    out = {}
+    for loop in ("wavefront", "megakernel"):
+        integ = Integrator(scene, loop=loop, batch_size=500)
+        films = [Film.empty(e.records, view.width, view.height) for e in ests]
+        stats = integ.trace_shared_primary(ests, cam, pix, smp, films, seed=5)
+        out[loop] = (films, stats)
+    for fa, fb in zip(out["wavefront"][0], out["megakernel"][0]):
+        np.testing.assert_array_equal(fa.sum, fb.sum)
+        np.testing.assert_array_equal(fa.count, fb.count)
+        assert np.all(fa.count == 3)
+    assert [(s.paths, s.rays, s.shadow_rays) for s in out["wavefront"][1]] == [
+        (s.paths, s.rays, s.shadow_rays) for s in out["megakernel"][1]]

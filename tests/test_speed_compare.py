@@ -35,7 +35,8 @@ def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["written_by"].startswith("pic speed")
     rows = doc["rows"]
-    assert [r["renderer"] for r in rows] == ["pic gold", "pic gold (separate)", "pic full", "mitsuba llvm_ad_rgb"]
+    assert [r["renderer"] for r in rows] == ["pic gold", "pic gold (separate)", "pic gold (shared-primary)", "pic full",
+                                            "mitsuba llvm_ad_rgb"]
     assert "llvm_ad_rgb, Dr.Jit" in table.splitlines()[0]  # the thread line
     for r in rows:
         assert r["renderer"] in table and r["scene"] == "cornell" and r["resolution"] == [32, 32]

@@ -56,6 +56,25 @@ def _camera_dir(fwd, right, up, sx, sy):
     return dx * inv, dy * inv, dz * inv
 
 
+@njit(cache=True, inline="always")
+def camera_ray(eye, fwd, right, up, width, height, p, s, seed, stream, jitter):
+    """(key, dx, dy, dz) of the camera ray of sample ``s`` of pixel ``p`` (row-major, row 0 =
+    top): its path key and unit direction; the origin is ``eye``."""
+    px = p % width
+    py = p // width
+    key = path_key(seed, stream, p, s)
+    if jitter:
+        jx = uniform(key, 0)
+        jy = uniform(key, 1)
+    else:
+        jx = 0.5
+        jy = 0.5
+    sx = 2.0 * (px + jx) / width - 1.0
+    sy = 1.0 - 2.0 * (py + jy) / height
+    dx, dy, dz = _camera_dir(fwd, right, up, sx, sy)
+    return key, dx, dy, dz
+
+
 @njit(cache=True, parallel=True)
 def generate_camera_rays(eye, fwd, right, up, width, height, pixel, sample, seed, stream, jitter,
                          key_out, o32, d32, d64):
@@ -67,20 +86,9 @@ def generate_camera_rays(eye, fwd, right, up, width, height, pixel, sample, seed
     """
     n = pixel.shape[0]
     for i in prange(n):
-        p = pixel[i]
-        px = p % width
-        py = p // width
-        key = path_key(seed, stream, p, sample[i])
+        key, dx, dy, dz = camera_ray(eye, fwd, right, up, width, height, pixel[i], sample[i], seed, stream,
+                                     jitter)
         key_out[i] = key
-        if jitter:
-            jx = uniform(key, 0)
-            jy = uniform(key, 1)
-        else:
-            jx = 0.5
-            jy = 0.5
-        sx = 2.0 * (px + jx) / width - 1.0
-        sy = 1.0 - 2.0 * (py + jy) / height
-        dx, dy, dz = _camera_dir(fwd, right, up, sx, sy)
         d64[i, 0] = dx
         d64[i, 1] = dy
         d64[i, 2] = dz

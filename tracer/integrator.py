@@ -26,7 +26,7 @@ PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (th
 LOOPS = ("megakernel", "wavefront")
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
 _MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (contiguous ranges of paths)
-MEGAKERNEL_STAGES = ("camera", "paths", "flush")
+MEGAKERNEL_STAGES = ("paths", "flush")
 
 
 class _StageClock:
@@ -145,6 +145,7 @@ class Integrator:
         self.tri_light_pdf = light_pdf
         self._alloc(self.batch)
         self._rayhits = rayhit_buffers(_MEGAKERNEL_CHUNKS)
+        self._no_index = np.zeros(0, np.int64)
 
     def _alloc(self, b: int) -> None:
         f32, f64 = np.float32, np.float64
@@ -208,14 +209,23 @@ class Integrator:
                 sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
                 env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon)
 
-    def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, first_hit_given: bool = False) -> None:
-        """Paths 0..m-1 (camera rays in ``ray_*``, and their hits in ``hit_*`` if
-        ``first_hit_given``) to their ends in ``path_kernels.trace_paths``, which also sets
-        their state (all but key and throughput)."""
+    def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, camera: CameraBasis,
+                          pixel: np.ndarray, sample: np.ndarray, seed: int, src: np.ndarray | None = None) -> None:
+        """Paths 0..m-1 to their ends in ``path_kernels.trace_paths``, which also sets their state
+        (all but throughput), keys and camera rays for ``pixel``, ``sample``; with ``src``, path i
+        continues the shared camera ray src[i] held in ``primary_*`` (pixel[src[i]], ...)."""
         counts = np.zeros((_MEGAKERNEL_CHUNKS, 4, N_CLASSES), np.int64)
-        trace_paths(self.bvh.handle, self._rayhits, *self._scene_args(),
+        given = src is not None
+        if not given:
+            src = self._no_index
+        trace_paths(self.bvh.handle, self._rayhits,
+                    camera.eye, camera.forward, camera.right, camera.up, int(camera.width), int(camera.height),
+                    pixel, sample, int(seed), int(estimator.stream),
+                    src, self.primary_o32, self.primary_d32, self.primary_d64, self.primary_t, self.primary_prim,
+                    self.primary_u, self.primary_v,
+                    *self._scene_args(),
                     estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
-                    self.rr_start, keep, bool(first_hit_given),
+                    self.rr_start, keep, given,
                     self.key[:m], self.throughput[:m], self.label[:m], self.emit_class[:m], self.prev_pdf[:m],
                     self.prev_env_pdf[:m], self.prev_delta[:m], self.vertex[:m], self.acc[:m],
                     self.ray_d64[:m], self.ray_o32[:m], self.ray_d32[:m], self.hit_t[:m], self.hit_prim[:m],
@@ -328,18 +338,17 @@ class Integrator:
             m = pix.shape[0]
             rays0, sh0 = self.bvh.rays_traced, self.bvh.shadow_rays_traced
             clock = _StageClock(self.stage_seconds)
-            generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
-                                 camera.height, pix, smp, int(seed), int(estimator.stream), True,
-                                 self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
             if weight is None:
                 self.throughput[:m] = 1.0
             else:
                 self.throughput[:m] = weight[start:start + m, None]
             if self.loop == "megakernel" and self.ray_log is None:
-                clock.mark("camera")
-                self._trace_megakernel(estimator, keep, m)
+                self._trace_megakernel(estimator, keep, m, camera, pix, smp, seed)
                 clock.mark("paths")
             else:
+                generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
+                                     camera.height, pix, smp, int(seed), int(estimator.stream), True,
+                                     self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
                 self._reset_paths(m)
                 self._trace_wavefront(estimator, keep, m, clock)
             if film.weighted:
@@ -393,30 +402,31 @@ class Integrator:
             stats[0].add(TraceStats(0, self.bvh.rays_traced - rays0, 0, 0))
             prim = self.primary_prim[:m]
             lobes_at = np.where(prim >= 0, lobes_of[self.scene.tri_material[np.maximum(prim, 0)]], 0)
+            film_pixels = films[0].count.shape[1]
             for est, film, st in zip(estimators, films, stats):
                 if est.first_mask == L.ALL_LOBES:
                     sel = np.arange(m)
                 else:
-                    sel = np.flatnonzero(lobes_at & est.first_mask)
-                    skipped = np.ones(m, np.bool_)
-                    skipped[sel] = False
-                    np.add.at(film.count, (slice(None), pix[skipped]), 1)  # exact zero samples
+                    has = (lobes_at & est.first_mask) != 0
+                    sel = np.flatnonzero(has)
+                    # The other samples are exact zeros: counted, not traced.
+                    film.count += np.bincount(pix[~has], minlength=film_pixels)[None, :]
                 k = sel.size
                 if k == 0:
                     continue
                 rays0, sh0 = self.bvh.rays_traced, self.bvh.shadow_rays_traced
-                self.key[:k] = path_keys(seed, est.stream, pix[sel], smp[sel])
-                self.ray_o32[:k] = self.primary_o32[sel]
-                self.ray_d32[:k] = self.primary_d32[sel]
-                self.ray_d64[:k] = self.primary_d64[sel]
-                self.hit_t[:k] = self.primary_t[sel]
-                self.hit_prim[:k] = prim[sel]
-                self.hit_u[:k] = self.primary_u[sel]
-                self.hit_v[:k] = self.primary_v[sel]
                 self.throughput[:k] = 1.0
                 if self.loop == "megakernel" and self.ray_log is None:
-                    self._trace_megakernel(est, keep, k, first_hit_given=True)
+                    self._trace_megakernel(est, keep, k, camera, pix, smp, seed, src=sel)
                 else:
+                    self.key[:k] = path_keys(seed, est.stream, pix[sel], smp[sel])
+                    self.ray_o32[:k] = self.primary_o32[sel]
+                    self.ray_d32[:k] = self.primary_d32[sel]
+                    self.ray_d64[:k] = self.primary_d64[sel]
+                    self.hit_t[:k] = self.primary_t[sel]
+                    self.hit_prim[:k] = prim[sel]
+                    self.hit_u[:k] = self.primary_u[sel]
+                    self.hit_v[:k] = self.primary_v[sel]
                     self._reset_paths(k)
                     self._trace_wavefront(est, keep, k, _StageClock(self.stage_seconds), first_hit_given=True)
                 d = flush_paths(pix[sel], self.acc[:k], film_slots(est, film), film.sum, film.sumsq, film.count)

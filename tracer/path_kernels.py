@@ -22,10 +22,11 @@ from .bsdf import bsdf_eval_rho, bsdf_sample_rho
 from .frame import to_local, to_world
 from .surface import interpolate2, interpolate3, shading_frame
 from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
-                  DIM_ROULETTE, DIM_CLASS_KEEP, uniform, vertex_dim)
+                  DIM_ROULETTE, DIM_CLASS_KEEP, path_key, uniform, vertex_dim)
 from .env_kernels import ENV_KIND, ENV_MAP, ENV_NONE, ENV_SELECT, ENV_SKY, env_radiance, map_pdf, map_sample
 from .texture_kernels import texture_factor
 from .warp import square_to_cosine_hemisphere, square_to_uniform_triangle
+from .camera import camera_ray
 from .embree_native import intersect1, occluded1, rayhit_view
 
 CLASS_D = 0
@@ -456,14 +457,18 @@ def _count_hit(counts, c, lab, ecls, v_idx, prim):
 @njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
 def trace_paths(
     rtc_scene, rayhits,
+    # camera: eye, forward, right, up, width, height, then per path pixel and sample, seed, stream
+    cam_eye, cam_fwd, cam_right, cam_up, cam_width, cam_height, pixel, sample, seed, stream,
+    # shared primary: path i continues camera ray src[i] of these (when primary_given)
+    src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v,
     # scene
     tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
     env_params, env_texels, env_row_cdf, env_col_cdf,
     eps,
     # estimator parameters
-    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep, first_hit_given,
-    # per-path state (indexed by path id), the camera rays in ray_*
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep, primary_given,
+    # per-path state (indexed by path id)
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
     ray_d64, ray_o32, ray_d32, hit_t, hit_prim, hit_u, hit_v,
     next_d64, next_o32, next_d32, next_alive,
@@ -477,15 +482,18 @@ def trace_paths(
     Every stage is the wavefront's (the same :func:`shade_vertex`, the shadow ray resolved
     right after the vertex that cast it), so the film gets bit-identical sums.  Path ``i`` uses
     slot ``i`` of every array; the kernel sets every path's state at its camera vertex except
-    ``throughput`` (the caller's initial weights) and ``key``.  first_hit_given : the hits of
-    the camera rays are in ``hit_*`` already (shared by several estimators: not traced or
-    counted again).
+    ``throughput`` (the caller's initial weights), makes its key and its camera ray (the same as
+    ``camera.generate_camera_rays``).  primary_given : path i instead starts from camera ray
+    src[i] of ``p_*`` and its hit (shared by several estimators: not traced or counted again),
+    for pixel[src[i]] and sample[src[i]], with its own key (``stream``).
     rayhits : ``embree_native.rayhit_buffers(chunks)``.
     counts : (chunks, 4, 5) int64, zeroed, one row block per chunk of paths (chunk c takes the
     contiguous paths c n / chunks .. (c + 1) n / chunks - 1); rows as ``COUNT_*``.
     """
     for c in prange(counts.shape[0]):
-        _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d32,
+        _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
+                     (cam_eye, cam_fwd, cam_right, cam_up, cam_width, cam_height, pixel, sample, seed, stream),
+                     (src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v),
                      (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
                       materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
                       env_params, env_texels, env_row_cdf, env_col_cdf, eps),
@@ -496,12 +504,14 @@ def trace_paths(
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d32, scene, params, state, hits,
-                 outs):
+def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32, camera, primary, scene, params,
+                 state, hits, outs):
     """Work item ``c`` of :func:`trace_paths`: its range of paths, each to its end."""
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc = state
     ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
+    eye, fwd, right, up, width, height, pixel, sample, seed, stream = camera
+    src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v = primary
     n = key.shape[0]
     chunks = counts.shape[0]
     f, u, addr = rayhit_view(rayhits, c)
@@ -517,7 +527,28 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, first_hit_given, ray_o32, ray_d3
         for i in range(N_CLASSES):
             for j in range(3):
                 acc[pid, i, j] = 0.0
-        given = first_hit_given
+        if primary_given:
+            q = src[pid]
+            key[pid] = path_key(seed, stream, pixel[q], sample[q])
+            for j in range(3):
+                ray_o32[pid, j] = p_o32[q, j]
+                ray_d32[pid, j] = p_d32[q, j]
+                ray_d64[pid, j] = p_d64[q, j]
+            hit_t[pid] = p_t[q]
+            hit_prim[pid] = p_prim[q]
+            hit_u[pid] = p_u[q]
+            hit_v[pid] = p_v[q]
+        else:
+            kp, dx, dy, dz = camera_ray(eye, fwd, right, up, width, height, pixel[pid], sample[pid], seed,
+                                        stream, True)
+            key[pid] = kp
+            ray_d64[pid, 0] = dx
+            ray_d64[pid, 1] = dy
+            ray_d64[pid, 2] = dz
+            for j in range(3):
+                ray_d32[pid, j] = ray_d64[pid, j]
+                ray_o32[pid, j] = eye[j]
+        given = primary_given
         while True:
             if given:  # the camera ray's hit is already in hit_* (shared primary)
                 given = False
