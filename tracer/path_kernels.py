@@ -633,55 +633,72 @@ def _sample_finite(acc, i, class_slot):
     return True
 
 
-@njit(cache=True)
+_FLUSH_PARTS = 4  # disjoint pixel ranges flushed in parallel
+
+
+@njit(cache=True, parallel=True)
 def flush_paths(pixel, acc, class_slot, film_sum, film_sumsq, film_count):
     """Stage: add each finished path sample to its pixel, per class (float64).
 
     class_slot : (5,) int32, film slot of each class or -1 when not recorded.
     A sample with any non-finite value is discarded whole (counted as a zero
     sample, so the estimate stays consistent) and reported.  Returns the number discarded.
+    The pixels are split into disjoint ranges flushed in parallel; each range takes its
+    samples in batch order, so the sums are the same as a serial flush's.
     """
-    discarded = 0
-    for i in range(pixel.shape[0]):
-        finite = _sample_finite(acc, i, class_slot)
-        if not finite:
-            discarded += 1
-        p = pixel[i]
-        for c in range(N_CLASSES):
-            s = class_slot[c]
-            if s < 0:
+    n_pix = film_count.shape[1]
+    discarded = np.zeros(_FLUSH_PARTS, np.int64)
+    for part in prange(_FLUSH_PARTS):
+        lo = part * n_pix // _FLUSH_PARTS
+        hi = (part + 1) * n_pix // _FLUSH_PARTS
+        for i in range(pixel.shape[0]):
+            p = pixel[i]
+            if p < lo or p >= hi:
                 continue
-            film_count[s, p] += 1
-            if finite:
-                for ch in range(3):
-                    x = acc[i, c, ch]
-                    film_sum[s, p, ch] += x
-                    film_sumsq[s, p, ch] += x * x
-    return discarded
+            finite = _sample_finite(acc, i, class_slot)
+            if not finite:
+                discarded[part] += 1
+            for c in range(N_CLASSES):
+                s = class_slot[c]
+                if s < 0:
+                    continue
+                film_count[s, p] += 1
+                if finite:
+                    for ch in range(3):
+                        x = acc[i, c, ch]
+                        film_sum[s, p, ch] += x
+                        film_sumsq[s, p, ch] += x * x
+    return discarded.sum()
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def flush_paths_weighted(pixel, acc, class_slot, class_weight, film_sum, film_sumsq, film_count,
                          film_wsum, film_w2sum):
     """:func:`flush_paths` for a weighted film: class c's sample x counts as w x with weight
     w = class_weight[c] (``tracer.film``); a discarded sample adds its weight but no value."""
-    discarded = 0
-    for i in range(pixel.shape[0]):
-        finite = _sample_finite(acc, i, class_slot)
-        if not finite:
-            discarded += 1
-        p = pixel[i]
-        for c in range(N_CLASSES):
-            s = class_slot[c]
-            if s < 0:
+    n_pix = film_count.shape[1]
+    discarded = np.zeros(_FLUSH_PARTS, np.int64)
+    for part in prange(_FLUSH_PARTS):
+        lo = part * n_pix // _FLUSH_PARTS
+        hi = (part + 1) * n_pix // _FLUSH_PARTS
+        for i in range(pixel.shape[0]):
+            p = pixel[i]
+            if p < lo or p >= hi:
                 continue
-            w = class_weight[c]
-            film_count[s, p] += 1
-            film_wsum[s, p] += w
-            film_w2sum[s, p] += w * w
-            if finite:
-                for ch in range(3):
-                    x = w * acc[i, c, ch]
-                    film_sum[s, p, ch] += x
-                    film_sumsq[s, p, ch] += x * x
-    return discarded
+            finite = _sample_finite(acc, i, class_slot)
+            if not finite:
+                discarded[part] += 1
+            for c in range(N_CLASSES):
+                s = class_slot[c]
+                if s < 0:
+                    continue
+                w = class_weight[c]
+                film_count[s, p] += 1
+                film_wsum[s, p] += w
+                film_w2sum[s, p] += w * w
+                if finite:
+                    for ch in range(3):
+                        x = w * acc[i, c, ch]
+                        film_sum[s, p, ch] += x
+                        film_sumsq[s, p, ch] += x * x
+    return discarded.sum()

@@ -255,7 +255,7 @@ def kernels_cached() -> bool | None:
         from . import path_kernels
 
         return all(bool(k._cache._cache_file._load_index()) for k in
-                   (path_kernels.shade, path_kernels.flush_paths, path_kernels.compact_rays))
+                   (path_kernels.trace_paths, path_kernels.shade, path_kernels.flush_paths))
     except Exception:  # noqa: BLE001 - numba internals differ between versions
         return None
 
