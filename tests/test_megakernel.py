@@ -147,3 +147,24 @@ def test_shared_primary_is_the_same_in_both_loops():
         assert np.all(fa.count == 3)
     assert [(s.paths, s.rays, s.shadow_rays) for s in out["wavefront"][1]] == [
         (s.paths, s.rays, s.shadow_rays) for s in out["megakernel"][1]]
+
+
+def test_without_native_embree_the_wavefront_loop_on_embreex_gives_the_same_film():
+    native = load_scene("cornell-glossy")
+    fallback = load_scene("cornell-glossy")
+    fallback._bvh = Bvh(fallback.tri_vertices, native=False)  # as where libembree4 cannot be loaded
+    view = native.view(None).with_resolution(24, 18)
+    cam = camera_basis(view)
+    est = make_estimator("full", scene_components(native.lobes_present()))
+    n = view.width * view.height
+    pix, smp = np.tile(np.arange(n), 2), np.repeat(np.arange(2), n)
+    films = []
+    for scene in (native, fallback):
+        integ = Integrator(scene)
+        films.append(Film.empty(est.records, view.width, view.height))
+        integ.trace(est, cam, pix, smp, films[-1], seed=3)
+    assert Integrator(fallback).loop == "wavefront" and Integrator(native).loop == "megakernel"
+    with pytest.raises(ValueError, match="natively"):
+        Integrator(fallback, loop="megakernel")
+    np.testing.assert_array_equal(films[0].sum, films[1].sum)
+    np.testing.assert_array_equal(films[0].count, films[1].count)
