@@ -14,8 +14,10 @@ MISSING_MITSUBA = "pic speed: --compare mitsuba needs the test extra (pip instal
 def register(sub) -> None:
     p = sub.add_parser("speed", help="benchmark paths/s and rays/s per component vs raw embree, "
                        "or against Mitsuba 3 at equal time (--compare mitsuba)",
-                       description="Benchmark: paths/s and rays/s per estimator at each resolution, and "
-                       "the raw embree rate on the very same rays (the ceiling), with the ratio. "
+                       description="Benchmark: paths/s and rays/s per estimator at each resolution, for "
+                       "both loops of the integrator (megakernel, the default, and wavefront, whose "
+                       "per-stage clock gives the share of time per stage), and the raw Embree rate on the "
+                       "very same rays (the ceiling), with the ratio. "
                        "Medians of --repeats runs; kernels are warmed first. With --compare mitsuba: "
                        "pic's gold (and its full tracer) and Mitsuba 3's llvm_ad_rgb path tracer render "
                        "the same scene for the same wall-clock time (--seconds), scored against a cached "
