@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import light_grid
 from . import lobes as L
 from .camera import CameraBasis, generate_camera_rays
 from .embree_native import rayhit_buffers
@@ -113,10 +114,13 @@ class Integrator:
       in one numba thread, ``path_kernels.trace_paths``) or "wavefront" (one stage at a time over
       the whole batch, with compaction; per-stage timing and ray logging use it).  Both run
       the same shading code in the same order per path and give bit-identical films.
+    spatial_lights : pick lights for next-event estimation by the scene's light grid
+      (``tracer.light_grid``; default) or by the scene-wide pmf alone (False).
     """
 
     def __init__(self, scene: Scene, *, max_bounces: int = 4, classification: str = "pure",
-                 batch_size: int = DEFAULT_BATCH, rr_start: int = 4, loop: str | None = None):
+                 batch_size: int = DEFAULT_BATCH, rr_start: int = 4, loop: str | None = None,
+                 spatial_lights: bool = True):
         if max_bounces < 0:
             raise ValueError("max_bounces must be >= 0")
         if loop is not None and loop not in LOOPS:
@@ -143,6 +147,9 @@ class Integrator:
             light_pdf[scene.emitter_tri] = (1.0 - scene.env_select) * np.diff(
                 np.concatenate([[0.0], scene.emitter_cdf]))
         self.tri_light_pdf = light_pdf
+        # Next-event estimation picks lights by the grid's per-cell pmf (tracer.light_grid) unless
+        # spatial_lights is False or the scene has one lamp; the scene-wide pmf otherwise.
+        self.light_grid = scene.light_grid if spatial_lights else light_grid.disabled(t)
         self._alloc(self.batch)
         self._rayhits = rayhit_buffers(_MEGAKERNEL_CHUNKS)
         self._no_index = np.zeros(0, np.int64)
@@ -156,6 +163,7 @@ class Integrator:
         self.prev_pdf = np.zeros(b, f64)
         self.prev_env_pdf = np.zeros(b, f64)
         self.prev_delta = np.zeros(b, np.bool_)
+        self.prev_cell = np.zeros(b, np.int64)
         self.vertex = np.zeros(b, np.int32)
         self.acc = np.zeros((b, N_CLASSES, 3), f64)
         self.active = np.zeros(b, np.int32)
@@ -198,6 +206,7 @@ class Integrator:
         self.prev_pdf[:m] = 0.0
         self.prev_env_pdf[:m] = 0.0
         self.prev_delta[:m] = True
+        self.prev_cell[:m] = 0
         self.vertex[:m] = 1
         self.acc[:m] = 0.0
 
@@ -207,7 +216,7 @@ class Integrator:
         return (sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material,
                 sc.tri_area, self.tri_light_pdf, sc.materials, sc.textures.data, sc.textures.offset,
                 sc.textures.width, sc.textures.height, sc.emitter_tri, sc.emitter_cdf,
-                env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon)
+                env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon, *self.light_grid.kernel_arrays())
 
     def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, camera: CameraBasis,
                           pixel: np.ndarray, sample: np.ndarray, seed: int, src: np.ndarray | None = None) -> None:
@@ -227,7 +236,7 @@ class Integrator:
                     estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
                     self.rr_start, keep, given,
                     self.key[:m], self.throughput[:m], self.label[:m], self.emit_class[:m], self.prev_pdf[:m],
-                    self.prev_env_pdf[:m], self.prev_delta[:m], self.vertex[:m], self.acc[:m],
+                    self.prev_env_pdf[:m], self.prev_delta[:m], self.vertex[:m], self.acc[:m], self.prev_cell[:m],
                     self.ray_d64[:m], self.ray_o32[:m], self.ray_d32[:m], self.hit_t[:m], self.hit_prim[:m],
                     self.hit_u[:m], self.hit_v[:m], self.next_d64[:m], self.next_o32[:m], self.next_d32[:m],
                     self.next_alive[:m], self.sh_o32[:m], self.sh_d32[:m], self.sh_t[:m], self.sh_has[:m],
@@ -263,7 +272,7 @@ class Integrator:
             shade(*scene_args, estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
                   self.rr_start, keep,
                   self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
-                  self.prev_env_pdf, self.prev_delta, self.vertex, self.acc,
+                  self.prev_env_pdf, self.prev_delta, self.vertex, self.acc, self.prev_cell,
                   active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
                   self.hit_u[:k], self.hit_v[:k],
                   self.next_d64[:k], self.next_o32[:k], self.next_d32[:k],

@@ -114,6 +114,26 @@ def _pick_emitter(cdf, u):
     return lo
 
 
+@njit(cache=True, inline="always")
+def _grid_axis(lo, inv, n, v):
+    f = (v - lo) * inv
+    if f >= n:
+        return int(n) - 1
+    if f > 0.0:
+        return int(f)
+    return 0  # below the grid, or NaN
+
+
+@njit(cache=True, inline="always")
+def grid_cell(params, x, y, z):
+    """Flat index of the light-grid cell holding point (x, y, z) (``tracer.light_grid``);
+    points outside the grid (or NaN) take the nearest cell."""
+    i = _grid_axis(params[0], params[3], params[6], x)
+    j = _grid_axis(params[1], params[4], params[7], y)
+    k = _grid_axis(params[2], params[5], params[8], z)
+    return (i * int(params[7]) + j) * int(params[8]) + k
+
+
 @njit(cache=True, inline="always", error_model="numpy", _nrt=False)
 def shade_vertex(k, pid, scene, params, state, hits, outs):
     """Shade the hit of path ``pid`` held in slot ``k`` of the ray, hit and output arrays:
@@ -126,11 +146,13 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
     """
     (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
      materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
-     env_params, env_texels, env_row_cdf, env_col_cdf, eps) = scene
+     env_params, env_texels, env_row_cdf, env_col_cdf, eps, grid) = scene
+    grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf = grid
     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep = params
-    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc = state
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell = state
     ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
+    grid_on = grid_params[9] > 0.5
     n_emit = emitter_tri.shape[0]
     env_kind = int(env_params[ENV_KIND])
     env_on = env_kind != ENV_NONE
@@ -186,7 +208,11 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
                 # The light pmf is per triangle (its power with the texture averaged over it);
                 # a triangle that is no emitter (tri_light_pdf 0) is found by BSDF sampling alone.
                 dist = hit_t[k]
-                p_light = tri_light_pdf[prim] / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
+                p_sel = tri_light_pdf[prim]
+                if grid_on:  # the pmf of the cell of the vertex that sampled this direction
+                    gi = tri_group[prim]
+                    p_sel = (1.0 - p_env) * grid_cell_pmf[prev_cell[pid], gi] * tri_within[prim] if gi >= 0 else 0.0
+                p_light = p_sel / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
                 w = mis_power(prev_pdf[pid], p_light)
             acc[pid, ecls, 0] += tr * er * w
             acc[pid, ecls, 1] += tg * eg * w
@@ -240,6 +266,7 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
     rho_g = (materials[m, L.RHO_G] * cr, materials[m, L.RHO_G + 1] * cg, materials[m, L.RHO_G + 2] * cb)
     pkey = key[pid]
 
+    cell = grid_cell(grid_params, px, py, pz) if grid_on else 0
     # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted:
     # the environment with probability p_env, else an emissive triangle.
     u_pick = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK))
@@ -276,9 +303,18 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
                     sh_t[k] = 1e30
                     sh_has[k] = True
     elif n_emit > 0 and recorded(lab, record_mask):
-        u_tri = (u_pick - p_env) / (1.0 - p_env) if p_env > 0.0 else u_pick
-        j = _pick_emitter(emitter_cdf, min(max(u_tri, 0.0), 1.0))
-        lt = emitter_tri[j]
+        u_tri = min(max((u_pick - p_env) / (1.0 - p_env) if p_env > 0.0 else u_pick, 0.0), 1.0)
+        if grid_on:  # a group by this cell's pmf, then a triangle of it by the scene's pmf
+            g = _pick_emitter(grid_cell_cdf[cell], u_tri)
+            c0 = grid_cell_cdf[cell, g - 1] if g > 0 else 0.0
+            c1 = grid_cell_cdf[cell, g]
+            u_in = min(max((u_tri - c0) / (c1 - c0), 0.0), 1.0) if c1 > c0 else 0.5
+            ga = group_start[g]
+            lt = group_tri[ga + _pick_emitter(group_cdf[ga:group_start[g + 1]], u_in)]
+            p_sel_lt = (1.0 - p_env) * grid_cell_pmf[cell, g] * tri_within[lt]
+        else:
+            lt = emitter_tri[_pick_emitter(emitter_cdf, u_tri)]
+            p_sel_lt = tri_light_pdf[lt]
         b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
                                             uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
         b2 = 1.0 - b0 - b1
@@ -306,7 +342,7 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
                 wi_l = to_local(t_ax, b_ax, n, (lx, ly, lz))
                 fr, fg, fb, pdf_b = bsdf_eval_rho(materials, m, rho_d, rho_g, wo_l, wi_l, L.ALL_LOBES)
                 if fr > 0.0 or fg > 0.0 or fb > 0.0:
-                    p_light = tri_light_pdf[lt] / tri_area[lt] * d2 / cos_l
+                    p_light = p_sel_lt / tri_area[lt] * d2 / cos_l
                     w = mis_power(p_light, pdf_b)
                     c = abs(wi_l[2]) * w / p_light
                     nee_val[k, 0] = tr * fr * materials[lm, L.EMIT] * er * c
@@ -354,6 +390,7 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
     emit_class[pid] = lab
     label[pid] = new_label
     prev_pdf[pid] = pdf_s
+    prev_cell[pid] = cell
     # The environment's next-event density of this direction at this vertex, for MIS on escape.
     p_env_dir = 0.0
     if p_env > 0.0 and not delta:
@@ -387,10 +424,12 @@ def shade(
     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
     env_params, env_texels, env_row_cdf, env_col_cdf,
     eps,
+    # spatial light selection (tracer.light_grid.LightGrid.kernel_arrays)
+    grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf,
     # estimator parameters
     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
     # per-path state (indexed by path id)
-    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell,
     # current rays and their hits (indexed by active slot k)
     active, ray_d64, hit_t, hit_prim, hit_u, hit_v,
     # outputs (indexed by k)
@@ -410,9 +449,12 @@ def shade(
         _shade_range(c * _SHADE_CHUNK, min(n, (c + 1) * _SHADE_CHUNK), active,
                      (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
                       materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
-                      env_params, env_texels, env_row_cdf, env_col_cdf, eps),
+                      env_params, env_texels, env_row_cdf, env_col_cdf, eps,
+                      (grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri,
+                       group_cdf)),
                      (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep),
-                     (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc),
+                     (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+                      prev_cell),
                      (ray_d64, hit_t, hit_prim, hit_u, hit_v),
                      (next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class))
 
@@ -466,10 +508,12 @@ def trace_paths(
     materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
     env_params, env_texels, env_row_cdf, env_col_cdf,
     eps,
+    # spatial light selection (tracer.light_grid.LightGrid.kernel_arrays)
+    grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf,
     # estimator parameters
     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep, primary_given,
     # per-path state (indexed by path id)
-    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell,
     ray_d64, ray_o32, ray_d32, hit_t, hit_prim, hit_u, hit_v,
     next_d64, next_o32, next_d32, next_alive,
     sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
@@ -496,9 +540,12 @@ def trace_paths(
                      (src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v),
                      (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
                       materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
-                      env_params, env_texels, env_row_cdf, env_col_cdf, eps),
+                      env_params, env_texels, env_row_cdf, env_col_cdf, eps,
+                      (grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri,
+                       group_cdf)),
                      (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep),
-                     (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc),
+                     (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
+                      prev_cell),
                      (ray_d64, hit_t, hit_prim, hit_u, hit_v),
                      (next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class))
 
@@ -507,7 +554,7 @@ def trace_paths(
 def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32, camera, primary, scene, params,
                  state, hits, outs):
     """Work item ``c`` of :func:`trace_paths`: its range of paths, each to its end."""
-    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc = state
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell = state
     ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     eye, fwd, right, up, width, height, pixel, sample, seed, stream = camera
@@ -523,6 +570,7 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
         prev_pdf[pid] = 0.0
         prev_env_pdf[pid] = 0.0
         prev_delta[pid] = True
+        prev_cell[pid] = 0
         vertex[pid] = 1
         for i in range(N_CLASSES):
             for j in range(3):

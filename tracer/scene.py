@@ -94,6 +94,7 @@ class Scene:
     # printed by the command-line tools as "pic CMD: note: ..." lines.
     notices: dict[str, str] = field(default_factory=dict)
     _bvh: object = None
+    _light_grid: object = None
 
     # ------------------------------------------------------------------ derived
     def finalize(self) -> "Scene":
@@ -135,6 +136,7 @@ class Scene:
         centre_scale = float(np.max(np.abs(np.concatenate([lo, hi])))) or 1.0
         self.epsilon = 2e-5 * max(self.extent, centre_scale)
         self._build_emitters()
+        self._light_grid = None
         self.set_environment(self.env)
         return self
 
@@ -246,6 +248,16 @@ class Scene:
             known = ", ".join(self.views) or "none"
             raise SceneError(f"{self.path or self.name}: views: no view named {name!r} (known: {known})")
         return self.views[name]
+
+    @property
+    def light_grid(self):
+        """Spatial light selection (``tracer.light_grid``), built on first use; off (the scene
+        pmf alone) with fewer than two groups of emitters."""
+        if self._light_grid is None:
+            from . import light_grid
+
+            self._light_grid = light_grid.build(self)
+        return self._light_grid
 
     @property
     def bvh(self):
