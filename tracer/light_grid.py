@@ -29,6 +29,7 @@ MAX_GROUPS = 32
 MAX_CELLS_PER_AXIS = 16
 PILOT_POINTS = 1 << 15
 PILOT_SAMPLES_PER_GROUP = 2
+PILOT_RAYS = 1 << 19  # at most this many shadow rays: fewer points when there are many lamps
 PARAMS = 10  # lo (3), 1 / cell size (3), cells per axis (3), on
 DEFENSIVE = 0.2  # share of the scene-wide pmf in every cell
 
@@ -134,13 +135,14 @@ def build(scene, *, seed: int = 12345) -> LightGrid:
 def _pilot(scene, groups, group_start, group_tri, group_cdf, lo, inv, dims, seed) -> np.ndarray:
     """(cells, groups) mean unoccluded irradiance-like contribution of each group at surface
     points in each cell (points uniform over the surface area, both sides of a surface; a
-    Lambertian receiver, so the BSDF is left out)."""
+    Lambertian receiver, so the BSDF is left out; at most PILOT_RAYS shadow rays)."""
     rng = np.random.default_rng(seed)
     n_groups = group_start.size - 1
     n_cells = int(np.prod(dims))
     area = scene.tri_area
     cdf = np.cumsum(area)
-    t = np.minimum(np.searchsorted(cdf, rng.random(PILOT_POINTS) * cdf[-1], side="right"), area.size - 1)
+    points = min(PILOT_POINTS, PILOT_RAYS // (PILOT_SAMPLES_PER_GROUP * n_groups))
+    t = np.minimum(np.searchsorted(cdf, rng.random(points) * cdf[-1], side="right"), area.size - 1)
     p = _uniform_on_triangles(scene.tri_vertices[t], rng)
     ng = scene.tri_geo_normal[t]
     cell = _cells(p, lo, inv, dims)
@@ -178,7 +180,7 @@ def _pilot(scene, groups, group_start, group_tri, group_cdf, lo, inv, dims, seed
                 vis = np.zeros(p.shape[0], np.bool_)
                 vis[np.flatnonzero(test)] = ~blocked & ok_t
                 value = np.where(vis, value, 0.0)
-            np.add.at(sums[:, g], cell, value / PILOT_SAMPLES_PER_GROUP)
+            sums[:, g] += np.bincount(cell, weights=value, minlength=n_cells) / PILOT_SAMPLES_PER_GROUP
     counts = np.bincount(cell, minlength=n_cells).astype(np.float64)
     return sums / np.maximum(counts, 1.0)[:, None]
 
