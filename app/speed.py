@@ -136,7 +136,8 @@ def format_rows(rows: list[SpeedRow]) -> str:
     for r in rows:
         res = f"{r.resolution[0]}x{r.resolution[1]}"
         lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<9} {r.loop:<11}{r.paths_per_s / 1e6:>9.3f}"
-                     f"{r.rays_per_s / 1e6:>9.2f}{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}{r.rays_per_path:>10.2f}")
+                     f"{r.rays_per_s / 1e6:>9.2f}{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}"
+                     f"{r.rays_per_path:>10.2f}")
     names = list(STAGES) + ["other"]
     short = {"compact_shadows": "cmp_sh", "compact_rays": "cmp_rays"}
     head = f"{'share of wavefront wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
