@@ -253,9 +253,11 @@ def kernels_cached() -> bool | None:
     (False: the first render of this process compiles them, 10-30 s); None if unknown."""
     try:
         from . import path_kernels
+        from .bvh import native_available
 
-        return all(bool(k._cache._cache_file._load_index()) for k in
-                   (path_kernels.trace_paths, path_kernels.shade, path_kernels.flush_paths))
+        loop = ((path_kernels.trace_paths,) if native_available() else
+                (path_kernels.shade, path_kernels.compact_rays))  # the kernels the default loop runs
+        return all(bool(k._cache._cache_file._load_index()) for k in (*loop, path_kernels.flush_paths))
     except Exception:  # noqa: BLE001 - numba internals differ between versions
         return None
 
