@@ -5,7 +5,8 @@ batches them (several sample indices per trace call when few pixels qualify);
 medians of several repeats are reported, for both loops of the integrator (the
 megakernel that ``pic`` uses and the wavefront loop, whose per-stage clock gives
 the share-of-time table).  The ceiling replays exactly the rays of one such trace
-call (every closest-hit and shadow batch, recorded once) through the same Embree
+call (every closest-hit and shadow ray, recorded once, joined into one closest-hit
+and one shadow batch) through the same Embree
 calls, over the same numba threads, with no shading, so the ratio is the fraction
 of pure intersection speed the whole tracer keeps.
 
@@ -50,18 +51,27 @@ class SpeedRow:
 
 
 def replay_rate(bvh, log) -> float:
-    """Rays per second of embree alone on the recorded batches."""
-    n = 0
-    t0 = time.perf_counter()
-    for kind, o, d, tmax in log:
+    """Rays per second of Embree alone on the recorded rays: every closest-hit batch joined
+    into one call and every shadow batch into another (joined before the clock starts), so
+    the small batches of a wavefront's last bounces do not charge their per-call overhead to
+    the ceiling."""
+    hits = [(o, d) for kind, o, d, _ in log if kind == "hit"]
+    shadows = [(o, d, t) for kind, o, d, t in log if kind != "hit"]
+    calls = []
+    if hits:
+        o, d = np.concatenate([h[0] for h in hits]), np.concatenate([h[1] for h in hits])
         m = o.shape[0]
-        n += m
-        if kind == "hit":
-            bvh.intersect(o, d, np.empty(m, np.float32), np.empty(m, np.int32), np.empty(m, np.float32),
-                          np.empty(m, np.float32))
-        else:
-            bvh.occluded(o, d, tmax, np.empty(m, np.bool_))
-    return n / (time.perf_counter() - t0)
+        out = (np.empty(m, np.float32), np.empty(m, np.int32), np.empty(m, np.float32), np.empty(m, np.float32))
+        calls.append((m, lambda: bvh.intersect(o, d, *out)))
+    if shadows:
+        so, sd = np.concatenate([x[0] for x in shadows]), np.concatenate([x[1] for x in shadows])
+        st = np.concatenate([x[2] for x in shadows])
+        blocked = np.empty(so.shape[0], np.bool_)
+        calls.append((so.shape[0], lambda: bvh.occluded(so, sd, st, blocked)))
+    t0 = time.perf_counter()
+    for _, call in calls:
+        call()
+    return sum(m for m, _ in calls) / (time.perf_counter() - t0)
 
 
 def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> list[SpeedRow]:
