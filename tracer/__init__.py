@@ -9,8 +9,10 @@ Notebook use::
 import os
 
 # numba's OpenMP workers spin after each parallel kernel and steal the cores
-# from embree's threads between stages; passive waiting doubled throughput here
+# from any other threads (embreex's thread pool in the wavefront fallback, the
+# viewer's); passive waiting doubled throughput when Embree ran on that pool
 # (`pic speed`, cornell 256x256: 0.51 -> 0.91 M paths/s for the full tracer).
+# The megakernel runs one parallel region per batch, so it costs nothing there.
 # It must be set before the OpenMP runtime starts, i.e. before the first kernel.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("KMP_BLOCKTIME", "0")
