@@ -12,7 +12,8 @@ import os
 # from any other threads (embreex's thread pool in the wavefront fallback, the
 # viewer's); passive waiting doubled throughput when Embree ran on that pool
 # (`pic speed`, cornell 256x256: 0.51 -> 0.91 M paths/s for the full tracer).
-# The megakernel runs one parallel region per batch, so it costs nothing there.
+# The megakernel runs one parallel region per batch; there active and passive
+# waiting measured alike within this machine's noise (0.9-1.5 M paths/s either way).
 # It must be set before the OpenMP runtime starts, i.e. before the first kernel.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("KMP_BLOCKTIME", "0")
