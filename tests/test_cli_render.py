@@ -42,6 +42,22 @@ def test_render_separate_runs_one_estimator_per_component(tmp_path):
     assert s["estimators"]["full"]["serves"] == ["H"]
 
 
+def test_render_shared_primary_shares_the_camera_rays(tmp_path):
+    out = tmp_path / "cg"
+    assert main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
+                 "--sampling", "shared-primary", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sampling"] == "shared-primary" and set(s["estimators"]) == {"D", "ID", "IG", "IS", "full"}
+    est = s["estimators"]
+    # One camera ray per pixel sample, counted with D; the others trace from its hit.
+    assert est["D"]["rays"] >= 24 * 16 * 2 and est["D"]["paths"] == 24 * 16 * 2
+    assert est["IS"]["paths"] < 24 * 16 * 2  # only from hits on a specular material
+    assert all(e["seconds"] is None for e in est.values()) and s["seconds"] > 0  # one clock for all
+    gold = read_exr(out / "gold.exr")
+    parts = sum(read_exr(out / f"{c}.exr") for c in ("D", "ID", "IG", "IS", "H"))
+    np.testing.assert_allclose(gold, parts, rtol=1e-5, atol=1e-6)
+
+
 def test_render_component_restriction(tmp_path):
     out = tmp_path / "c"
     assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out),
