@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import lobes as L
+from .bsdf import LUM_B, LUM_G, LUM_R
 
 MAX_GROUPS = 32
 MAX_CELLS_PER_AXIS = 16
@@ -146,7 +147,7 @@ def _pilot(scene, groups, group_start, group_tri, group_cdf, lo, inv, dims, seed
     p = _uniform_on_triangles(scene.tri_vertices[t], rng)
     ng = scene.tri_geo_normal[t]
     cell = _cells(p, lo, inv, dims)
-    lum = np.array([0.2126, 0.7152, 0.0722])
+    lum = np.array([LUM_R, LUM_G, LUM_B])
     sums = np.zeros((n_cells, n_groups))
     eps = scene.epsilon
     for g in range(n_groups):
