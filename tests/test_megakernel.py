@@ -32,10 +32,11 @@ def _random_rays(tri, n, seed):
     return o, d
 
 
+@pytest.mark.parametrize("robust", [False, True])
 @pytest.mark.parametrize("name", ["cornell", "kitchen"])
-def test_native_queries_equal_embreex(name):
+def test_native_queries_equal_embreex(name, robust):
     tri = load_scene(name).tri_vertices
-    native, wrapped = Bvh(tri, native=True), Bvh(tri, native=False)
+    native, wrapped = Bvh(tri, native=True, robust=robust), Bvh(tri, native=False, robust=robust)
     assert native.native is not None and wrapped.native is None
     n = 20000
     o, d = _random_rays(tri, n, 1)

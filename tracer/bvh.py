@@ -8,6 +8,15 @@ pool (one ``run()`` is a single-threaded nogil loop, so a batch is cut into one 
 worker), and the integrator to its wavefront loop.  Inputs are C-contiguous float32 (n, 3);
 outputs are written into caller-owned arrays, so a wavefront loop allocates nothing per
 bounce.
+
+Triangle test: Embree's default one, as Mitsuba 3 builds its Embree scenes, not its
+watertight ``robust`` mode (1.25-1.35x the raw query rate, about 1.1x a whole render).  The
+two differ only for rays through a shared edge or vertex, or hitting coplanar overlapping
+triangles at the same distance: on the rays of the shipped scenes' paths, no hit turned into
+a miss or back, under 2e-4 of the closest hits changed triangle (all at the same distance)
+and under 2e-5 of the shadow rays changed answer (``tests/test_bvh_robust.py``).
+``PIC_EMBREE_ROBUST=1`` selects the watertight test (for both the native and the embreex
+queries, so the two stay bit-identical either way).
 """
 from __future__ import annotations
 
@@ -35,23 +44,27 @@ class Bvh:
     vertices : (T, 3, 3) float64 world-space triangle corners; the BVH holds a
     float32 copy, primitive ids are triangle indices.
     native : use Embree through numba (default where the library loads); False forces embreex.
+    robust : Embree's watertight triangle test (default: ``PIC_EMBREE_ROBUST=1`` in the
+    environment, else off).
     """
 
-    def __init__(self, tri_vertices: np.ndarray, threads: int | None = None, native: bool | None = None):
+    def __init__(self, tri_vertices: np.ndarray, threads: int | None = None, native: bool | None = None,
+                 robust: bool | None = None):
         self.threads = threads or worker_count()
         self.rays_traced = 0  # closest-hit rays
         self.shadow_rays_traced = 0
         self.native = None
+        self.robust = robust_default() if robust is None else bool(robust)
         if native is None:
             native = native_available()
         if native:
-            self.native = embree_native.NativeScene(tri_vertices)
+            self.native = embree_native.NativeScene(tri_vertices, robust=self.robust)
             self.handle = self.native.handle
             return
         from embreex import mesh_construction, rtcore_scene
 
         self.handle = None
-        self._scene = rtcore_scene.EmbreeScene()
+        self._scene = rtcore_scene.EmbreeScene(robust=self.robust)
         self._verts32 = np.ascontiguousarray(tri_vertices, dtype=np.float32)
         self._mesh = mesh_construction.TriangleMesh(self._scene, self._verts32)
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
@@ -119,6 +132,11 @@ class Bvh:
             return
         for f in [self._pool.submit(job, s) for s in slices]:
             f.result()
+
+
+def robust_default() -> bool:
+    """Whether scenes use Embree's watertight triangle test (``PIC_EMBREE_ROBUST=1``)."""
+    return os.environ.get("PIC_EMBREE_ROBUST", "0") not in ("", "0")
 
 
 def native_available() -> bool:

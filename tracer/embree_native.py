@@ -3,8 +3,8 @@
 embreex wraps one ray query loop per ``run()`` call and converts its results into new
 numpy arrays; the path tracer's megakernel instead calls ``rtcIntersect1`` and
 ``rtcOccluded1`` from inside its ``prange`` loop.  The library is the ``libembree4``
-that the embreex wheel ships (same binary, same robust-flag scene as embreex builds), so
-hits are bit-identical to embreex's.  Symbols are bound by name
+that the embreex wheel ships (same binary; a scene built with the same flags as an embreex
+scene), so hits are bit-identical to embreex's.  Symbols are bound by name
 (``numba.types.ExternalFunction``), so kernels that call them stay cacheable on disk.
 
 Only the x86-64 SysV ABI is assumed: pointers travel as uint64 arguments.
@@ -24,7 +24,8 @@ _BUFFER_TYPE_INDEX = 0
 _BUFFER_TYPE_VERTEX = 1
 _FORMAT_UINT3 = 0x5003
 _FORMAT_FLOAT3 = 0x9003
-_SCENE_FLAG_ROBUST = 1 << 2  # embreex's default; keeps hits identical to its queries
+_SCENE_FLAG_NONE = 0
+_SCENE_FLAG_ROBUST = 1 << 2  # watertight triangle tests (embreex's default)
 
 INVALID_ID = 0xFFFFFFFF
 MISS_T = np.float32(1e37)  # tfar of a miss (what embreex reports)
@@ -88,9 +89,13 @@ def library() -> ctypes.CDLL:
 
 
 class NativeScene:
-    """A committed Embree scene of one triangle soup; ``handle`` is what the kernels take."""
+    """A committed Embree scene of one triangle soup; ``handle`` is what the kernels take.
 
-    def __init__(self, tri_vertices: np.ndarray):
+    robust : Embree's watertight triangle test (``RTC_SCENE_FLAG_ROBUST``) instead of its
+    faster default one (``tracer.bvh.Bvh`` explains the choice).
+    """
+
+    def __init__(self, tri_vertices: np.ndarray, robust: bool = False):
         lib = library()
         t = int(tri_vertices.shape[0])
         self._lib = lib
@@ -98,7 +103,7 @@ class NativeScene:
         if not self._device:
             raise NativeEmbreeError("rtcNewDevice failed")
         self._scene = lib.rtcNewScene(self._device)
-        lib.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST)
+        lib.rtcSetSceneFlags(self._scene, _SCENE_FLAG_ROBUST if robust else _SCENE_FLAG_NONE)
         if t:
             geom = lib.rtcNewGeometry(self._device, _GEOMETRY_TYPE_TRIANGLE)
             # Embree owns (and pads) both buffers; the corners are copied in as float32.
