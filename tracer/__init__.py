@@ -18,6 +18,12 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("KMP_BLOCKTIME", "0")
 
+# Before any kernel module is imported: cached kernels are keyed on every source file of
+# the package, not only their own (see tracer/kernel_cache.py).
+from .kernel_cache import install as _install_kernel_cache  # noqa: E402
+
+_install_kernel_cache()
+
 from .errors import SceneError  # noqa: E402
 from .lobes import Lobe  # noqa: E402
 

@@ -1,7 +1,8 @@
 """`pic cache`: show or clear numba's compiled-kernel cache.
 
-numba keys its cache on each kernel's own source file, so a change to a
-function imported from another file can leave a stale kernel; clearing fixes it.
+numba keys its cache on each kernel's own source file; the tracer's kernels are also
+keyed on all of the tracer's sources (tracer/kernel_cache.py), so an edit anywhere in
+``tracer/`` recompiles them.  Clearing frees the space of kernels compiled for older sources.
 """
 from __future__ import annotations
 
