@@ -8,20 +8,28 @@ from app.cli import main
 from app.imageio import read_exr
 
 
+def _render_cornell_glossy(out, *extra):
+    """`pic render` of cornell-glossy at 2 spp, 24x16, into ``out``; returns its summary.json."""
+    assert main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
+                 *extra, "--quiet"]) == 0
+    return json.loads((out / "summary.json").read_text())
+
+
+def _assert_gold_is_sum_of_components(out):
+    gold = read_exr(out / "gold.exr")
+    parts = sum(read_exr(out / f"{c}.exr") for c in ("D", "ID", "IG", "IS", "H"))
+    np.testing.assert_allclose(gold, parts, rtol=1e-5, atol=1e-6)  # float32 storage
+    return gold
+
+
 def test_render_writes_components_gold_silver_gbuffer_and_summary(tmp_path):
     out = tmp_path / "cg"
-    rc = main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
-               "--seed", "3", "--quiet"])
-    assert rc == 0
+    s = _render_cornell_glossy(out, "--seed", "3")
     for name in ("D", "ID", "IG", "IS", "H", "gold", "silver"):
         assert (out / f"{name}.exr").is_file() and (out / f"{name}.png").is_file()
     for name in ("rho_d", "rho_hg", "rho_lg", "rho_s", "normal", "depth"):
         assert (out / "gbuffer" / f"{name}.exr").is_file()
-    gold = read_exr(out / "gold.exr")
-    parts = sum(read_exr(out / f"{c}.exr") for c in ("D", "ID", "IG", "IS", "H"))
-    assert gold.shape == (16, 24, 3)
-    np.testing.assert_allclose(gold, parts, rtol=1e-5, atol=1e-6)  # float32 storage
-    s = json.loads((out / "summary.json").read_text())
+    assert _assert_gold_is_sum_of_components(out).shape == (16, 24, 3)
     assert s["components"] == ["D", "ID", "IG", "IS", "H"]
     assert s["resolution"] == [24, 16] and s["seed"] == 3
     # The default: one shared camera path per sample serves every component.
@@ -33,10 +41,7 @@ def test_render_writes_components_gold_silver_gbuffer_and_summary(tmp_path):
 
 
 def test_render_separate_runs_one_estimator_per_component(tmp_path):
-    out = tmp_path / "cg"
-    assert main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
-                 "--sampling", "separate", "--quiet"]) == 0
-    s = json.loads((out / "summary.json").read_text())
+    s = _render_cornell_glossy(tmp_path / "cg", "--sampling", "separate")
     assert s["sampling"] == "separate" and set(s["estimators"]) == {"D", "ID", "IG", "IS", "full"}
     assert s["estimators"]["ID"]["spp"] == 2 and s["estimators"]["ID"]["rays"] > 0
     assert s["estimators"]["full"]["serves"] == ["H"]
@@ -44,18 +49,14 @@ def test_render_separate_runs_one_estimator_per_component(tmp_path):
 
 def test_render_shared_primary_shares_the_camera_rays(tmp_path):
     out = tmp_path / "cg"
-    assert main(["render", "--scene", "cornell-glossy", "--spp", "2", "--res", "24x16", "--out", str(out),
-                 "--sampling", "shared-primary", "--quiet"]) == 0
-    s = json.loads((out / "summary.json").read_text())
+    s = _render_cornell_glossy(out, "--sampling", "shared-primary")
     assert s["sampling"] == "shared-primary" and set(s["estimators"]) == {"D", "ID", "IG", "IS", "full"}
     est = s["estimators"]
     # One camera ray per pixel sample, counted with D; the others trace from its hit.
     assert est["D"]["rays"] >= 24 * 16 * 2 and est["D"]["paths"] == 24 * 16 * 2
     assert est["IS"]["paths"] < 24 * 16 * 2  # only from hits on a specular material
     assert all(e["seconds"] is None for e in est.values()) and s["seconds"] > 0  # one clock for all
-    gold = read_exr(out / "gold.exr")
-    parts = sum(read_exr(out / f"{c}.exr") for c in ("D", "ID", "IG", "IS", "H"))
-    np.testing.assert_allclose(gold, parts, rtol=1e-5, atol=1e-6)
+    _assert_gold_is_sum_of_components(out)
 
 
 def test_render_component_restriction(tmp_path):
