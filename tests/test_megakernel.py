@@ -82,14 +82,15 @@ def _scene(name):
     return _env_scene() if name == "env-box" else load_scene(name)
 
 
-@pytest.mark.parametrize("name,estimator,keep,weighted", [
-    ("cornell-glossy", "full", None, False),
-    ("cornell-glossy", "IG", None, False),
-    ("kitchen", "full", (1.0, 0.5, 0.25, 1.0, 0.5), True),
-    ("env-box", "full", (1.0, 0.7, 0.6, 0.5, 0.8), False),
-    ("env-box", "D", None, False),
+@pytest.mark.parametrize("name,estimator,keep,weighted,sampler", [
+    ("cornell-glossy", "full", None, False, "sobol"),
+    ("cornell-glossy", "full", None, False, "independent"),
+    ("cornell-glossy", "IG", None, False, "sobol"),
+    ("kitchen", "full", (1.0, 0.5, 0.25, 1.0, 0.5), True, "sobol"),
+    ("env-box", "full", (1.0, 0.7, 0.6, 0.5, 0.8), False, "sobol"),
+    ("env-box", "D", None, False, "independent"),
 ])
-def test_megakernel_equals_wavefront_bit_for_bit(name, estimator, keep, weighted):
+def test_megakernel_equals_wavefront_bit_for_bit(name, estimator, keep, weighted, sampler):
     scene = _scene(name)
     view = scene.view(None).with_resolution(40, 30) if name != "env-box" else scene.view(None)
     cam = camera_basis(view)
@@ -102,7 +103,7 @@ def test_megakernel_equals_wavefront_bit_for_bit(name, estimator, keep, weighted
     weight = np.linspace(0.5, 2.0, pix.size)
     results = {}
     for loop in ("wavefront", "megakernel"):
-        integ = Integrator(scene, loop=loop, batch_size=1000)  # several batches, a short last one
+        integ = Integrator(scene, loop=loop, batch_size=1000, sampler=sampler)  # several batches, a short last one
         integ.class_counts = ClassCounts()
         film = Film.empty(est.records, view.width, view.height, weighted=weighted)
         cw = np.array([1.0, 2.0, 0.5, 1.5, 1.0]) if weighted else None

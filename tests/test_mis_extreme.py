@@ -65,7 +65,7 @@ def _one_emitter_hit(prev_pdf):
     shade(sc.tri_vertices, sc.tri_normals, sc.tri_uvs, sc.tri_geo_normal, sc.tri_material, sc.tri_area,
           integ.tri_light_pdf, sc.materials, tx.data, tx.offset, tx.width, tx.height, sc.emitter_tri,
           sc.emitter_cdf, *sc.env_arrays, sc.epsilon, *integ.light_grid.kernel_arrays(),
-          0b11111, L.ALL_LOBES, 5, False, 4, np.ones(5),
+          0b11111, L.ALL_LOBES, 5, False, 4, integ.sobol_vertices, np.ones(5),
           key, throughput, label, emit_class, prev, np.zeros(1), prev_delta, vertex, acc, np.zeros(1, np.int64),
           active, ray_d64, hit_t, hit_prim, hit_u, hit_v, *outs)
     return acc[0, CLASS_ID]

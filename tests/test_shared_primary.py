@@ -10,6 +10,7 @@ measured against replicates (the variance of gold that the summed component vari
 import numpy as np
 import pytest
 
+from tracer.integrator import Integrator
 from tracer.render import render
 from tracer.scene_file import load_scene
 
@@ -64,32 +65,59 @@ def test_every_pixel_gets_every_sample_and_fewer_rays_are_traced(glossy):
     assert b.stats["IS"].paths < n and b.stats["D"].paths == n and b.stats["full"].paths == n
 
 
+def _replicate_over_estimate(scene, mode, sampler):
+    """(replicate variance / estimated variance of gold, its standard error) at 32x24, 4 spp,
+    96 replicates (distinct seeds).
+
+    The standard error is a bootstrap over the replicates: gold's per-pixel values are
+    heavy-tailed here (rare bright paths off the glossy box), so a delta-method error over
+    pixels, which treats each pixel's replicate variance as well estimated, came out 2-3x too
+    small (24 replicates: ratios 0.74-1.21 over four seed sets, each quoted +- 0.04-0.08)."""
+    reps = 96
+    res = (32, 24)
+    integ = Integrator(scene, sampler=sampler)
+    golds, est_var = [], []
+    for r in range(reps):
+        out = render(scene, spp=4, resolution=res, seed=100 + r, estimators=mode, integrator=integ)
+        golds.append(out.image("gold"))
+        est_var.append(out.mean_variance("gold"))
+    golds, est_var = np.array(golds), np.array(est_var)
+
+    def ratio_of(idx):
+        emp = golds[idx].var(axis=0, ddof=1)  # per pixel and channel, from the replicates
+        est = est_var[idx].mean(axis=0)
+        ok = est > 0
+        return emp[ok].sum() / est[ok].sum()  # a ratio of sums: one of noisy per-pixel values is biased
+
+    rng = np.random.default_rng(0)
+    ratio = ratio_of(np.arange(reps))
+    se = np.std([ratio_of(rng.integers(0, reps, reps)) for _ in range(400)], ddof=1)
+    print(f"{mode}, {sampler}: replicate / estimated variance of gold = {ratio:.3f} +- {se:.3f}")
+    return ratio, se
+
+
 @pytest.mark.parametrize("mode", ["separate", "shared-primary"])
 def test_gold_variance_estimate_against_replicates(glossy, mode):
     """Replicates measure the true variance of gold; the estimate sums the components'.
 
-    Independent estimators: the two agree (ratio 1 within its standard error).  Shared
-    primary: the components are correlated through the common position in the pixel (edges,
-    the glossy highlight), which the sum leaves out.  Measured here (32x24, 4 spp, 24
-    replicates): replicate / estimate = 1.00 +- 0.04 for ``separate`` and 0.99 +- 0.11 for
-    ``shared-primary``: the covariance the sharing adds is below what this resolves, so the
-    summed variances stay a usable estimate of gold's.
+    With independent samples (``sampler="independent"``, which the per-sample variance
+    estimate assumes): independent estimators agree with the replicates (ratio 1 within its
+    standard error).  Shared primary: the components are correlated through the common
+    position in the pixel (edges, the glossy highlight), which the sum leaves out.  Measured
+    (32x24, 4 spp, 96 replicates, four seed sets): replicate / estimate = 0.93-1.02 +- 0.05
+    for ``separate`` and 0.89-1.03 +- 0.05 for ``shared-primary``: the covariance the sharing
+    adds is below what this resolves, so the summed variances stay a usable estimate of gold's.
     """
-    reps = 24
-    res = (32, 24)
-    golds, est_var = [], []
-    for r in range(reps):
-        out = render(glossy, spp=4, resolution=res, seed=100 + r, estimators=mode)
-        golds.append(out.image("gold"))
-        est_var.append(out.mean_variance("gold"))
-    golds = np.array(golds)
-    emp = golds.var(axis=0, ddof=1)  # per pixel and channel, from the replicates
-    est = np.mean(est_var, axis=0)
-    ok = est > 0
-    e, v = emp[ok], est[ok]
-    ratio = e.sum() / v.sum()  # a ratio of sums: a ratio of noisy per-pixel values would be biased
-    # Pixels are independent, so the ratio's standard error follows from the spread of
-    # e_i - ratio * v_i over pixels (delta method).
-    se = (e - ratio * v).std(ddof=1) * np.sqrt(e.size) / v.sum()
-    print(f"{mode}: replicate / estimated variance of gold = {ratio:.3f} +- {se:.3f}")
+    ratio, se = _replicate_over_estimate(glossy, mode, "independent")
     assert abs(ratio - 1.0) < 4 * se
+
+
+@pytest.mark.parametrize("mode", ["separate", "shared-primary"])
+def test_stratified_sampler_variance_below_the_estimate(glossy, mode):
+    """The default sampler (Owen-scrambled Sobol, ``tracer.rng``) stratifies a pixel's samples,
+    so its true variance is below the independent-sample estimate the films compute: that
+    estimate is an upper bound (conservative) then.  Measured here: replicate / estimate
+    about 0.5 for both modes; the test asserts it is below 1 by more than 4 standard errors
+    (it fails if the samples are not stratified)."""
+    ratio, se = _replicate_over_estimate(glossy, mode, "sobol")
+    assert ratio + 4 * se < 1.0

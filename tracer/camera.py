@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit, prange
 
 from .errors import SceneError
-from .rng import path_key, uniform
+from .rng import draw_2d, path_key
 from .scene import View
 
 
@@ -57,15 +57,15 @@ def _camera_dir(fwd, right, up, sx, sy):
 
 
 @njit(cache=True, inline="always")
-def camera_ray(eye, fwd, right, up, width, height, p, s, seed, stream, jitter):
+def camera_ray(eye, fwd, right, up, width, height, p, s, seed, stream, jitter, sobol):
     """(key, dx, dy, dz) of the camera ray of sample ``s`` of pixel ``p`` (row-major, row 0 =
-    top): its path key and unit direction; the origin is ``eye``."""
+    top): its path key and unit direction; the origin is ``eye``.  ``sobol``: the position in
+    the pixel from the stratified sampler (``tracer.rng.sample_2d``), else independent."""
     px = p % width
     py = p // width
     key = path_key(seed, stream, p, s)
     if jitter:
-        jx = uniform(key, 0)
-        jy = uniform(key, 1)
+        jx, jy = draw_2d(key, 0, sobol)
     else:
         jx = 0.5
         jy = 0.5
@@ -76,18 +76,19 @@ def camera_ray(eye, fwd, right, up, width, height, p, s, seed, stream, jitter):
 
 
 @njit(cache=True, parallel=True)
-def generate_camera_rays(eye, fwd, right, up, width, height, pixel, sample, seed, stream, jitter,
+def generate_camera_rays(eye, fwd, right, up, width, height, pixel, sample, seed, stream, jitter, sobol,
                          key_out, o32, d32, d64):
     """Stage 1: one camera ray per path.
 
     pixel, sample : (n,) int64 pixel index (row-major, row 0 = top) and sample number
     jitter : True for a uniform position inside the pixel (box filter), False for the centre
+    sobol : the jitter from the stratified sampler (True) or independent (False)
     key_out : (n,) uint64 path keys;  o32, d32 : (n, 3) float32 rays for embree;  d64 : (n, 3) float64
     """
     n = pixel.shape[0]
     for i in prange(n):
         key, dx, dy, dz = camera_ray(eye, fwd, right, up, width, height, pixel[i], sample[i], seed, stream,
-                                     jitter)
+                                     jitter, sobol)
         key_out[i] = key
         d64[i, 0] = dx
         d64[i, 1] = dy

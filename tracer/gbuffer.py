@@ -115,7 +115,7 @@ def render_gbuffer_with(scene, camera: CameraBasis) -> GBuffer:
     d32 = np.zeros((n, 3), np.float32)
     d64 = np.zeros((n, 3))
     generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, w, h, pixel,
-                         np.zeros(n, np.int64), 0, 0, False, key, o32, d32, d64)
+                         np.zeros(n, np.int64), 0, 0, False, False, key, o32, d32, d64)
     t = np.zeros(n, np.float32)
     prim = np.zeros(n, np.int32)
     u = np.zeros(n, np.float32)

@@ -25,6 +25,14 @@ from .scene import Scene
 DEFAULT_BATCH = 1 << 17
 PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (theirs are 1-5)
 LOOPS = ("megakernel", "wavefront")
+SAMPLERS = ("sobol", "independent")
+# Path vertices whose light and BSDF samples come from the stratified sampler; deeper ones
+# hash independent numbers.  Measured, relMSE x spp at 64 spp for 1 / 2 / 3 vertices
+# (independent sampler in brackets): cornell 0.130 / 0.128 / 0.127 (0.256), cornell-glossy
+# 1.68 / 1.65 / 1.63 (2.06); 128x128 kitchen 2.19 / 2.29 and office 0.732 / 0.735 for 1 / 2
+# (2.39, 0.832); time per path +5 / 6 / 12 % on cornell, +6 / 9 / 13 % on cornell-glossy
+# (one thread, medians of 11): 1 is as efficient as 2 and cheaper.
+SOBOL_VERTICES = 1
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
 _MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (contiguous ranges of paths)
 MEGAKERNEL_STAGES = ("paths", "flush")
@@ -116,13 +124,21 @@ class Integrator:
       the same shading code in the same order per path and give bit-identical films.
     spatial_lights : pick lights for next-event estimation by the scene's light grid
       (``tracer.light_grid``; default) or by the scene-wide pmf alone (False).
+    sampler : "sobol" (default): each pixel's samples are an Owen-scrambled Sobol sequence in
+      the position in the pixel and in the light and BSDF samples of the first
+      ``SOBOL_VERTICES`` path vertices (``tracer.rng.sample_2d``); the rest, and every
+      sample with "independent", are independent uniform numbers.  Both are unbiased.
     """
 
     def __init__(self, scene: Scene, *, max_bounces: int = 4, classification: str = "pure",
                  batch_size: int = DEFAULT_BATCH, rr_start: int = 4, loop: str | None = None,
-                 spatial_lights: bool = True):
+                 spatial_lights: bool = True, sampler: str = "sobol"):
         if max_bounces < 0:
             raise ValueError("max_bounces must be >= 0")
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        self.sampler = sampler
+        self.sobol_vertices = SOBOL_VERTICES if sampler == "sobol" else 0
         if loop is not None and loop not in LOOPS:
             raise ValueError(f"loop must be one of {LOOPS}, got {loop!r}")
         self.scene = scene
@@ -234,7 +250,7 @@ class Integrator:
                     self.primary_u, self.primary_v,
                     *self._scene_args(),
                     estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
-                    self.rr_start, keep, given,
+                    self.rr_start, self.sobol_vertices, keep, given,
                     self.key[:m], self.throughput[:m], self.label[:m], self.emit_class[:m], self.prev_pdf[:m],
                     self.prev_env_pdf[:m], self.prev_delta[:m], self.vertex[:m], self.acc[:m], self.prev_cell[:m],
                     self.ray_d64[:m], self.ray_o32[:m], self.ray_d32[:m], self.hit_t[:m], self.hit_prim[:m],
@@ -270,7 +286,7 @@ class Integrator:
                 self.class_counts.count_hits(self.label, self.emit_class, self.vertex, active[:k],
                                              self.hit_prim[:k])
             shade(*scene_args, estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
-                  self.rr_start, keep,
+                  self.rr_start, self.sobol_vertices, keep,
                   self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
                   self.prev_env_pdf, self.prev_delta, self.vertex, self.acc, self.prev_cell,
                   active[:k], self.ray_d64[:k], self.hit_t[:k], self.hit_prim[:k],
@@ -357,6 +373,7 @@ class Integrator:
             else:
                 generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
                                      camera.height, pix, smp, int(seed), int(estimator.stream), True,
+                                     self.sobol_vertices > 0,
                                      self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
                 self._reset_paths(m)
                 self._trace_wavefront(estimator, keep, m, clock)
@@ -402,7 +419,7 @@ class Integrator:
             m = pix.shape[0]
             rays0 = self.bvh.rays_traced
             generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
-                                 camera.height, pix, smp, int(seed), PRIMARY_STREAM, True,
+                                 camera.height, pix, smp, int(seed), PRIMARY_STREAM, True, self.sobol_vertices > 0,
                                  self.key[:m], self.primary_o32[:m], self.primary_d32[:m], self.primary_d64[:m])
             self.bvh.intersect(self.primary_o32[:m], self.primary_d32[:m], self.primary_t[:m],
                                self.primary_prim[:m], self.primary_u[:m], self.primary_v[:m])

@@ -21,8 +21,8 @@ from . import lobes as L
 from .bsdf import bsdf_eval_rho, bsdf_sample_rho
 from .frame import to_local, to_world
 from .surface import interpolate2, interpolate3, shading_frame
-from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_LOBE,
-                  DIM_ROULETTE, DIM_CLASS_KEEP, path_key, uniform, vertex_dim)
+from .rng import (DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V,
+                  DIM_ROULETTE, DIM_CLASS_KEEP, draw_2d, path_key, uniform, vertex_dim)
 from .env_kernels import ENV_KIND, ENV_MAP, ENV_NONE, ENV_SELECT, ENV_SKY, env_radiance, map_pdf, map_sample
 from .texture_kernels import texture_factor
 from .warp import square_to_cosine_hemisphere, square_to_uniform_triangle
@@ -148,7 +148,7 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
      materials, tex_data, tex_offset, tex_width, tex_height, emitter_tri, emitter_cdf,
      env_params, env_texels, env_row_cdf, env_col_cdf, eps, grid) = scene
     grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf = grid
-    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep = params
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep = params
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell = state
     ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
@@ -269,10 +269,11 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
     cell = grid_cell(grid_params, px, py, pz) if grid_on else 0
     # Next-event estimation with the full BSDF (any lobe X at the lit vertex), MIS weighted:
     # the environment with probability p_env, else an emissive triangle.
-    u_pick = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK))
+    # The sampler's stratified dimensions (tracer.rng) at the first sobol_vertices vertices.
+    lds = v_idx <= sobol_vertices
+    u_pick, u_lobe = draw_2d(pkey, vertex_dim(v_idx, DIM_LIGHT_PICK), lds)  # with DIM_LOBE
     if p_env > 0.0 and u_pick < p_env and recorded(lab, record_mask):
-        ul = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U))
-        vl = uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V))
+        ul, vl = draw_2d(pkey, vertex_dim(v_idx, DIM_LIGHT_U), lds)
         if env_kind == ENV_SKY:  # cosine-weighted about the shading normal
             wi_l = square_to_cosine_hemisphere(ul, vl)
             lx, ly, lz = to_world(t_ax, b_ax, n, wi_l)
@@ -315,8 +316,8 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
         else:
             lt = emitter_tri[_pick_emitter(emitter_cdf, u_tri)]
             p_sel_lt = tri_light_pdf[lt]
-        b0, b1 = square_to_uniform_triangle(uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_U)),
-                                            uniform(pkey, vertex_dim(v_idx, DIM_LIGHT_V)))
+        ul, vl = draw_2d(pkey, vertex_dim(v_idx, DIM_LIGHT_U), lds)
+        b0, b1 = square_to_uniform_triangle(ul, vl)
         b2 = 1.0 - b0 - b1
         qx, qy, qz = interpolate3(tri_vertices, lt, b0, b1, b2)
         lx = qx - px
@@ -370,11 +371,9 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
 
     # BSDF sampling: only the first lobe is restricted (dedicated estimators).
     mask = first_mask if v_idx == 1 else L.ALL_LOBES
+    ud, vd = draw_2d(pkey, vertex_dim(v_idx, DIM_DIR_U), lds)
     wi_l, wr, wg, wb, pdf_s, lobe, delta = bsdf_sample_rho(
-        materials, m, rho_d, rho_g, wo_l, mask,
-        uniform(pkey, vertex_dim(v_idx, DIM_LOBE)),
-        uniform(pkey, vertex_dim(v_idx, DIM_DIR_U)),
-        uniform(pkey, vertex_dim(v_idx, DIM_DIR_V)))
+        materials, m, rho_d, rho_g, wo_l, mask, u_lobe, ud, vd)
     if lobe == 0 or not (wr > 0.0 or wg > 0.0 or wb > 0.0):
         return
     wix, wiy, wiz = to_world(t_ax, b_ax, n, wi_l)
@@ -427,7 +426,7 @@ def shade(
     # spatial light selection (tracer.light_grid.LightGrid.kernel_arrays)
     grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf,
     # estimator parameters
-    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep,
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep,
     # per-path state (indexed by path id)
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell,
     # current rays and their hits (indexed by active slot k)
@@ -452,7 +451,7 @@ def shade(
                       env_params, env_texels, env_row_cdf, env_col_cdf, eps,
                       (grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri,
                        group_cdf)),
-                     (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep),
+                     (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep),
                      (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
                       prev_cell),
                      (ray_d64, hit_t, hit_prim, hit_u, hit_v),
@@ -511,7 +510,7 @@ def trace_paths(
     # spatial light selection (tracer.light_grid.LightGrid.kernel_arrays)
     grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf,
     # estimator parameters
-    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep, primary_given,
+    record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep, primary_given,
     # per-path state (indexed by path id)
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell,
     ray_d64, ray_o32, ray_d32, hit_t, hit_prim, hit_u, hit_v,
@@ -543,7 +542,7 @@ def trace_paths(
                       env_params, env_texels, env_row_cdf, env_col_cdf, eps,
                       (grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri,
                        group_cdf)),
-                     (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, class_keep),
+                     (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep),
                      (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
                       prev_cell),
                      (ray_d64, hit_t, hit_prim, hit_u, hit_v),
@@ -559,6 +558,7 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     eye, fwd, right, up, width, height, pixel, sample, seed, stream = camera
     src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v = primary
+    sobol_vertices = params[5]
     n = key.shape[0]
     chunks = counts.shape[0]
     f, u, addr = rayhit_view(rayhits, c)
@@ -588,7 +588,7 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
             hit_v[pid] = p_v[q]
         else:
             kp, dx, dy, dz = camera_ray(eye, fwd, right, up, width, height, pixel[pid], sample[pid], seed,
-                                        stream, True)
+                                        stream, True, sobol_vertices > 0)
             key[pid] = kp
             ray_d64[pid, 0] = dx
             ray_d64[pid, 1] = dy

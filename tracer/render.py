@@ -301,7 +301,7 @@ def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str
 
 
 def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
-                   progress: bool) -> RenderResult:
+                   progress: bool, first_sample: int) -> RenderResult:
     """The ``shared`` mode of :func:`render`: the full tracer with per-class survival."""
     result = RenderResult(v.width, v.height, have, {}, gb, estimators="shared")
     n, keep, records = shared_plan(wanted, have, spp_of, integrator.first_lobe)
@@ -320,7 +320,7 @@ def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed:
                    mininterval=0.5)
     t0 = time.perf_counter()
     stats = TraceStats()
-    for pix, sample in sample_batches(pixels, 0, n, integrator.batch):
+    for pix, sample in sample_batches(pixels, first_sample, n, integrator.batch):
         stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed, class_keep=keep,
                                    progress=bar.update if bar else None))
     if bar:
@@ -333,7 +333,7 @@ def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed:
 
 
 def _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
-                           progress: bool, routed: bool) -> RenderResult:
+                           progress: bool, routed: bool, first_sample: int) -> RenderResult:
     """The ``shared-primary`` mode of :func:`render`: ``separate``'s estimators, one camera ray
     and first hit per pixel sample for all of them (``Integrator.trace_shared_primary``).
 
@@ -364,7 +364,7 @@ def _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, 
     s0 = 0
     for s1 in sorted({spp[n] for n in names}):
         group = [n for n in names if spp[n] >= s1]
-        for pix, sample in sample_batches(pixels, s0, s1 - s0, integrator.batch):
+        for pix, sample in sample_batches(pixels, first_sample + s0, s1 - s0, integrator.batch):
             stats = integrator.trace_shared_primary([ests[n] for n in group], cam, pix, sample,
                                                     [result.films[n] for n in group], seed=seed,
                                                     progress=bar.update if bar else None)
@@ -381,7 +381,8 @@ def _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, 
 def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DEFAULT_SPP,
            components=None, seed: int = 0, classification: str = "pure", max_bounces: int = 4,
            resolution=None, progress: bool = False, integrator: Integrator | None = None,
-           routed: bool = False, estimators: str = "separate") -> RenderResult:
+           routed: bool = False, estimators: str = "separate", sampler: str = "sobol",
+           first_sample: int = 0) -> RenderResult:
     """Render a view by components.
 
     spp : samples per pixel, one number for every estimator or a dict per component;
@@ -394,6 +395,10 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     estimators : "separate" (one estimator per component), "shared" (one camera path per
       sample for every component; the module docstring says how spp becomes survival) or
       "shared-primary" (separate estimators sharing each sample's camera ray and first hit).
+    sampler : "sobol" or "independent" (``Integrator``'s; ignored when ``integrator`` is given).
+    first_sample : number of each pixel's first sample: a render with the same seed and
+      first_sample = an earlier one's spp continues it (their spp-weighted mean is one render
+      of the summed spp, the sampler's stratification included).
     Compilation of the kernels (first use in a process) is done before any timing starts and
     reported as ``RenderResult.warmup_seconds``.
     """
@@ -408,7 +413,7 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     if estimators not in ESTIMATOR_MODES:
         raise ValueError(f"estimators must be one of {ESTIMATOR_MODES}, got {estimators!r}")
     if integrator is None:
-        integrator = Integrator(scene, max_bounces=max_bounces, classification=classification)
+        integrator = Integrator(scene, max_bounces=max_bounces, classification=classification, sampler=sampler)
     gb = render_gbuffer_with(scene, cam)
     mat_lobes = L.material_lobes(scene.materials)
     n_pix = v.width * v.height
@@ -416,10 +421,11 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     no_pixels = all_pixels[:0]
 
     if estimators == "shared":
-        return _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed, progress=progress)
+        return _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed, progress=progress,
+                              first_sample=first_sample)
     if estimators == "shared-primary":
         return _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed,
-                                      progress=progress, routed=routed)
+                                      progress=progress, routed=routed, first_sample=first_sample)
 
     jobs = []  # (estimator name, fully sampled pixels, probed pixels, spp)
     for c in wanted:
@@ -450,10 +456,10 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
         result.films[name] = film
         t0 = time.perf_counter()
         stats = TraceStats()
-        for pix, sample in sample_batches(pixels, 0, n_spp, integrator.batch):
+        for pix, sample in sample_batches(pixels, first_sample, n_spp, integrator.batch):
             stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed,
                                        progress=bar.update if bar else None))
-        for pix, sample, weight, untraced in probe_batches(probed, 0, n_spp, integrator.batch, seed=seed,
+        for pix, sample, weight, untraced in probe_batches(probed, first_sample, n_spp, integrator.batch, seed=seed,
                                                            stream=est.stream):
             stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed, weight=weight,
                                        progress=bar.update if bar else None))

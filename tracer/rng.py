@@ -1,8 +1,26 @@
-"""Counter-based random numbers: u = hash(seed, stream, pixel, sample, dimension).
+"""Counter-based random numbers: u = f(seed, stream, pixel, sample, dimension).
 
 Every random number of a path is a pure function of its coordinates, so a
 render is reproducible whatever the thread count or batch split (pbrt's
 hashed sampler idea).  The mixer is the splitmix64 finaliser.
+
+Two samplers read the same path key.  ``uniform`` hashes the key and the
+dimension: independent numbers (Mitsuba's ``independent`` sampler).
+``sample_1d`` / ``sample_2d`` instead give the pixel's samples, dimension by
+dimension, as an Owen-scrambled Sobol sequence (its first two dimensions, a
+(0,2)-sequence): the first 2^k samples of a pixel are stratified in every
+pair of dimensions, one point per 2^-k cell of each elementary grid.  Each
+dimension pair shuffles the sample order with its own nested scramble of the
+index (Burley 2020, "Practical hash-based Owen scrambling"), which keeps the
+pairs statistically independent of each other ("padding"), and scrambles the
+point's digits (nested uniform scrambling, the Laine-Karras hash with
+Vegdahl's constants), so every point is uniform on [0,1)^2 and the estimate
+stays unbiased whichever subset of a pixel's samples is taken.
+
+Key layout: the high 40 bits hash (seed, stream, pixel, sample >> 24), the
+low 24 bits hold sample mod 2^24 with its bits reversed (the digit order the
+scrambles work in), so the Sobol index is in the key and every block of 2^24
+samples of a pixel gets fresh scrambles.
 """
 import numpy as np
 from numba import njit
@@ -13,14 +31,18 @@ _C2 = np.uint64(0xAEF17502108EF2D9)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _INV_2_53 = 1.0 / 9007199254740992.0
+_INV_2_32 = 1.0 / 4294967296.0
+_LOW24 = np.uint64(0xFFFFFF)
+_HIGH40 = np.uint64(0xFFFFFFFFFF000000)
+_M32 = np.uint64(0xFFFFFFFF)
 
 # Random dimensions: the camera uses 0-1, then each path vertex gets a block.
 DIMS_CAMERA = 2
 DIMS_PER_VERTEX = 8
-DIM_LIGHT_PICK = 0
-DIM_LIGHT_U = 1
-DIM_LIGHT_V = 2
-DIM_LOBE = 3
+DIM_LIGHT_PICK = 0  # with DIM_LOBE: one stratified pair
+DIM_LOBE = 1
+DIM_LIGHT_U = 2
+DIM_LIGHT_V = 3
 DIM_DIR_U = 4
 DIM_DIR_V = 5
 DIM_ROULETTE = 6
@@ -36,10 +58,13 @@ def mix64(z):
 
 @njit(cache=True, inline="always")
 def path_key(seed, stream, pixel, sample):
-    """64-bit key of one path sample. All arguments are non-negative integers."""
+    """64-bit key of one path sample (layout in the module docstring). All arguments are
+    non-negative integers."""
+    s = np.uint64(sample)
     k = mix64(np.uint64(seed) * _GOLDEN + np.uint64(stream))
     k = mix64(k ^ (np.uint64(pixel) * _C1))
-    return mix64(k ^ (np.uint64(sample) * _C2))
+    k = mix64(k ^ ((s >> np.uint64(24)) * _C2))
+    return (k & _HIGH40) | (_reverse32(s & _LOW24) >> np.uint64(8))
 
 
 @njit(cache=True, inline="always")
@@ -62,10 +87,24 @@ def _mix64_np(z: np.ndarray) -> np.ndarray:
 
 def path_keys(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray) -> np.ndarray:
     """numpy twin of ``path_key`` for whole arrays: (n,) uint64 keys."""
+    s = np.asarray(sample).astype(np.uint64)
     with np.errstate(over="ignore"):
         k = _mix64_np(np.uint64(seed) * _GOLDEN + np.uint64(stream))
         k = _mix64_np(k ^ (np.asarray(pixel).astype(np.uint64) * _C1))
-        return _mix64_np(k ^ (np.asarray(sample).astype(np.uint64) * _C2))
+        k = _mix64_np(k ^ ((s >> np.uint64(24)) * _C2))
+    return (k & _HIGH40) | _reverse24_np(s & _LOW24)
+
+
+def _reverse24_np(s: np.ndarray) -> np.ndarray:
+    r = np.zeros_like(s)
+    for j in range(24):
+        r |= ((s >> np.uint64(j)) & np.uint64(1)) << np.uint64(23 - j)
+    return r
+
+
+def sample_index(key):
+    """The sample number mod 2^24 that ``key`` holds (numpy or int)."""
+    return _reverse24_np(np.asarray(key, np.uint64) & _LOW24)
 
 
 def uniform_array(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray, dim: int) -> np.ndarray:
@@ -78,3 +117,107 @@ def uniform_array(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray,
     with np.errstate(over="ignore"):
         z = _mix64_np(k + np.uint64(dim + 1) * _GOLDEN)
     return (z >> np.uint64(11)).astype(np.float64) * _INV_2_53
+
+
+# --- Owen-scrambled Sobol (sample_1d / sample_2d) ----------------------------------------
+
+def _sobol_dim1_reversed_tables() -> np.ndarray:
+    """(3, 256) tables: bit-reversed second Sobol dimension of an index's three low bytes.
+
+    Its generator matrix is Pascal's triangle mod 2: column k (index bit k) is v_k with
+    v_0 = 2^31, v_k = v_{k-1} ^ (v_{k-1} >> 1).  The tables hold the columns' XORs already
+    bit-reversed, as the digit scramble below works on reversed values."""
+    cols = [0x80000000]
+    for _ in range(23):
+        cols.append(cols[-1] ^ (cols[-1] >> 1))
+    rev = [int(f"{c:032b}"[::-1], 2) for c in cols]
+    t = np.zeros((3, 256), np.uint64)
+    for b in range(3):
+        for v in range(256):
+            x = 0
+            for j in range(8):
+                if v >> j & 1:
+                    x ^= rev[8 * b + j]
+            t[b, v] = x
+    return t
+
+
+_SOBOL1_REV = _sobol_dim1_reversed_tables()
+_LK1 = np.uint64(0x3D20ADEA)
+_LK2 = np.uint64(0x05526C56)
+_LK3 = np.uint64(0x53A22864)
+_HALF = np.float64(0.5)
+
+
+@njit(cache=True, inline="always")
+def _reverse32(x):
+    x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
+    x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
+    x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
+    x = ((x >> np.uint64(8)) & np.uint64(0x00FF00FF)) | ((x & np.uint64(0x00FF00FF)) << np.uint64(8))
+    return ((x >> np.uint64(16)) | (x << np.uint64(16))) & _M32
+
+
+@njit(cache=True, inline="always")
+def _lk_hash(x, seed):
+    """A 32-bit bijection in which each bit depends only on itself and lower bits (and the
+    seed): applied to bit-reversed digits it is a nested uniform (Owen) scramble."""
+    x = (x ^ (x * _LK1)) & _M32
+    x = (x + seed) & _M32
+    x = (x * ((seed >> np.uint64(16)) | np.uint64(1))) & _M32
+    x = (x ^ (x * _LK2)) & _M32
+    return (x ^ (x * _LK3)) & _M32
+
+
+@njit(cache=True, inline="always")
+def _pair_seeds(key, dim):
+    """Three 32-bit seeds of dimension (pair) ``dim`` of the key's pixel: shared by all its
+    samples in a 2^24 block."""
+    h = mix64((key & _HIGH40) + np.uint64(dim + 1) * _GOLDEN)
+    return h & _M32, h >> np.uint64(32), (h * _C1) >> np.uint64(32)
+
+
+@njit(cache=True, inline="always")
+def _shuffled_index(key, s_shuffle):
+    """The sample's index in the pixel's Sobol sequence, permuted by a nested scramble (an
+    aligned block of 2^k indices maps onto an aligned block, so prefixes stay stratified).
+    The key holds the index bit-reversed, the order the scramble works in."""
+    return _reverse32(_lk_hash((key & _LOW24) << np.uint64(8), s_shuffle)) & _LOW24
+
+
+@njit(cache=True, inline="always")
+def sample_1d(key, dim):
+    """One Owen-scrambled van der Corput number in (0, 1) for dimension ``dim``."""
+    s0, s1, _ = _pair_seeds(key, dim)
+    i = _shuffled_index(key, s0)
+    # van der Corput is reverse(i); its nested scramble reverse(lk(reverse(.))) folds to this.
+    return (np.float64(_reverse32(_lk_hash(i, s1))) + _HALF) * _INV_2_32
+
+
+@njit(cache=True, inline="always")
+def sample_2d(key, dim):
+    """A point in (0, 1)^2 for dimensions ``dim``, ``dim + 1``: the first two Sobol
+    dimensions, Owen scrambled."""
+    s0, s1, s2 = _pair_seeds(key, dim)
+    i = _shuffled_index(key, s0)
+    y_rev = (_SOBOL1_REV[0, i & np.uint64(255)] ^ _SOBOL1_REV[1, (i >> np.uint64(8)) & np.uint64(255)]
+             ^ _SOBOL1_REV[2, i >> np.uint64(16)])
+    x = _reverse32(_lk_hash(i, s1))
+    y = _reverse32(_lk_hash(y_rev, s2))
+    return (np.float64(x) + _HALF) * _INV_2_32, (np.float64(y) + _HALF) * _INV_2_32
+
+
+@njit(cache=True, inline="always")
+def draw_1d(key, dim, lds):
+    """Dimension ``dim`` of the path: ``sample_1d`` if ``lds`` else ``uniform``."""
+    if lds:
+        return sample_1d(key, dim)
+    return uniform(key, dim)
+
+
+@njit(cache=True, inline="always")
+def draw_2d(key, dim, lds):
+    """Dimensions ``dim``, ``dim + 1`` of the path: ``sample_2d`` if ``lds`` else two ``uniform``."""
+    if lds:
+        return sample_2d(key, dim)
+    return uniform(key, dim), uniform(key, dim + 1)
