@@ -204,7 +204,8 @@ def mitsuba_env_texels(env) -> np.ndarray:
 
 def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_depth: int,
                        spp: int, resolution: tuple[int, int] | None = None,
-                       external: dict[str, dict] | None = None, env_file=None) -> dict:
+                       external: dict[str, dict] | None = None, env_file=None,
+                       sampler: str = "independent") -> dict:
     """Mitsuba scene dict for ``scene`` seen from ``view``.
 
     resolution : (width, height), default the view's.  Needs mitsuba imported
@@ -212,6 +213,7 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
     external : material name -> a Mitsuba shape dict that stands for that
     material's triangles instead of converting them (e.g. the same OBJ file
     read by Mitsuba's own loader, with a bitmap texture).
+    sampler : the Mitsuba sampler plugin (``independent``, ``ldsampler``, ...).
     """
     import mitsuba as mi
 
@@ -242,7 +244,7 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
             "film": {"type": "hdrfilm", "width": int(v.width), "height": int(v.height),
                      "rfilter": {"type": "box"}, "pixel_format": "rgb",
                      "component_format": "float32", "sample_border": False},
-            "sampler": {"type": "independent", "sample_count": int(spp)},
+            "sampler": {"type": sampler, "sample_count": int(spp)},
         },
     }
     env = getattr(scene, "env", None)

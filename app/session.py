@@ -138,14 +138,16 @@ class Session:
     """Progressive rendering of one view with per-component allocation."""
 
     def __init__(self, scene, view, settings: Settings | None = None, *, seed: int = 0, max_bounces: int = 4,
-                 classification: str = "pure", integrator=None, reference: dict | None = None):
+                 classification: str = "pure", integrator=None, reference: dict | None = None,
+                 sampler: str = "sobol"):
         from tracer.integrator import Integrator
 
         self.scene = scene
         self.settings = (settings or Settings()).validate()
         self.seed = int(seed)
         self.classification = classification
-        self.integrator = integrator or Integrator(scene, max_bounces=max_bounces, classification=classification)
+        self.integrator = integrator or Integrator(scene, max_bounces=max_bounces, classification=classification,
+                                                   sampler=sampler)
         self.reference = reference  # component -> (H, W, 3) linear, for the oracle
         # Allocation model (module docstring; the defaults are the measured best, `pic bench`):
         self.power = 2.0  # maximise sum_j a_j (1 - (k_j / sqrt(N_j))^power): 2 = displayed variance
@@ -338,7 +340,7 @@ class Session:
             scene, view = pending["scene"]
             self.scene = scene
             self.integrator = Integrator(scene, max_bounces=self.integrator.max_vertex - 1,
-                                         classification=self.classification)
+                                         classification=self.classification, sampler=self.integrator.sampler)
             self._rate = {}
             self._reset(view)
         if "settings" in pending:

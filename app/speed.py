@@ -74,7 +74,7 @@ def replay_rate(bvh, log) -> float:
     return sum(m for m, _ in calls) / (time.perf_counter() - t0)
 
 
-def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> list[SpeedRow]:
+def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None, sampler: str = "sobol") -> list[SpeedRow]:
     from tracer.camera import camera_basis
     from tracer.estimators import ESTIMATORS, LOBE_OF_COMPONENT, make_estimator, scene_components
     from tracer.film import Film
@@ -85,7 +85,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None) -> li
     v = view.with_resolution(*resolution)
     cam = camera_basis(v)
     comps = scene_components(scene.lobes_present())
-    integrators = {loop: Integrator(scene, loop=loop) for loop in LOOPS
+    integrators = {loop: Integrator(scene, loop=loop, sampler=sampler) for loop in LOOPS
                    if loop == "wavefront" or scene.bvh.native is not None}
     gb = render_gbuffer(scene, v)
     mat_lobes = L.material_lobes(scene.materials)
@@ -166,6 +166,9 @@ COMPARE_SCENES = ("cornell", "cornell-glossy")
 PIC_RENDERERS = ("gold", "gold-separate", "gold-primary", "full")
 _GOLD_SAMPLING = {"gold": "shared", "gold-separate": "separate", "gold-primary": "shared-primary"}
 MITSUBA_VARIANT = "llvm_ad_rgb"
+# Mitsuba 3's sampler plugins usable at any power-of-two pass size (ldsampler: a scrambled
+# (0, 2)-sequence, the counterpart of pic's default sampler).
+MITSUBA_SAMPLERS = ("independent", "ldsampler", "multijitter", "orthogonal")
 MAX_PASS_LANES = 1 << 22  # Mitsuba wavefront (pixels x spp) per render call
 SLOPE_FROM = 1.0 / 16.0  # the power-law fit uses checkpoints from spp(T)/16 on
 
@@ -215,20 +218,25 @@ def power_fit(ts, ys) -> tuple[float, float]:
     return float(c), float(s)
 
 
+def _sampler_tag(sampler: str, default: str = "sobol") -> str:
+    return "" if sampler == default else f" [{sampler}]"
+
+
 class PicGold:
     """pic's gold as ``pic render`` makes it: D + ID + IG + IS + H (``tracer.render.render``,
     G-buffer included, every call), with ``pic render``'s default shared sampling (one camera
     path per sample for every component) or, as ``gold-separate``, each component from its own
     estimator at the same spp, or, as ``gold-primary``, those estimators sharing each sample's
-    camera ray and first hit."""
+    camera ray and first hit.  Each pass continues the pixels' sample sequences (``render``'s
+    first_sample), so the passes add up to one ``pic render`` of their total spp."""
 
-    def __init__(self, scene, view, max_bounces: int, sampling: str = "shared"):
+    def __init__(self, scene, view, max_bounces: int, sampling: str = "shared", sampler: str = "sobol"):
         from tracer.integrator import Integrator
 
         self.scene, self.view = scene, view
         self.sampling = sampling
-        self.label = "pic gold" if sampling == "shared" else f"pic gold ({sampling})"
-        self.integ = Integrator(scene, max_bounces=max_bounces)
+        self.label = ("pic gold" if sampling == "shared" else f"pic gold ({sampling})") + _sampler_tag(sampler)
+        self.integ = Integrator(scene, max_bounces=max_bounces, sampler=sampler)
 
     def warm(self) -> float:
         from tracer.render import render
@@ -238,16 +246,15 @@ class PicGold:
         return time.perf_counter() - t0
 
     def start(self, seed: int) -> None:
-        self.seed, self.passes, self.n, self.sum = seed, 0, 0, None
+        self.seed, self.n, self.sum = seed, 0, None
 
     def add(self, n: int) -> None:
         from tracer.render import render
 
-        g = render(self.scene, self.view, spp=n, seed=self.seed * 1009 + self.passes,
+        g = render(self.scene, self.view, spp=n, seed=self.seed * 1009, first_sample=self.n,
                    integrator=self.integ, estimators=self.sampling).image("gold")
         self.sum = n * g if self.sum is None else self.sum + n * g
         self.n += n
-        self.passes += 1
 
     def image(self) -> np.ndarray:
         return self.sum / self.n
@@ -257,15 +264,14 @@ class PicFull:
     """pic's full tracer: one path per pixel sample, every class routed to its film (what the
     progressive session and the bench's best policy run); samples continue across passes."""
 
-    label = "pic full"
-
-    def __init__(self, scene, view, max_bounces: int):
+    def __init__(self, scene, view, max_bounces: int, sampler: str = "sobol"):
         from tracer.camera import camera_basis
         from tracer.estimators import make_estimator, scene_components
         from tracer.integrator import Integrator
 
         self.view = view
-        self.integ = Integrator(scene, max_bounces=max_bounces)
+        self.label = "pic full" + _sampler_tag(sampler)
+        self.integ = Integrator(scene, max_bounces=max_bounces, sampler=sampler)
         self.est = make_estimator("full", scene_components(scene.lobes_present()))
         self.cam = camera_basis(view)
 
@@ -297,14 +303,14 @@ class MitsubaPath:
     (``app.mitsuba_scene``: max_depth = max_bounces + 2, independent sampler, box filter);
     each pass is ``mi.render`` calls of at most MAX_PASS_LANES pixel samples, distinct seeds."""
 
-    label = f"mitsuba {MITSUBA_VARIANT}"
-
-    def __init__(self, scene, view, max_bounces: int, mi):
+    def __init__(self, scene, view, max_bounces: int, mi, sampler: str = "independent"):
         from .mitsuba_scene import mitsuba_scene_dict
 
         self.mi, self.view = mi, view
+        self.label = f"mitsuba {MITSUBA_VARIANT}" + _sampler_tag(sampler, "independent")
         t0 = time.perf_counter()
-        self.loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=1))
+        self.loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=1,
+                                                      sampler=sampler))
         self.load_seconds = time.perf_counter() - t0
         npix = view.width * view.height
         self.max_pass = 1 << max(0, int(math.floor(math.log2(max(1, MAX_PASS_LANES // npix)))))
@@ -323,9 +329,12 @@ class MitsubaPath:
     def add(self, n: int) -> None:
         while n > 0:
             k = min(n, self.max_pass)
-            img = k * self._render(k, self.seed * 100_003 + self.calls)
-            self.sum = img if self.sum is None else self.sum + img
-            self.n += k
+            img = self._render(k, self.seed * 100_003 + self.calls)
+            # ldsampler and the jittered samplers round a pass's count up (to a square power of
+            # two, ...): weight the pass by what it rendered.
+            done = int(self.loaded.sensors()[0].sampler().sample_count())
+            self.sum = done * img if self.sum is None else self.sum + done * img
+            self.n += done
             self.calls += 1
             n -= k
 
@@ -341,7 +350,7 @@ def progressive_run(renderer, budget: float, seed: int, score) -> list[dict]:
         t0 = time.perf_counter()
         renderer.add(n)
         seconds += time.perf_counter() - t0
-        spp += n
+        spp = renderer.n  # what it rendered: a sampler may round a pass up (Mitsuba's ldsampler)
         points.append({"spp": spp, "seconds": seconds, **score(renderer.image())})
         if seconds >= budget:
             return points
@@ -413,9 +422,11 @@ class CompareRow:
 
 
 def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp: int, max_bounces: int = 4,
-                    pic: tuple[str, ...] = PIC_RENDERERS, cache=None, mi=None, log=print) -> list[CompareRow]:
+                    pic: tuple[str, ...] = PIC_RENDERERS, cache=None, mi=None, log=print,
+                    sampler: str = "sobol", mitsuba_sampler: str = "independent") -> list[CompareRow]:
     """Equal-time rows (pic renderers, then Mitsuba) of one scene view; ``mi``: mitsuba with
-    the llvm_ad_rgb variant set (``app.mitsuba_scene.import_mitsuba``)."""
+    the llvm_ad_rgb variant set (``app.mitsuba_scene.import_mitsuba``).  ``sampler``: pic's
+    (``Integrator``); ``mitsuba_sampler``: the Mitsuba sampler plugin (MITSUBA_SAMPLERS)."""
     from . import bench
 
     npix = view.width * view.height
@@ -439,11 +450,11 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
     for name in pic:
         t0 = time.perf_counter()
         if name == "full":
-            rnd = PicFull(scene, view, max_bounces)
+            rnd = PicFull(scene, view, max_bounces, sampler)
         else:
-            rnd = PicGold(scene, view, max_bounces, _GOLD_SAMPLING[name])
+            rnd = PicGold(scene, view, max_bounces, _GOLD_SAMPLING[name], sampler)
         renderers.append((rnd, time.perf_counter() - t0))
-    mit = MitsubaPath(scene, view, max_bounces, mi)
+    mit = MitsubaPath(scene, view, max_bounces, mi, mitsuba_sampler)
     renderers.append((mit, mit.load_seconds))
     runs = {}
     warm = {}

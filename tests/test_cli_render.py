@@ -59,6 +59,14 @@ def test_render_shared_primary_shares_the_camera_rays(tmp_path):
     _assert_gold_is_sum_of_components(out)
 
 
+def test_render_sampler_choice_is_used_and_recorded(tmp_path):
+    a = _render_cornell_glossy(tmp_path / "a")
+    b = _render_cornell_glossy(tmp_path / "b", "--sampler", "independent")
+    assert a["sampler"] == "sobol" and b["sampler"] == "independent"
+    assert not np.array_equal(read_exr(tmp_path / "a" / "gold.exr"), read_exr(tmp_path / "b" / "gold.exr"))
+    _assert_gold_is_sum_of_components(tmp_path / "b")
+
+
 def test_render_component_restriction(tmp_path):
     out = tmp_path / "c"
     assert main(["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out),

@@ -29,7 +29,7 @@ def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capsys):
     _mitsuba_llvm()
     out, cache = tmp_path / "compare.json", tmp_path / "cache"
     args = ["speed", "--compare", "mitsuba", "--scenes", "cornell", "--res", "32x32", "--seconds", "0.15",
-            "--repeats", "2", "--reference-spp", "16", "--cache", str(cache)]
+            "--repeats", "2", "--reference-spp", "1024", "--cache", str(cache)]
     assert main(args + ["--json", str(out)]) == 0
     table = capsys.readouterr().out
     doc = json.loads(out.read_text())
@@ -51,13 +51,23 @@ def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capsys):
             assert [c["spp"] for c in cps] == [2 ** i for i in range(len(cps))]  # doubling
             assert cps[-1]["seconds"] >= 0.15 > (cps[-2]["seconds"] if len(cps) > 1 else 0.0)
         ref = r["reference"]
-        assert ref["spp"] == 16 and ref["relmse_subtracted"] > 0 and not ref["cached"]
+        assert ref["spp"] == 1024 and ref["relmse_subtracted"] > 0 and not ref["cached"]
     assert rows[-1]["ratio"] == 1.0 and rows[-1]["time_ratio"] == pytest.approx(1.0)
     # A rerun finds the reference in the cache.
     assert main(args + ["--pic", "full", "--repeats", "1", "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert [r["renderer"] for r in doc["rows"]] == ["pic full", "mitsuba llvm_ad_rgb"]
     assert doc["rows"][0]["reference"]["cached"]
+    # Mitsuba's ldsampler rounds a pass up to a square power of two: the passes are counted
+    # (and weighted) by what was rendered.  pic with the independent sampler is labelled so.
+    assert main(args + ["--pic", "full", "--repeats", "1", "--sampler", "independent", "--mitsuba-sampler",
+                        "ldsampler", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["renderer"] for r in rows] == ["pic full [independent]", "mitsuba llvm_ad_rgb [ldsampler]"]
+    spp = [c["spp"] for c in rows[1]["repeats"][0]["checkpoints"]]
+    steps = np.diff([0] + spp)
+    assert len(spp) >= 3 and all(s > 0 and 4 ** round(math.log(s, 4)) == s for s in steps), spp
+    assert _finite_positive(rows[1], ("relmse", "efficiency", "relmse_x_spp"))
 
 
 def test_compare_scene_choice_and_bad_arguments(capsys):

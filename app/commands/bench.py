@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..cli import UsageError
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
+from ..tracer_args import add_sampler_argument
 
 ALL_SCENES = ("office", "kitchen")
 DEFAULT_POLICIES = "perceptual,paper,pooled,balanced,uniform,full,oracle"
@@ -43,6 +44,7 @@ def register(sub) -> None:
     p.add_argument("--seconds", type=float, default=5.0, help="--frame-rate: seconds per measurement")
     p.add_argument("--max-bounces", type=int, default=4, help="indirect bounces")
     p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure")
+    add_sampler_argument(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
     p.add_argument("--out", type=Path, required=True, help="output directory (replaced only if pic wrote it)")
@@ -172,7 +174,8 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
                                "seconds": round(ref.seconds, 2), "cached": ref.cached,
                                "own_flip": scorer.floor_flip, "scoring": scorer.backend,
                                "gl_error": scorer.gl_error}
-            integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification)
+            integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification,
+                               sampler=args.sampler)
             bench.warm_kernels(scene, view, integ, max_bounces=args.max_bounces,
                                classification=args.classification)
             view_rows = []
@@ -212,6 +215,7 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
            "config": {"policies": policies, "budget": args.budget, "repeats": args.repeats, "fps": args.fps,
                       "importance": args.importance, "reference_spp": args.reference_spp,
                       "max_bounces": args.max_bounces, "classification": args.classification,
+                      "sampler": args.sampler,
                       "views": [f"{s.name}:{v.name}" for s, v in views],
                       "resolution": [views[0][1].width, views[0][1].height]},
            "references": references, "seconds": round(time.perf_counter() - t_start, 1),
@@ -285,7 +289,8 @@ def _frame_rates(args, views, fps_targets, resolutions, out) -> int:
     bar = _bar(len(views) * len(resolutions) * len(fps_targets) * args.seconds, args.quiet, "frame rate")
     try:
         for scene, view in views:
-            integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification)
+            integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification,
+                               sampler=args.sampler)
             bench.warm_kernels(scene, view, integ, max_bounces=args.max_bounces,
                                classification=args.classification)
             for res in resolutions:

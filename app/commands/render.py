@@ -12,6 +12,7 @@ import numpy as np
 from ..cli import UsageError
 from ..imageio import auto_exposure, write_exr, write_png
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution  # noqa: F401 (re-exported)
+from ..tracer_args import add_sampler_argument
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
 
@@ -44,6 +45,7 @@ def register(sub) -> None:
                    "each contribution routed to its class; per-component spp become survival "
                    "probabilities); separate: one independent estimator per component, as the paper; "
                    "shared-primary: separate's estimators sharing each sample's camera ray and first hit")
+    add_sampler_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.set_defaults(func=run)
 
@@ -136,7 +138,7 @@ def run(args) -> int:
         t0 = time.perf_counter()
         result = render(scene, view, spp=spp, components=comps, seed=args.seed,
                         classification=args.classification, max_bounces=args.max_bounces,
-                        progress=not args.quiet, estimators=args.sampling)
+                        progress=not args.quiet, estimators=args.sampling, sampler=args.sampler)
         seconds = time.perf_counter() - t0 - result.warmup_seconds
         written = write_outputs(out, scene, view, result, comps, args, seconds)
         out.commit()
@@ -226,6 +228,7 @@ def make_summary(scene, view, result, comps, images, args, seconds, scale) -> di
         "max_bounces": args.max_bounces,
         "classification": args.classification,
         "sampling": result.estimators,
+        "sampler": args.sampler,
         "scene_components": list(result.components),
         "components": list(comps),
         "images": list(images),

@@ -43,6 +43,12 @@ def register(sub) -> None:
                    "component, pic render --sampling separate), gold-primary (those estimators sharing "
                    "each sample's camera ray and first hit, --sampling shared-primary), full (the "
                    "routing path tracer alone)")
+    p.add_argument("--sampler", choices=("sobol", "independent"), default="sobol",
+                   help="pic's sampler (as pic render --sampler) [default: sobol]")
+    p.add_argument("--mitsuba-sampler", dest="mitsuba_sampler", default="independent",
+                   choices=("independent", "ldsampler", "multijitter", "orthogonal"),
+                   help="--compare: Mitsuba's sampler plugin (ldsampler: scrambled (0,2)-sequence, the "
+                   "counterpart of pic's sobol) [default: independent]")
     p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
                    help="--compare: samples per pixel of the cached reference (two independent halves)")
     p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4,
@@ -94,7 +100,8 @@ def run(args) -> int:
     for scene in scenes:
         view = scene.view(None)
         for res in resolutions:
-            rows.extend(measure(scene, view, res, spp=spp, repeats=args.repeats, estimators=ests))
+            rows.extend(measure(scene, view, res, spp=spp, repeats=args.repeats, estimators=ests,
+                                sampler=args.sampler))
     print(format_rows(rows))
     if args.json:
         doc = {"written_by": "pic speed", "rows": [r.as_dict() for r in rows]}
@@ -161,7 +168,8 @@ def run_compare(args) -> int:
             rows.extend(compare_mitsuba(scene, view, seconds=args.seconds, repeats=args.repeats,
                                         reference_spp=args.reference_spp, max_bounces=args.max_bounces,
                                         pic=pic, cache=args.cache, mi=mi,
-                                        log=lambda m: print(m, flush=True)))
+                                        log=lambda m: print(m, flush=True), sampler=args.sampler,
+                                        mitsuba_sampler=args.mitsuba_sampler))
     print(format_compare(rows))
     print(f"(T = {args.seconds:g} s per render; medians of {args.repeats} repeats; relMSE = mean over pixels and "
           "channels of (x - r)^2 / (r^2 + 0.01), the reference's own noise subtracted; ratio = efficiency / "

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from ..cli import UsageError
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
+from ..tracer_args import add_sampler_argument
 
 DEFAULT_SCENE, DEFAULT_VIEW = "office", "3"
 VIEW_POLICIES = ("perceptual", "balanced", "uniform", "full")  # oracle needs a reference: pic bench
@@ -55,6 +56,7 @@ def register(sub) -> None:
     p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4, help="indirect bounces")
     p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure",
                    help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes")
+    add_sampler_argument(p)
     p.set_defaults(func=run)
 
 
@@ -119,7 +121,7 @@ def run(args) -> int:
         viewer = Viewer(scene, view, settings, scene_label=label, render_size=render_size,
                         window_size=window_size, visible=not args.hidden, ui_fps=args.ui_fps, seed=args.seed,
                         max_bounces=args.max_bounces, classification=args.classification,
-                        screenshot_dir=args.screenshot_dir, recorder=recorder)
+                        screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler)
     except NoDisplay as exc:
         print(f"pic view: {exc}; {HEADLESS_HINT}", file=sys.stderr)
         return 2

@@ -155,7 +155,7 @@ class Viewer:
                  render_size: tuple[int, int] | None = None, window_size: tuple[int, int] = (1280, 800),
                  visible: bool = True, ui_fps: float = 30.0, seed: int = 0, max_bounces: int = 4,
                  classification: str = "pure", screenshot_dir: Path | str = "screenshots", recorder=None,
-                 scenes: list[str] | None = None):
+                 scenes: list[str] | None = None, sampler: str = "sobol"):
         import glfw
         import moderngl
         from imgui_bundle import imgui, implot
@@ -168,6 +168,7 @@ class Viewer:
         self._implot = implot
         self.settings = (settings or Settings()).validate()
         self.seed, self.max_bounces, self.classification = seed, max_bounces, classification
+        self.sampler = sampler
         self.ui_fps = float(ui_fps) if ui_fps and math.isfinite(ui_fps) and ui_fps > 0 else 30.0
         self.screenshot_dir = Path(screenshot_dir)
         self.recorder = recorder
@@ -289,9 +290,9 @@ class Viewer:
         from ..session import Session
 
         settings, seed = self.settings, self.seed
-        mb, cl = self.max_bounces, self.classification
+        mb, cl, sm = self.max_bounces, self.classification, self.sampler
         self.worker.submit(("session", note), lambda: Session(scene, view, settings, seed=seed, max_bounces=mb,
-                                                                classification=cl))
+                                                                classification=cl, sampler=sm))
 
     def _on_session_created(self, session, note) -> None:
         if self._closed:
