@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..cli import UsageError
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
-from ..tracer_args import add_sampler_argument
+from ..tracer_args import add_path_arguments, check_path_arguments
 
 ALL_SCENES = ("office", "kitchen")
 DEFAULT_POLICIES = "perceptual,paper,pooled,balanced,uniform,full,oracle"
@@ -42,9 +42,7 @@ def register(sub) -> None:
                    help="measure achieved frame times at these targets instead (with --res, comma-separated "
                    "resolutions allowed)")
     p.add_argument("--seconds", type=float, default=5.0, help="--frame-rate: seconds per measurement")
-    p.add_argument("--max-bounces", type=int, default=4, help="indirect bounces")
-    p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure")
-    add_sampler_argument(p)
+    add_path_arguments(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
     p.add_argument("--out", type=Path, required=True, help="output directory (replaced only if pic wrote it)")
@@ -93,8 +91,7 @@ def run(args) -> int:
         raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
     if args.reference_spp < 2:
         raise UsageError(f"--reference-spp must be >= 2, got {args.reference_spp}")
-    if args.max_bounces < 0:
-        raise UsageError("--max-bounces must be >= 0")
+    check_path_arguments(args)
     policies = parse_policies(args.policies)
     levels = parse_levels(args.levels)
     check_model(args.importance)

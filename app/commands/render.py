@@ -12,7 +12,7 @@ import numpy as np
 from ..cli import UsageError
 from ..imageio import auto_exposure, write_exr, write_png
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution  # noqa: F401 (re-exported)
-from ..tracer_args import add_sampler_argument
+from ..tracer_args import add_path_arguments, check_path_arguments
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
 
@@ -34,10 +34,7 @@ def register(sub) -> None:
                    help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H) [default: all "
                    "the scene has]")
     p.add_argument("--seed", type=int, default=0, help="RNG seed (renders are reproducible)")
-    p.add_argument("--max-bounces", type=int, default=4,
-                   help="indirect bounces (Cycles' convention; Mitsuba max_depth = this + 2)")
-    p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure",
-                   help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes, H empty")
+    add_path_arguments(p)
     p.add_argument("--exposure", type=float, default=None,
                    help="PNG exposure in stops [default: automatic, from the rendered sum]")
     p.add_argument("--sampling", choices=("shared", "separate", "shared-primary"), default="shared",
@@ -45,7 +42,6 @@ def register(sub) -> None:
                    "each contribution routed to its class; per-component spp become survival "
                    "probabilities); separate: one independent estimator per component, as the paper; "
                    "shared-primary: separate's estimators sharing each sample's camera ray and first hit")
-    add_sampler_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.set_defaults(func=run)
 
@@ -113,8 +109,7 @@ def run(args) -> int:
     from ..outputs import OutputDir
 
     spp = parse_spp(args.spp)
-    if args.max_bounces < 0:
-        raise UsageError("--max-bounces must be >= 0")
+    check_path_arguments(args)
     if args.exposure is not None and not math.isfinite(args.exposure):
         raise UsageError(f"--exposure must be a finite number of stops, got {args.exposure}")
     if args.seed < 0:

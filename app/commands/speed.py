@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..cli import UsageError
+from ..tracer_args import add_sampler_argument
 
 MISSING_MITSUBA = "pic speed: --compare mitsuba needs the test extra (pip install -e .[test])"
 
@@ -43,8 +44,7 @@ def register(sub) -> None:
                    "component, pic render --sampling separate), gold-primary (those estimators sharing "
                    "each sample's camera ray and first hit, --sampling shared-primary), full (the "
                    "routing path tracer alone)")
-    p.add_argument("--sampler", choices=("sobol", "independent"), default="sobol",
-                   help="pic's sampler (as pic render --sampler) [default: sobol]")
+    add_sampler_argument(p)
     p.add_argument("--mitsuba-sampler", dest="mitsuba_sampler", default="independent",
                    choices=("independent", "ldsampler", "multijitter", "orthogonal"),
                    help="--compare: Mitsuba's sampler plugin (ldsampler: scrambled (0,2)-sequence, the "

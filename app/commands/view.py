@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..cli import UsageError
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
-from ..tracer_args import add_sampler_argument
+from ..tracer_args import add_path_arguments, check_path_arguments
 
 DEFAULT_SCENE, DEFAULT_VIEW = "office", "3"
 VIEW_POLICIES = ("perceptual", "balanced", "uniform", "full")  # oracle needs a reference: pic bench
@@ -53,10 +53,7 @@ def register(sub) -> None:
     p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=Path("screenshots"),
                    help="where the P key and the screenshot button write their folders")
     p.add_argument("--seed", type=int, default=0, help="RNG seed of the session")
-    p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4, help="indirect bounces")
-    p.add_argument("--classification", choices=("pure", "first-lobe"), default="pure",
-                   help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes")
-    add_sampler_argument(p)
+    add_path_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -85,8 +82,7 @@ def check_args(args):
         raise UsageError(f"--frames must be at least 1, got {args.frames}")
     if args.frames is None and (args.screenshot or args.exr):
         raise UsageError("--screenshot and --exr belong to a scripted run: add --frames N")
-    if args.max_bounces < 0:
-        raise UsageError("--max-bounces must be >= 0")
+    check_path_arguments(args)
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
     if not (args.ui_fps > 0 and args.ui_fps <= 1000):
