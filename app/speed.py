@@ -166,9 +166,6 @@ COMPARE_SCENES = ("cornell", "cornell-glossy")
 PIC_RENDERERS = ("gold", "gold-separate", "gold-primary", "full")
 _GOLD_SAMPLING = {"gold": "shared", "gold-separate": "separate", "gold-primary": "shared-primary"}
 MITSUBA_VARIANT = "llvm_ad_rgb"
-# Mitsuba 3's sampler plugins usable at any power-of-two pass size (ldsampler: a scrambled
-# (0, 2)-sequence, the counterpart of pic's default sampler).
-MITSUBA_SAMPLERS = ("independent", "ldsampler", "multijitter", "orthogonal")
 MAX_PASS_LANES = 1 << 22  # Mitsuba wavefront (pixels x spp) per render call
 SLOPE_FROM = 1.0 / 16.0  # the power-law fit uses checkpoints from spp(T)/16 on
 
@@ -300,7 +297,7 @@ class PicFull:
 
 class MitsubaPath:
     """Mitsuba 3's ``path`` integrator (``llvm_ad_rgb``) on the converted scene
-    (``app.mitsuba_scene``: max_depth = max_bounces + 2, independent sampler, box filter);
+    (``app.mitsuba_scene``: max_depth = max_bounces + 2, the given sampler plugin, box filter);
     each pass is ``mi.render`` calls of at most MAX_PASS_LANES pixel samples, distinct seeds."""
 
     def __init__(self, scene, view, max_bounces: int, mi, sampler: str = "independent"):
@@ -426,7 +423,7 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
                     sampler: str = "sobol", mitsuba_sampler: str = "independent") -> list[CompareRow]:
     """Equal-time rows (pic renderers, then Mitsuba) of one scene view; ``mi``: mitsuba with
     the llvm_ad_rgb variant set (``app.mitsuba_scene.import_mitsuba``).  ``sampler``: pic's
-    (``Integrator``); ``mitsuba_sampler``: the Mitsuba sampler plugin (MITSUBA_SAMPLERS)."""
+    (``Integrator``); ``mitsuba_sampler``: a Mitsuba sampler plugin name (``pic speed --mitsuba-sampler``)."""
     from . import bench
 
     npix = view.width * view.height

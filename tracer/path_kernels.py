@@ -558,7 +558,7 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     eye, fwd, right, up, width, height, pixel, sample, seed, stream = camera
     src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v = primary
-    sobol_vertices = params[5]
+    _, _, _, _, _, sobol_vertices, _ = params  # shade_vertex unpacks the rest
     n = key.shape[0]
     chunks = counts.shape[0]
     f, u, addr = rayhit_view(rayhits, c)

@@ -95,11 +95,14 @@ def path_keys(seed: int, stream: int, pixel: np.ndarray, sample: np.ndarray) -> 
     return (k & _HIGH40) | _reverse24_np(s & _LOW24)
 
 
+_REV8 = np.array([int(f"{v:08b}"[::-1], 2) for v in range(256)], np.uint64)
+
+
 def _reverse24_np(s: np.ndarray) -> np.ndarray:
-    r = np.zeros_like(s)
-    for j in range(24):
-        r |= ((s >> np.uint64(j)) & np.uint64(1)) << np.uint64(23 - j)
-    return r
+    """Bit reversal of 24-bit values, a byte at a time."""
+    b = np.uint64(255)
+    return ((_REV8[s & b] << np.uint64(16)) | (_REV8[(s >> np.uint64(8)) & b] << np.uint64(8))
+            | _REV8[(s >> np.uint64(16)) & b])
 
 
 def sample_index(key):
