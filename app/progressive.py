@@ -129,7 +129,13 @@ class ViewFilms:
             if deadline is not None and time.perf_counter() >= deadline:
                 break
         elapsed = time.perf_counter() - t_start
-        if done >= MIN_CHUNK and elapsed > 0:
+        # Every call updates the rate, however few paths it traced: a rate measured too low
+        # (a call that compiled a kernel, a stall of the machine) makes the next frames
+        # trace one small chunk each, and if those did not count the estimate would never
+        # recover (the session crawled at a few percent of its speed until restarted).
+        # Small calls read a little slow (fixed costs per call), which the next, larger
+        # chunks correct.
+        if done > 0 and elapsed > 0:
             measured = done / elapsed
             old = self._throughput.get(name)
             self._throughput[name] = measured if old is None else 0.5 * old + 0.5 * measured

@@ -232,3 +232,18 @@ def test_auto_importance_falls_back_to_pooled_where_the_paper_set_extrapolates(s
     snap = s.step(0.4)
     assert snap.weights.params == "pooled"
     assert snap.weights.weight["ID"] > 0 and snap.spp["ID"] > 0
+
+
+def test_a_rate_measured_far_too_low_recovers_within_a_few_frames(scene):
+    # A call that compiles a kernel (a first run, a cold cache) measures the tracing rate
+    # far too low; every later frame then traces one small chunk.  Those calls must update
+    # the rate, or the session crawls at a fraction of a percent of its speed for good
+    # (it did: 2.7 spp/s instead of 75 on cornell-glossy 128x128 in constant-quality mode).
+    s = Session(scene, view_of(scene, res=(64, 64)), Settings(policy="perceptual", fps=10))
+    s.step(0.5)
+    base = s.films._throughput["full"]
+    s.films._throughput["full"] = base * 1e-3
+    spp0 = s.films.samples["D"]
+    s.step(1.0)
+    assert s.films._throughput["full"] > 0.2 * base
+    assert s.films.samples["D"] - spp0 > 0.2 * base * 0.5 / (64 * 64)  # half the second's worth at least
