@@ -38,6 +38,7 @@ from tracer.path_kernels import CLASS_NAMES
 CHUNK = 1 << 15  # paths per trace call at most
 MIN_CHUNK = 2048  # ... and at least (the per-bounce overheads of a call are fixed)
 H_FEED_KEEP = 0.1  # survival of a class's paths that only serve H in a frame
+NOISE_PIXELS = 16384  # pixels the per-frame noise estimate reads
 
 
 @dataclass
@@ -75,16 +76,26 @@ class ViewFilms:
         self.separate = separate
         self._dedicated_sets: dict[str, np.ndarray] = {}
         self._throughput: dict[str, float] = {}  # paths per second per estimator, over whole calls
+        # The fixed pixel subset the session measures noise on.  With the stratified sampler
+        # its samples alternate between two independent scrambles, so that their variance is
+        # estimated without the independent-sample assumption (tracer.film: the sample
+        # variance of a Sobol pixel overstates its noise about twice); a replicated pixel is
+        # a little noisier than the rest (each replicate is stratified over half its
+        # samples: 9-11 % more relative MSE on the test boxes), which keeps the measure on
+        # the safe side.  The independent sampler's own estimate is exact and needs none.
+        self.noise_pixels = self.order[: min(NOISE_PIXELS, self.n_pix)]
+        rep = self.noise_pixels if integrator.sampler == "sobol" else None
         # Shared paths change their survival probabilities from frame to frame, so the shared
         # film weights each class's samples by that frame's probability (tracer.film).
-        self.full = Film.empty(self.components, self.width, self.height, weighted=not separate)
+        self.full = Film.empty(self.components, self.width, self.height, weighted=not separate,
+                               replicated=rep)
         self._arrivals = {c: 1.0 for c in self.components}  # last frame's, for the H weight
         self.cursor = {"full": 0}
         self.dedicated: dict[str, Film] = {}
         if separate:
             for c in self.components:
                 if c != "H":
-                    self.dedicated[c] = Film.empty((c,), self.width, self.height)
+                    self.dedicated[c] = Film.empty((c,), self.width, self.height, replicated=rep)
                     self.cursor[c] = 0
         # Samples so far per component, in samples per pixel (D: camera paths; j: expected
         # paths that survived into class j), and tracing seconds attributed to each.
@@ -333,9 +344,10 @@ class ViewFilms:
             count[c] = (n_d + n_f)[..., 0].astype(np.int64)
         return mean, var, count
 
-    def sample_pixels(self, k: int = 16384) -> np.ndarray:
-        """A fixed subset of pixels for cheap per-frame noise estimates."""
-        return self.order[: min(k, self.n_pix)]
+    def sample_pixels(self) -> np.ndarray:
+        """The fixed subset of pixels for cheap per-frame noise estimates (replicated with the
+        stratified sampler)."""
+        return self.noise_pixels
 
     def stats_at(self, pixels: np.ndarray):
         """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each

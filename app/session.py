@@ -91,6 +91,8 @@ class Snapshot:
     """A consistent state of the films, never modified after it is published.
 
     mean, variance : per component (H, W, 3) float32 linear radiance and variance of the mean
+      (with the stratified sampler: unbiased at the noise pixels, ``ViewFilms.noise_pixels``,
+      from their two replicates; the sample variance, an overestimate, elsewhere)
     samples : per component (H, W) sample counts (for H and the shared policies: camera paths)
     spp : per component samples per pixel so far (D: camera paths; ID/IG/IS/H: expected paths
       that continued into the class)

@@ -247,3 +247,24 @@ def test_a_rate_measured_far_too_low_recovers_within_a_few_frames(scene):
     s.step(1.0)
     assert s.films._throughput["full"] > 0.2 * base
     assert s.films.samples["D"] - spp0 > 0.2 * base * 0.5 / (64 * 64)  # half the second's worth at least
+
+
+@pytest.mark.parametrize("policy", ["perceptual", "uniform"])
+def test_noise_pixels_are_replicated_with_the_stratified_sampler(scene, policy):
+    # The noise measure's pixels alternate between two scrambles (tracer.film), the others not;
+    # tests/test_replicated_film.py checks that the estimate from them is unbiased.
+    res = (160, 160)  # more pixels than the noise set
+    s = Session(scene, view_of(scene, res=res), Settings(policy=policy, fps=20))
+    s.step(0.3)
+    mask = np.zeros(res[0] * res[1], bool)
+    mask[s.films.noise_pixels] = True
+    assert 0 < mask.sum() < mask.size
+    films = [s.films.full, *s.films.dedicated.values()]
+    for film in films:
+        np.testing.assert_array_equal(film.replica, mask)
+        assert np.all(film.rwsum[0][~mask] == 0.0)
+        # slot 0's class has weight 1 and its samples are numbered 0, 1, ...: even ones are replicate 0
+        np.testing.assert_array_equal(film.rwsum[0][mask], (film.count[0][mask] + 1) // 2)
+    plain = Session(scene, view_of(scene, res=res), Settings(policy=policy, fps=20), sampler="independent")
+    plain.step(0.1)
+    assert not plain.films.full.replicated

@@ -9,6 +9,18 @@ in proportion to q: the inverse-variance combination across frames).  With S1 = 
 S2 = sum((w x)^2), Q1 = sum(w), Q2 = sum(w^2), m = S1 / Q1, the variance of the mean is
 estimated without bias by (S2 - Q2 m^2) / (Q1^2 - Q2); with every w = 1 these are the
 usual sample mean and s^2 / n.
+
+That estimate assumes independent samples.  A stratified (Sobol) pixel's samples are not:
+their sample variance overstates the variance of their mean (about twice on the test
+boxes).  A *replicated* film (``Film.empty(..., replicated=pixels)``) therefore also keeps,
+at the given pixels, the sums of replicate 0 (R1 = sum of w x, W0 = sum of w over the
+samples with even sample numbers; ``tracer.rng.replicate_samples`` gives the two
+replicates independent scrambles, the integrator applies it to these pixels).  With the
+replicate means m0 = R1 / W0 and m1 = (S1 - R1) / W1, W1 = Q1 - W0, each unbiased and the
+two independent, the variance of the mean is estimated by (m0 - m1)^2 W0 W1 / Q1^2
+(exact in expectation when each replicate's variance is inversely proportional to its
+weight; (m0 - m1)^2 / 4 for equal halves).  One degree of freedom per pixel: meant for
+averages over many pixels, as the session's noise measure takes them.
 """
 from __future__ import annotations
 
@@ -26,6 +38,8 @@ class Film:
     sum, sumsq : (slots, H*W, 3) float64;  count : (slots, H*W) int64 samples per pixel
     wsum, w2sum : (slots, H*W) float64 sums of the sample weights and their squares
       (weighted films only; None otherwise, where every weight is 1)
+    replica : (H*W,) bool, the replicated pixels (None: none); rsum (slots, H*W, 3) and
+      rwsum (slots, H*W) float64, the sums of w x and of w of their replicate-0 samples
     """
 
     names: tuple[str, ...]
@@ -37,9 +51,15 @@ class Film:
     discarded: int = 0  # samples dropped because a value was NaN or Inf
     wsum: np.ndarray | None = None
     w2sum: np.ndarray | None = None
+    replica: np.ndarray | None = None
+    rsum: np.ndarray | None = None
+    rwsum: np.ndarray | None = None
 
     @classmethod
-    def empty(cls, names, width: int, height: int, *, weighted: bool = False) -> "Film":
+    def empty(cls, names, width: int, height: int, *, weighted: bool = False,
+              replicated: np.ndarray | None = None) -> "Film":
+        """An empty film; ``replicated``: indices (or a (H*W,) mask) of the pixels whose samples
+        alternate between two independent replicates (module docstring)."""
         s = len(names)
         p = width * height
         film = cls(tuple(names), width, height, np.zeros((s, p, 3)), np.zeros((s, p, 3)),
@@ -47,11 +67,29 @@ class Film:
         if weighted:
             film.wsum = np.zeros((s, p))
             film.w2sum = np.zeros((s, p))
+        if replicated is not None:
+            rep = np.asarray(replicated)
+            mask = np.zeros(p, np.bool_)
+            if rep.dtype == np.bool_:
+                if rep.shape != (p,):
+                    raise ValueError(f"replicated mask has shape {rep.shape}, expected ({p},)")
+                mask[:] = rep
+            else:
+                if rep.size and (rep.min() < 0 or rep.max() >= p):
+                    raise ValueError(f"replicated pixel indices must lie in [0, {p})")
+                mask[rep.astype(np.int64)] = True
+            film.replica = mask
+            film.rsum = np.zeros((s, p, 3))
+            film.rwsum = np.zeros((s, p))
         return film
 
     @property
     def weighted(self) -> bool:
         return self.wsum is not None
+
+    @property
+    def replicated(self) -> bool:
+        return self.replica is not None
 
     def slot(self, name: str) -> int:
         return self.names.index(name)
@@ -63,6 +101,9 @@ class Film:
         if self.weighted:
             self.wsum[:] = 0.0
             self.w2sum[:] = 0.0
+        if self.replicated:
+            self.rsum[:] = 0.0
+            self.rwsum[:] = 0.0
         self.discarded = 0
 
     def weights(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -89,6 +130,15 @@ class Film:
         den = q1 * q1 - q2
         ok = (den > 1e-12 * q1 * q1) & (self.count[s][:, None] > 1)
         v = np.divide(self.sumsq[s] - q2 * m * m, den, out=np.zeros_like(self.sum[s]), where=ok)
+        if self.replicated:
+            w0 = self.rwsum[s][:, None]
+            w1 = q1 - w0
+            rep = self.replica[:, None] & (self.count[s][:, None] > 1)
+            both = rep & (w0 > 0.0) & (w1 > 1e-12 * q1)
+            m0 = np.divide(self.rsum[s], w0, out=np.zeros_like(m), where=both)
+            m1 = np.divide(self.sum[s] - self.rsum[s], w1, out=np.zeros_like(m), where=both)
+            vr = np.divide((m0 - m1) ** 2 * w0 * w1, q1 * q1, out=np.zeros_like(m), where=both)
+            v = np.where(rep, vr, v)  # a replicated pixel with one replicate empty: unknown, 0
         return np.maximum(v, 0.0).reshape(self.height, self.width, 3)
 
     def variance(self, name: str) -> np.ndarray:
@@ -102,24 +152,53 @@ class Film:
         return self.count[self.slot(name)].reshape(self.height, self.width)
 
 
+@njit(cache=True, inline="always")
+def _mean_var(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, s, p, c):
+    """(mean, variance of the mean) of slot s, pixel p, channel c (module docstring)."""
+    w1 = q1[s, p]
+    if w1 <= 0.0:
+        return 0.0, 0.0
+    m = fsum[s, p, c] / w1
+    if count[s, p] < 2:
+        return m, 0.0
+    if rep_on and replica[p]:
+        a = rwsum[s, p]
+        b = w1 - a
+        if a > 0.0 and b > 1e-12 * w1:
+            d = rsum[s, p, c] / a - (fsum[s, p, c] - rsum[s, p, c]) / b
+            return m, d * d * a * b / (w1 * w1)
+        return m, 0.0
+    w2 = q2[s, p]
+    den = w1 * w1 - w2
+    if den > 1e-12 * w1 * w1:
+        return m, max((fsumsq[s, p, c] - w2 * m * m) / den, 0.0)
+    return m, 0.0
+
+
 @njit(cache=True, parallel=True)
-def _film_stats(fsum, fsumsq, count, q1, q2, mean_out, var_out):
+def _film_stats(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, mean_out, var_out):
     """Per-pixel mean and variance of the mean (float32 outputs) for every slot at once."""
     slots, pixels = count.shape
     for p in prange(pixels):
         for s in range(slots):
-            w1 = q1[s, p]
-            w2 = q2[s, p]
-            den = w1 * w1 - w2
-            ok = count[s, p] > 1 and den > 1e-12 * w1 * w1
             for c in range(3):
-                if w1 > 0.0:
-                    m = fsum[s, p, c] / w1
-                    mean_out[s, p, c] = m
-                    var_out[s, p, c] = max((fsumsq[s, p, c] - w2 * m * m) / den, 0.0) if ok else 0.0
-                else:
-                    mean_out[s, p, c] = 0.0
-                    var_out[s, p, c] = 0.0
+                m, v = _mean_var(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, s, p, c)
+                mean_out[s, p, c] = m
+                var_out[s, p, c] = v
+
+
+_NO_REPLICA = (np.zeros(1, np.bool_), np.zeros((1, 1, 3)), np.zeros((1, 1)))
+
+
+def _kernel_args(film: "Film") -> tuple:
+    """(q1, q2, rep_on, replica, rsum, rwsum) of ``film`` as the statistics kernels take them."""
+    if film.weighted:
+        q1, q2 = film.wsum, film.w2sum
+    else:
+        q1 = q2 = film.count.astype(np.float64)
+    if film.replicated:
+        return q1, q2, True, film.replica, film.rsum, film.rwsum
+    return (q1, q2, False, *_NO_REPLICA)
 
 
 def film_stats(film: "Film") -> tuple[np.ndarray, np.ndarray]:
@@ -128,34 +207,22 @@ def film_stats(film: "Film") -> tuple[np.ndarray, np.ndarray]:
     s = len(film.names)
     mean = np.empty((s, film.width * film.height, 3), np.float32)
     var = np.empty_like(mean)
-    if film.weighted:
-        q1, q2 = film.wsum, film.w2sum
-    else:
-        q1 = q2 = film.count.astype(np.float64)
-    _film_stats(film.sum, film.sumsq, film.count, q1, q2, mean, var)
+    _film_stats(film.sum, film.sumsq, film.count, *_kernel_args(film), mean, var)
     shape = (s, film.height, film.width, 3)
     return mean.reshape(shape), var.reshape(shape)
 
 
 @njit(cache=True, parallel=True)
-def _moments_at(fsum, fsumsq, count, q1, q2, pixels, mean_out, var_out, w_out):
+def _moments_at(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, pixels, mean_out, var_out, w_out):
     slots = count.shape[0]
     for i in prange(pixels.shape[0]):
         p = pixels[i]
         for s in range(slots):
-            w1 = q1[s, p]
-            w2 = q2[s, p]
-            w_out[s, i] = w1
-            den = w1 * w1 - w2
-            ok = count[s, p] > 1 and den > 1e-12 * w1 * w1
+            w_out[s, i] = q1[s, p]
             for c in range(3):
-                if w1 > 0.0:
-                    m = fsum[s, p, c] / w1
-                    mean_out[s, i, c] = m
-                    var_out[s, i, c] = max((fsumsq[s, p, c] - w2 * m * m) / den, 0.0) if ok else 0.0
-                else:
-                    mean_out[s, i, c] = 0.0
-                    var_out[s, i, c] = 0.0
+                m, v = _mean_var(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, s, p, c)
+                mean_out[s, i, c] = m
+                var_out[s, i, c] = v
 
 
 def film_moments_at(film: "Film", pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -166,9 +233,5 @@ def film_moments_at(film: "Film", pixels: np.ndarray) -> tuple[np.ndarray, np.nd
     mean = np.empty((s, pixels.size, 3))
     var = np.empty_like(mean)
     w = np.empty((s, pixels.size))
-    if film.weighted:
-        q1, q2 = film.wsum, film.w2sum
-    else:
-        q1 = q2 = film.count.astype(np.float64)
-    _moments_at(film.sum, film.sumsq, film.count, q1, q2, pixels, mean, var, w)
+    _moments_at(film.sum, film.sumsq, film.count, *_kernel_args(film), pixels, mean, var, w)
     return mean, var, w

@@ -17,9 +17,9 @@ from .embree_native import rayhit_buffers
 from .estimators import Estimator
 from .film import Film
 from .path_kernels import (CLASS_NAMES, COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, N_CLASSES,
-                           compact_rays, compact_shadows, flush_paths, flush_paths_weighted, resolve_shadows, shade,
-                           trace_paths)
-from .rng import path_keys
+                           compact_rays, compact_shadows, flush_paths, flush_paths_weighted, flush_replica,
+                           resolve_shadows, shade, trace_paths)
+from .rng import path_keys, replicate_samples
 from .scene import Scene
 
 DEFAULT_BATCH = 1 << 17
@@ -356,6 +356,12 @@ class Integrator:
         if class_weight is not None and not film.weighted:
             raise ValueError("class_weight needs a weighted film (Film.empty(..., weighted=True))")
         slots = film_slots(estimator, film)
+        replica = None
+        if film.replicated:  # its pixels' samples alternate between two scrambles (tracer.film)
+            rep = film.replica[pixel]
+            key_sample, r = replicate_samples(sample)
+            sample = np.where(rep, key_sample, sample)
+            replica = np.where(rep, r, np.int8(-1)).astype(np.int8)
         stats = TraceStats()
         for start in range(0, pixel.shape[0], self.batch):
             pix = pixel[start:start + self.batch]
@@ -382,6 +388,8 @@ class Integrator:
                                          film.wsum, film.w2sum)
             else:
                 d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)
+            if replica is not None:
+                flush_replica(pix, replica[start:start + m], self.acc[:m], slots, cw, film.rsum, film.rwsum)
             clock.mark("flush")
             film.discarded += d
             stats.add(TraceStats(m, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))
@@ -408,8 +416,8 @@ class Integrator:
         sample = np.ascontiguousarray(sample, np.int64)
         if len(films) != len(estimators) or not estimators:
             raise ValueError("trace_shared_primary needs one film per estimator")
-        if any(f.weighted for f in films):
-            raise ValueError("trace_shared_primary adds to unweighted films only")
+        if any(f.weighted or f.replicated for f in films):
+            raise ValueError("trace_shared_primary adds to unweighted, unreplicated films only")
         keep = np.ones(N_CLASSES)
         lobes_of = L.material_lobes(self.scene.materials)
         stats = [TraceStats() for _ in estimators]

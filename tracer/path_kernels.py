@@ -750,3 +750,28 @@ def flush_paths_weighted(pixel, acc, class_slot, class_weight, film_sum, film_su
                         film_sum[s, p, ch] += x
                         film_sumsq[s, p, ch] += x * x
     return discarded.sum()
+
+
+@njit(cache=True, parallel=True)
+def flush_replica(pixel, replica, acc, class_slot, class_weight, film_rsum, film_rwsum):
+    """Stage (replicated films, ``tracer.film``): add the samples of replicate 0 (replica[i] == 0;
+    1 is the other replicate, -1 a pixel that is not replicated) to the replicate sums, as
+    the flush adds them to the film's: w x and w, a non-finite sample its weight alone."""
+    n_pix = film_rwsum.shape[1]
+    for part in prange(_FLUSH_PARTS):
+        lo = part * n_pix // _FLUSH_PARTS
+        hi = (part + 1) * n_pix // _FLUSH_PARTS
+        for i in range(pixel.shape[0]):
+            p = pixel[i]
+            if p < lo or p >= hi or replica[i] != 0:
+                continue
+            finite = _sample_finite(acc, i, class_slot)
+            for c in range(N_CLASSES):
+                s = class_slot[c]
+                if s < 0:
+                    continue
+                w = class_weight[c]
+                film_rwsum[s, p] += w
+                if finite:
+                    for ch in range(3):
+                        film_rsum[s, p, ch] += w * acc[i, c, ch]

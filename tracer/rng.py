@@ -105,6 +105,27 @@ def _reverse24_np(s: np.ndarray) -> np.ndarray:
             | _REV8[(s >> np.uint64(16)) & b])
 
 
+REPLICATES = 2  # independent scrambles a replicated pixel's samples alternate between
+
+
+def replicate_samples(sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(key sample, replicate) of each sample number of a replicated pixel.
+
+    Sample s belongs to replicate r = s mod 2 and is sample s // 2 of that replicate's own
+    sequence, which the key's hashed half keeps apart (sample >> 24 there carries r), so
+    the two replicates are independently scrambled Sobol sequences (each a (0,2)-sequence
+    on its own).  The mean of either replicate is unbiased and they are independent, so
+    their difference estimates the variance of the pixel mean without bias, which a
+    stratified sequence's own sample variance does not (``tracer.film``).  A bijection on
+    the non-negative integers: every key stays distinct.
+    """
+    s = np.asarray(sample, np.int64)
+    r = s & 1
+    half = s >> 1
+    key_sample = ((half >> 24) << 25) | (r << 24) | (half & 0xFFFFFF)
+    return key_sample, r.astype(np.int8)
+
+
 def sample_index(key):
     """The sample number mod 2^24 that ``key`` holds (numpy or int)."""
     return _reverse24_np(np.asarray(key, np.uint64) & _LOW24)
