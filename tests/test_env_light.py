@@ -65,7 +65,7 @@ def test_floor_under_the_sky_gradient_matches_the_analytic_radiance():
     scene = plane_scene(0.5)
     zenith, ground = np.array([2.0, 1.0, 0.5]), np.array([0.2, 0.4, 0.1])
     scene.set_environment(Environment.sky(zenith, ground))
-    r = render(scene, "top", spp=64, components=("D",), seed=3)
+    r = render(scene, "top", spp=64, components=("D",), seed=3, replicated=True)
     expected = 0.5 * ((zenith + ground) / 2 + (zenith - ground) / 3)
     mean = r.image("D").mean(axis=(0, 1))
     se = np.sqrt(r.mean_variance("D").sum(axis=(0, 1))) / r.image("D")[..., 0].size
@@ -87,7 +87,8 @@ def test_light_selection_between_triangles_and_the_environment_is_unbiased():
     for p in (0.1, 0.5, 0.9):
         scene.env_select = p
         scene._env_arrays = None
-        r = render(scene, "top", spp=64, components=("D",), integrator=Integrator(scene), seed=1)
+        r = render(scene, "top", spp=64, components=("D",), integrator=Integrator(scene), seed=1,
+                   replicated=True)
         means.append(r.image("D").mean())
         ses.append(np.sqrt(r.mean_variance("D").sum()) / (16 * 16 * 3))
     for i in (1, 2):

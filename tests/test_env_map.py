@@ -283,7 +283,7 @@ def test_white_map_furnace_albedo_one_sphere():
     """A white map (radiance 1 everywhere) and an albedo-1 Lambert sphere: the image is 1."""
     scene = sphere(1.0)
     scene.set_environment(Environment("map", texels=np.ones((16, 32, 3))))
-    r = render(scene, "v", spp=64, components=("D",), seed=2)
+    r = render(scene, "v", spp=64, components=("D",), seed=2, replicated=True)
     mean, se = mean_and_se(r)
     assert np.all(np.abs(mean - 1.0) <= 4 * se + 1e-12) and np.all(se < 0.01), (mean, se)
     assert r.discarded == 0
@@ -299,8 +299,8 @@ def test_a_constant_map_equals_the_constant_environment():
     a, b = floor(0.5), floor(0.5)
     a.set_environment(m)
     b.set_environment(Environment.constant(value))
-    ra = render(a, "top", spp=64, components=("D",), seed=5)
-    rb = render(b, "top", spp=64, components=("D",), seed=6)
+    ra = render(a, "top", spp=64, components=("D",), seed=5, replicated=True)
+    rb = render(b, "top", spp=64, components=("D",), seed=6, replicated=True)
     (ma, sa), (mb, sb) = mean_and_se(ra), mean_and_se(rb)
     assert np.all(np.abs(ma - mb) <= 4 * np.hypot(sa, sb)), (ma, mb)
     np.testing.assert_allclose(mb, 0.5 * value, rtol=1e-9)  # the constant is exact (white furnace)
@@ -325,7 +325,7 @@ def test_one_bright_texel_against_the_analytic_irradiance(texel):
                                 points=[(j0 + 0.5) / h])[0]
     irradiance = img[j0, i0] * (1.0 / w) * 2.0 * math.pi * math.pi * v_integral
     expected = 0.5 / math.pi * irradiance
-    r = render(scene, "top", spp=64, components=("D",), seed=4)
+    r = render(scene, "top", spp=64, components=("D",), seed=4, replicated=True)
     mean, se = mean_and_se(r)
     assert np.all(np.abs(mean - expected) <= 4 * se), (mean, expected, se)
     assert np.all(se < 0.02 * expected)

@@ -21,7 +21,7 @@ def test_furnace_matches_truncated_series(albedo, emission):
     """Closed diffuse box: L = E * sum_{i=0}^{k} a^i with k = 1 + max_bounces scattering vertices."""
     scene = furnace_box(albedo, emission, res=16)
     for max_bounces in (0, 2, 4):
-        res = render(scene, "main", spp=32, max_bounces=max_bounces, seed=3)
+        res = render(scene, "main", spp=32, max_bounces=max_bounces, seed=3, replicated=True)
         expected = emission * sum(albedo**i for i in range(max_bounces + 2))
         total = 0.0
         se2 = 0.0
@@ -39,7 +39,7 @@ def test_furnace_matches_truncated_series(albedo, emission):
 def test_furnace_unlimited_depth_with_roulette():
     """With a deep cutoff Russian roulette keeps the estimate unbiased: L = E / (1 - a)."""
     scene = furnace_box(0.5, 0.5, res=16)
-    res = render(scene, "main", spp=64, max_bounces=60, seed=1)
+    res = render(scene, "main", spp=64, max_bounces=60, seed=1, replicated=True)
     m_d, se_d = image_mean_and_se(res, "D")
     m_i, se_i = image_mean_and_se(res, "ID")
     total = m_d + m_i
@@ -50,7 +50,7 @@ def test_furnace_unlimited_depth_with_roulette():
 def test_white_furnace_lambert_albedo_one():
     """Albedo 1 conserves energy: each scattering vertex adds E, so L = E * (k + 1)."""
     scene = furnace_box(1.0, 0.25, res=16)
-    res = render(scene, "main", spp=32, max_bounces=2, seed=0)
+    res = render(scene, "main", spp=32, max_bounces=2, seed=0, replicated=True)
     m_d, se_d = image_mean_and_se(res, "D")
     m_i, se_i = image_mean_and_se(res, "ID")
     assert abs(m_d - 0.25 * 2) < 4 * se_d
@@ -77,7 +77,7 @@ def test_white_furnace_mirror_albedo_one_is_exact():
 def test_white_furnace_glossy_albedo_one_does_not_gain_energy(glossy, kw):
     """A glossy lobe with rho_g = 1 may lose energy (bounded albedo) but never gain it."""
     scene = _mirror_furnace("glossy", rho_g=(1, 1, 1), glossy=glossy, **kw)
-    res = render(scene, "main", spp=16, max_bounces=3, seed=0)
+    res = render(scene, "main", spp=16, max_bounces=3, seed=0, replicated=True)
     m, se = image_mean_and_se(res, "gold")
     assert m <= 0.25 * 5 + 4 * se
     assert m > 0.25 * 2  # and is not absurdly dark: at least emission + most of one bounce

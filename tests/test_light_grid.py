@@ -72,8 +72,10 @@ def test_grid_is_unbiased_and_lowers_direct_light_variance(kitchen):
     with_grid = Integrator(kitchen)
     without = Integrator(kitchen, spatial_lights=False)
     assert with_grid.light_grid.on and not without.light_grid.on
-    a = render(kitchen, view, spp=32, resolution=res, seed=11, estimators="separate", integrator=with_grid)
-    b = render(kitchen, view, spp=32, resolution=res, seed=12, estimators="separate", integrator=without)
+    a = render(kitchen, view, spp=32, resolution=res, seed=11, estimators="separate", integrator=with_grid,
+               replicated=True)
+    b = render(kitchen, view, spp=32, resolution=res, seed=12, estimators="separate", integrator=without,
+               replicated=True)
     for name in ("D", "ID", "IG", "H", "gold"):
         z = _image_z(a, b, name)
         assert abs(z) < 4.0, (name, z)

@@ -169,3 +169,21 @@ def test_shared_primary_refuses_a_replicated_film(box):
     film = Film.empty(est.records, RES, RES, replicated=np.arange(4))
     with pytest.raises(ValueError, match="unreplicated"):
         integ.trace_shared_primary([est], cam, np.zeros(1, np.int64), np.zeros(1, np.int64), [film])
+
+
+@pytest.mark.parametrize("estimators", ["separate", "shared"])
+def test_render_replicates_every_pixel_probed_ones_included(estimators):
+    from tracer import load_scene
+    from tracer.render import render
+
+    scene = load_scene("cornell-glossy")
+    r = render(scene, spp=5, resolution=(16, 12), seed=2, estimators=estimators, replicated=True)
+    for name, film in r.films.items():
+        assert film.replicated and film.replica.all(), name
+        # Every nominal sample, traced, probed or counted as an untraced zero, falls in the
+        # replicate of its parity: 3 of samples 0-4 in replicate 0 (slot 0's weights are 1).
+        np.testing.assert_array_equal(film.rwsum[0], (film.count[0] + 1) // 2)
+        assert np.all(film.count[0] == 5), name
+    assert np.all(np.isfinite(r.mean_variance("gold")))
+    with pytest.raises(ValueError, match="shared-primary"):
+        render(scene, spp=1, resolution=(4, 4), estimators="shared-primary", replicated=True)

@@ -55,7 +55,7 @@ def test_no_pixel_centre_sees_the_strip():
 
 def test_dedicated_ig_agrees_with_the_full_tracer_on_a_sub_pixel_strip():
     scene = strip_scene()
-    r = render(scene, "main", spp=512, components=("IG",), routed=True, seed=3)
+    r = render(scene, "main", spp=512, components=("IG",), routed=True, seed=3, replicated=True)
     rows = slice(6, 10)  # pixels are independent; the grey channels are not, so one channel
     ded = r.image("IG")[rows, :, 0].sum()
     ded_var = r.mean_variance("IG")[rows, :, 0].sum()

@@ -163,12 +163,14 @@ PROBE_DIM = 1 << 20  # RNG dimension of the probe decision, far from any path di
 
 def probe_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int, *, seed: int,
                   stream: int, rate: float = PROBE_RATE):
-    """(pixel, sample, weight, untraced) for samples first_sample .. +n_spp of skipped ``pixels``.
+    """(pixel, sample, weight, untraced, untraced_even) for samples first_sample .. +n_spp of
+    skipped ``pixels``.
 
     Each nominal (pixel, sample) is traced with probability ``rate`` (a hash of its
     coordinates, so reproducible) and weight 1 / rate; ``untraced`` is the (pixels.size,)
     number of nominal samples per pixel of this batch that were not traced (each counts
-    as a zero sample in the film).
+    as a zero sample in the film), ``untraced_even`` those of them with an even sample
+    number (a replicated film's replicate 0, ``tracer.film``).
     """
     if pixels.size == 0 or n_spp <= 0:
         return
@@ -178,13 +180,18 @@ def probe_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int,
         pix = np.tile(pixels, s1 - s0)
         smp = np.repeat(np.arange(s0, s1, dtype=np.int64), pixels.size)
         take = uniform_array(seed, stream, pix, smp, PROBE_DIM) < rate
-        traced = np.bincount(np.tile(np.arange(pixels.size), s1 - s0)[take], minlength=pixels.size)
-        yield pix[take], smp[take], np.full(int(take.sum()), 1.0 / rate), (s1 - s0) - traced
+        slot = np.tile(np.arange(pixels.size), s1 - s0)
+        untraced = (s1 - s0) - np.bincount(slot[take], minlength=pixels.size)
+        untraced_even = np.bincount(slot[~take & (smp % 2 == 0)], minlength=pixels.size)
+        yield pix[take], smp[take], np.full(int(take.sum()), 1.0 / rate), untraced, untraced_even
 
 
-def add_untraced(film: Film, pixels: np.ndarray, untraced: np.ndarray) -> None:
-    """Count nominal samples that were not traced as zero samples of every class of ``film``."""
+def add_untraced(film: Film, pixels: np.ndarray, untraced: np.ndarray, untraced_even: np.ndarray) -> None:
+    """Count nominal samples that were not traced as zero samples of every class of ``film``
+    (and, at its replicated pixels, the even-numbered ones as replicate 0's)."""
     film.count[:, pixels] += untraced[None, :]
+    if film.replicated:
+        film.rwsum[:, pixels] += (untraced_even * film.replica[pixels])[None, :]
 
 
 def sample_batches(pixels: np.ndarray, first_sample: int, n_spp: int, batch: int):
@@ -301,7 +308,7 @@ def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str
 
 
 def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
-                   progress: bool, first_sample: int) -> RenderResult:
+                   progress: bool, first_sample: int, replicated: bool) -> RenderResult:
     """The ``shared`` mode of :func:`render`: the full tracer with per-class survival."""
     result = RenderResult(v.width, v.height, have, {}, gb, estimators="shared")
     n, keep, records = shared_plan(wanted, have, spp_of, integrator.first_lobe)
@@ -309,9 +316,9 @@ def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed:
         return result
     est = make_estimator("full", records)  # records only what was asked for
     result.warmup_seconds += warm_up(integrator, est, cam)
-    film = Film.empty(est.records, v.width, v.height)
-    result.films["full"] = film
     pixels = np.arange(v.width * v.height)
+    film = Film.empty(est.records, v.width, v.height, replicated=pixels if replicated else None)
+    result.films["full"] = film
     bar = None
     if progress:
         from tqdm import tqdm
@@ -382,7 +389,7 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
            components=None, seed: int = 0, classification: str = "pure", max_bounces: int = 4,
            resolution=None, progress: bool = False, integrator: Integrator | None = None,
            routed: bool = False, estimators: str = "separate", sampler: str = "sobol",
-           first_sample: int = 0) -> RenderResult:
+           first_sample: int = 0, replicated: bool = False) -> RenderResult:
     """Render a view by components.
 
     spp : samples per pixel, one number for every estimator or a dict per component;
@@ -399,6 +406,12 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     first_sample : number of each pixel's first sample: a render with the same seed and
       first_sample = an earlier one's spp continues it (their spp-weighted mean is one render
       of the summed spp, the sampler's stratification included).
+    replicated : every pixel's samples alternate between two independent replicates, so that
+      ``mean_variance`` is unbiased with the stratified sampler too (``tracer.film``; one
+      degree of freedom per pixel, for sums over many pixels; each replicate is stratified
+      over half the samples, which costs 9-11 % relative MSE on the test boxes).  Without
+      it the variance is the sample variance, an overestimate with ``sobol``.  Not with
+      ``shared-primary``.
     Compilation of the kernels (first use in a process) is done before any timing starts and
     reported as ``RenderResult.warmup_seconds``.
     """
@@ -422,8 +435,10 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
 
     if estimators == "shared":
         return _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed, progress=progress,
-                              first_sample=first_sample)
+                              first_sample=first_sample, replicated=replicated)
     if estimators == "shared-primary":
+        if replicated:
+            raise ValueError("replicated films are not supported with estimators='shared-primary'")
         return _render_shared_primary(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed,
                                       progress=progress, routed=routed, first_sample=first_sample)
 
@@ -452,18 +467,18 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
         bar = tqdm(total=total, unit="path", unit_scale=True, desc=f"{scene.name}:{v.name}", mininterval=0.5)
     for name, pixels, probed, n_spp in jobs:
         est = estimators[name]
-        film = Film.empty(est.records, v.width, v.height)
+        film = Film.empty(est.records, v.width, v.height, replicated=all_pixels if replicated else None)
         result.films[name] = film
         t0 = time.perf_counter()
         stats = TraceStats()
         for pix, sample in sample_batches(pixels, first_sample, n_spp, integrator.batch):
             stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed,
                                        progress=bar.update if bar else None))
-        for pix, sample, weight, untraced in probe_batches(probed, first_sample, n_spp, integrator.batch, seed=seed,
-                                                           stream=est.stream):
+        for pix, sample, weight, untraced, even in probe_batches(probed, first_sample, n_spp, integrator.batch,
+                                                                 seed=seed, stream=est.stream):
             stats.add(integrator.trace(est, cam, pix, sample, film, seed=seed, weight=weight,
                                        progress=bar.update if bar else None))
-            add_untraced(film, probed, untraced)
+            add_untraced(film, probed, untraced, even)
         result.seconds[name] = time.perf_counter() - t0
         result.stats[name] = stats
         result.spp[name] = n_spp
