@@ -22,18 +22,20 @@ optimum is the KKT point, found exactly (to floating-point tolerance) by water-f
 for a price lambda per second each component takes the samples whose marginal gain
 a_j k_j / (2 (M_j + m_j + 1)^1.5) exceeds lambda t_j; the caps m_j <= r_j n couple the
 indirect components to the number of paths, so for each lambda the best n is found on
-the concave profile phi(n) (bisection on its derivative), and lambda by bisection on the
-budget.  Components with a_j = 0, k_j = 0 or r_j = 0 get no samples (m_j = 0, q_j = 0);
+the concave profile phi(n) (the root of its derivative), and lambda where the spend meets
+the budget (both by Brent's method).  Components with a_j = 0, k_j = 0 or r_j = 0 get no samples (m_j = 0, q_j = 0);
 budget that no component can use goes to more paths (D is always rendered).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+
+from scipy.optimize import brentq
 
 INDIRECT = ("ID", "IG", "IS", "H")
 MIN_COST = 1e-12  # seconds; a zero measured cost is treated as this
-_ITER = 100  # bisection steps: halves a bracket of 2^100 -> far below float resolution
+_ITER = 100  # iterations of each root search at most (Brent's method needs ~10)
 
 
 @dataclass
@@ -81,13 +83,17 @@ def _marginal(c: ComponentModel, extra: float) -> float:
     return h * c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (h + 1.0) + c.bonus
 
 
-def _unconstrained(c: ComponentModel, lam: float) -> float:
-    """Samples of ``c`` whose marginal gain per second exceeds ``lam`` (no cap)."""
+def _unconstrained(c: ComponentModel, lam: float, *, dedicated: bool = False, rate: float | None = None) -> float:
+    """Samples of ``c`` whose marginal gain per second exceeds ``lam`` (no cap); ``dedicated``:
+    bought from its dedicated estimator (its cost, no bonus); ``rate`` overrides c.rate."""
     h = 0.5 * c.power
     wk = c.weight * c.noise ** c.power
-    if (wk <= 0.0 and c.bonus <= 0.0) or c.rate <= 0.0 and c.dedicated_cost is None:
+    cost = max(c.dedicated_cost, MIN_COST) if dedicated else c.cost
+    bonus = 0.0 if dedicated else c.bonus
+    r = c.rate if rate is None else rate
+    if (wk <= 0.0 and bonus <= 0.0) or r <= 0.0 and c.dedicated_cost is None:
         return 0.0
-    price = lam * max(c.cost, MIN_COST) - c.bonus
+    price = lam * max(cost, MIN_COST) - bonus
     if price <= 0.0:
         return math.inf
     if wk <= 0.0:
@@ -102,8 +108,7 @@ def _split(c: ComponentModel, lam: float, cap: float) -> tuple[float, float, boo
         return u_s, 0.0, False
     ded = 0.0
     if c.dedicated_cost is not None:
-        u_d = _unconstrained(replace(c, cost=max(c.dedicated_cost, MIN_COST), bonus=0.0), lam)
-        ded = max(0.0, u_d - cap)
+        ded = max(0.0, _unconstrained(c, lam, dedicated=True) - cap)
     return cap, ded, True
 
 
@@ -125,21 +130,14 @@ def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: floa
     elif dphi(n_max) >= 0.0:
         n = n_max
     else:
-        lo, hi = 0.0, n_max
-        for _ in range(_ITER):
-            mid = 0.5 * (lo + hi)
-            if dphi(mid) > 0.0:
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo <= 1e-11 * max(1.0, hi):
-                break
-        n = 0.5 * (lo + hi)
+        # dphi is continuous and decreasing in n (phi is concave): Brent's method finds its
+        # root in ~10 evaluations where bisection to the same tolerance took ~40.
+        n = brentq(dphi, 0.0, n_max, xtol=1e-11, rtol=1e-11, maxiter=_ITER)
     shared, ded = {}, {}
     for j, c in ind.items():
         shared[j], ded[j], _ = _split(c, lam, c.rate * n) if c.rate > 0.0 else (0.0, 0.0, False)
         if c.rate <= 0.0 and c.dedicated_cost is not None:
-            ded[j] = _unconstrained(replace(c, cost=max(c.dedicated_cost, MIN_COST), rate=1.0, bonus=0.0), lam)
+            ded[j] = _unconstrained(c, lam, dedicated=True, rate=1.0)
     return n, shared, ded
 
 
@@ -197,16 +195,25 @@ def allocate(d: ComponentModel, indirect: dict[str, ComponentModel], budget: flo
         # Even at a vanishing price the useful purchases do not fill the budget: every
         # component is capped by the paths, so the rest buys more paths (D + capped j).
         return _fill_with_paths(d, ind, budget, plan[1], plan[2])
-    lo, hi = lam_lo, lam_hi
-    for _ in range(_ITER):
-        mid = math.sqrt(lo * hi) if lo > 0.0 else 0.5 * hi
-        if _cost(d, ind, *_plan_for_price(d, ind, mid, n_max)) > budget:
-            lo = mid
-        else:
-            hi = mid
-        if hi <= lo * (1.0 + 1e-11):
-            break
-    return _finish(d, ind, *_plan_for_price(d, ind, hi, n_max))  # the feasible side of the bracket
+    # The price: the spend is continuous and non-increasing in lambda, so Brent's method on
+    # log(lambda) between the bracket's ends finds where it meets the budget; the plan is then
+    # taken on the feasible side of that root (within the budget).
+    x_lo, x_hi = math.log(max(lam_lo, 1e-300)), math.log(lam_hi)
+
+    def excess(x: float) -> float:
+        return _cost(d, ind, *_plan_for_price(d, ind, math.exp(x), n_max)) - budget
+
+    if excess(x_lo) == 0.0:
+        x = x_lo
+    elif excess(x_hi) >= 0.0:  # not expected (nothing is bought at lam_hi); stay feasible
+        x = x_hi
+    else:
+        x = brentq(excess, x_lo, x_hi, xtol=1e-11, rtol=1e-13, maxiter=_ITER)
+    step = 1e-11
+    while x < x_hi and excess(x) > 0.0:
+        x = min(x + step, x_hi)
+        step *= 4.0
+    return _finish(d, ind, *_plan_for_price(d, ind, math.exp(x), n_max))
 
 
 def _fill_with_paths(d, ind, budget, shared, ded) -> Allocation:

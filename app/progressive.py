@@ -83,7 +83,8 @@ class ViewFilms:
         # a little noisier than the rest (each replicate is stratified over half its
         # samples: 9-11 % more relative MSE on the test boxes), which keeps the measure on
         # the safe side.  The independent sampler's own estimate is exact and needs none.
-        self.noise_pixels = self.order[: min(NOISE_PIXELS, self.n_pix)]
+        # (sorted: the per-frame reads of these pixels then go through the films in order)
+        self.noise_pixels = np.sort(self.order[: min(NOISE_PIXELS, self.n_pix)])
         rep = self.noise_pixels if integrator.sampler == "sobol" else None
         # Shared paths change their survival probabilities from frame to frame, so the shared
         # film weights each class's samples by that frame's probability (tracer.film).
