@@ -79,7 +79,8 @@ class ViewFilms:
         # The fixed pixel subset the session measures noise on.  With the stratified sampler
         # its samples alternate between two independent scrambles, so that their variance is
         # estimated without the independent-sample assumption (tracer.film: the sample
-        # variance of a Sobol pixel overstates its noise about twice); a replicated pixel is
+        # variance of a Sobol pixel overstates its noise, four times for D on cornell-glossy
+        # at 16 spp); a replicated pixel is
         # a little noisier than the rest (each replicate is stratified over half its
         # samples: 9-11 % more relative MSE on the test boxes), which keeps the measure on
         # the safe side.  The independent sampler's own estimate is exact and needs none.

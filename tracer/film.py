@@ -11,11 +11,12 @@ estimated without bias by (S2 - Q2 m^2) / (Q1^2 - Q2); with every w = 1 these ar
 usual sample mean and s^2 / n.
 
 That estimate assumes independent samples.  A stratified (Sobol) pixel's samples are not:
-their sample variance overstates the variance of their mean (about twice on the test
-boxes).  A *replicated* film (``Film.empty(..., replicated=pixels)``) therefore also keeps,
-at the given pixels, the sums of replicate 0 (R1 = sum of w x, W0 = sum of w over the
-samples with even sample numbers; ``tracer.rng.replicate_samples`` gives the two
-replicates independent scrambles, the integrator applies it to these pixels).  With the
+their sample variance overstates the variance of their mean (four times for D on
+cornell-glossy at 16 spp).  A *replicated* film (``Film.empty(..., replicated=pixels)``)
+therefore also keeps, at the given pixels, the sums of replicate 0 (R1 = sum of w x,
+W0 = sum of w over the samples with even sample numbers; ``tracer.rng.replicate_samples``
+gives the two replicates independent scrambles, the integrator applies it to these
+pixels).  With the
 replicate means m0 = R1 / W0 and m1 = (S1 - R1) / W1, W1 = Q1 - W0, each unbiased and the
 two independent, the variance of the mean is estimated by (m0 - m1)^2 W0 W1 / Q1^2
 (exact in expectation when each replicate's variance is inversely proportional to its

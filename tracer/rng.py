@@ -105,9 +105,6 @@ def _reverse24_np(s: np.ndarray) -> np.ndarray:
             | _REV8[(s >> np.uint64(16)) & b])
 
 
-REPLICATES = 2  # independent scrambles a replicated pixel's samples alternate between
-
-
 def replicate_samples(sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(key sample, replicate) of each sample number of a replicated pixel.
 
