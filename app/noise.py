@@ -9,31 +9,15 @@ radiance variance) do not count, exactly as they do not show.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
-
-# The session evaluates the slope every frame on its noise pixels (16384 x 3 values): as
-# numpy expressions (a power and five temporaries) it cost 1.2 ms, the loop 0.15 ms.
-
-
-@njit(cache=True)
-def _slope_into(x, scale, out):
-    for i in range(x.size):
-        y = x[i] * scale
-        if 0.0 < y < 1.0:
-            d = 12.92 if y <= 0.0031308 else (1.055 / 2.4) * y ** (1.0 / 2.4 - 1.0)
-            out[i] = d * scale
-        elif y <= 0.0:
-            out[i] = 12.92 * scale
-        else:
-            out[i] = 0.0  # clipped to white (NaN lands here too)
 
 
 def display_slope(image: np.ndarray, scale: float) -> np.ndarray:
     """d/dx of the display mapping srgb(clip(scale * x)) at ``image`` (same shape)."""
-    x = np.ascontiguousarray(image, np.float64)
-    out = np.empty_like(x)
-    _slope_into(x.reshape(-1), float(scale), out.reshape(-1))
-    return out
+    y = np.asarray(image, np.float64) * scale
+    inside = (y > 0.0) & (y < 1.0)
+    ys = np.where(inside, y, 1.0)
+    d = np.where(ys <= 0.0031308, 12.92, (1.055 / 2.4) * np.power(np.maximum(ys, 1e-12), 1.0 / 2.4 - 1.0))
+    return np.where(inside, d * scale, np.where(y <= 0.0, 12.92 * scale, 0.0))
 
 
 def relative_noise(mean: np.ndarray, mean_variance: np.ndarray, slope: np.ndarray) -> tuple[float, float, float]:
