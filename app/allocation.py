@@ -83,15 +83,14 @@ def _marginal(c: ComponentModel, extra: float) -> float:
     return h * c.weight * c.noise ** c.power / (c.samples + extra + 1.0) ** (h + 1.0) + c.bonus
 
 
-def _unconstrained(c: ComponentModel, lam: float, *, dedicated: bool = False, rate: float | None = None) -> float:
+def _unconstrained(c: ComponentModel, lam: float, *, dedicated: bool = False) -> float:
     """Samples of ``c`` whose marginal gain per second exceeds ``lam`` (no cap); ``dedicated``:
-    bought from its dedicated estimator (its cost, no bonus); ``rate`` overrides c.rate."""
+    bought from its dedicated estimator (its cost, no bonus)."""
     h = 0.5 * c.power
     wk = c.weight * c.noise ** c.power
     cost = max(c.dedicated_cost, MIN_COST) if dedicated else c.cost
     bonus = 0.0 if dedicated else c.bonus
-    r = c.rate if rate is None else rate
-    if (wk <= 0.0 and bonus <= 0.0) or r <= 0.0 and c.dedicated_cost is None:
+    if (wk <= 0.0 and bonus <= 0.0) or c.rate <= 0.0 and c.dedicated_cost is None:
         return 0.0
     price = lam * max(cost, MIN_COST) - bonus
     if price <= 0.0:
@@ -137,7 +136,7 @@ def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: floa
     for j, c in ind.items():
         shared[j], ded[j], _ = _split(c, lam, c.rate * n) if c.rate > 0.0 else (0.0, 0.0, False)
         if c.rate <= 0.0 and c.dedicated_cost is not None:
-            ded[j] = _unconstrained(c, lam, dedicated=True, rate=1.0)
+            ded[j] = _unconstrained(c, lam, dedicated=True)  # no shared paths: all dedicated
     return n, shared, ded
 
 

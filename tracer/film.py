@@ -123,24 +123,10 @@ class Film:
         return m.reshape(self.height, self.width, 3)
 
     def mean_variance(self, name: str) -> np.ndarray:
-        """(H, W, 3) variance of the per-pixel mean, (S2 - Q2 m^2) / (Q1^2 - Q2) (module docstring);
-        0 with fewer than two samples."""
-        s = self.slot(name)
-        q1, q2 = (a[:, None] for a in self.weights(name))
-        m = np.divide(self.sum[s], q1, out=np.zeros_like(self.sum[s]), where=q1 > 0)
-        den = q1 * q1 - q2
-        ok = (den > 1e-12 * q1 * q1) & (self.count[s][:, None] > 1)
-        v = np.divide(self.sumsq[s] - q2 * m * m, den, out=np.zeros_like(self.sum[s]), where=ok)
-        if self.replicated:
-            w0 = self.rwsum[s][:, None]
-            w1 = q1 - w0
-            rep = self.replica[:, None] & (self.count[s][:, None] > 1)
-            both = rep & (w0 > 0.0) & (w1 > 1e-12 * q1)
-            m0 = np.divide(self.rsum[s], w0, out=np.zeros_like(m), where=both)
-            m1 = np.divide(self.sum[s] - self.rsum[s], w1, out=np.zeros_like(m), where=both)
-            vr = np.divide((m0 - m1) ** 2 * w0 * w1, q1 * q1, out=np.zeros_like(m), where=both)
-            v = np.where(rep, vr, v)  # a replicated pixel with one replicate empty: unknown, 0
-        return np.maximum(v, 0.0).reshape(self.height, self.width, 3)
+        """(H, W, 3) variance of the per-pixel mean, (S2 - Q2 m^2) / (Q1^2 - Q2), or at a
+        replicated pixel from its replicates (module docstring); 0 with fewer than two samples."""
+        _, var, _ = film_moments_at(self, np.arange(self.width * self.height))  # the kernels' formula
+        return var[self.slot(name)].reshape(self.height, self.width, 3)
 
     def variance(self, name: str) -> np.ndarray:
         """(H, W, 3) per-sample variance: unbiased s^2 for an unweighted film; for a weighted one
