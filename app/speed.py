@@ -10,8 +10,8 @@ and one shadow batch) through the same Embree
 calls, over the same numba threads, with no shading, so the ratio is the fraction
 of pure intersection speed the whole tracer keeps.
 
-``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's ``llvm_ad_rgb``
-path tracer.  For one scene at one resolution: a converged reference (``bench.render_reference``: pic's
+``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's path tracer,
+``llvm_ad_rgb`` (or ``scalar_rgb`` with ``--mitsuba-variant``).  For one scene at one resolution: a converged reference (``bench.render_reference``: pic's
 full tracer, two independent halves, cached under the bench's key), then for each renderer
 and repeat a progressive render whose samples per pixel double at every checkpoint (1, 2, 4,
 ...) until its timed wall clock reaches the budget T.  Only the render calls are timed, all
@@ -165,7 +165,6 @@ def format_rows(rows: list[SpeedRow]) -> str:
 COMPARE_SCENES = ("cornell", "cornell-glossy")
 PIC_RENDERERS = ("gold", "gold-separate", "gold-primary", "full")
 _GOLD_SAMPLING = {"gold": "shared", "gold-separate": "separate", "gold-primary": "shared-primary"}
-MITSUBA_VARIANT = "llvm_ad_rgb"
 MAX_PASS_LANES = 1 << 22  # Mitsuba wavefront (pixels x spp) per render call
 SLOPE_FROM = 1.0 / 16.0  # the power-law fit uses checkpoints from spp(T)/16 on
 
@@ -296,7 +295,7 @@ class PicFull:
 
 
 class MitsubaPath:
-    """Mitsuba 3's ``path`` integrator (``llvm_ad_rgb``) on the converted scene
+    """Mitsuba 3's ``path`` integrator (the variant ``mi`` has set) on the converted scene
     (``app.mitsuba_scene``: max_depth = max_bounces + 2, the given sampler plugin, box filter);
     each pass is ``mi.render`` calls of at most MAX_PASS_LANES pixel samples, distinct seeds."""
 
@@ -304,7 +303,7 @@ class MitsubaPath:
         from .mitsuba_scene import mitsuba_scene_dict
 
         self.mi, self.view = mi, view
-        self.label = f"mitsuba {MITSUBA_VARIANT}" + _sampler_tag(sampler, "independent")
+        self.label = f"mitsuba {mi.variant()}" + _sampler_tag(sampler, "independent")
         t0 = time.perf_counter()
         self.loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=1,
                                                       sampler=sampler))
@@ -422,7 +421,7 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
                     pic: tuple[str, ...] = PIC_RENDERERS, cache=None, mi=None, log=print,
                     sampler: str = "sobol", mitsuba_sampler: str = "independent") -> list[CompareRow]:
     """Equal-time rows (pic renderers, then Mitsuba) of one scene view; ``mi``: mitsuba with
-    the llvm_ad_rgb variant set (``app.mitsuba_scene.import_mitsuba``).  ``sampler``: pic's
+    a variant set, llvm_ad_rgb or scalar_rgb (``app.mitsuba_scene.import_mitsuba``).  ``sampler``: pic's
     (``Integrator``); ``mitsuba_sampler``: a Mitsuba sampler plugin name (``pic speed --mitsuba-sampler``)."""
     from . import bench
 

@@ -70,6 +70,26 @@ def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capsys):
     assert _finite_positive(rows[1], ("relmse", "efficiency", "relmse_x_spp"))
 
 
+def test_compare_against_mitsuba_scalar_variant(tmp_path, capsys):
+    """--mitsuba-variant scalar_rgb: Mitsuba's one-path-at-a-time C++ renders the same scene,
+    labelled by the variant it really ran (the thread line and the row)."""
+    pytest.importorskip("mitsuba")
+    out = tmp_path / "compare.json"
+    assert main(["speed", "--compare", "mitsuba", "--mitsuba-variant", "scalar_rgb", "--scenes", "cornell",
+                 "--res", "16x16", "--seconds", "0.1", "--repeats", "1", "--reference-spp", "256",
+                 "--pic", "full", "--cache", str(tmp_path / "cache"), "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "scalar_rgb, Dr.Jit" in table.splitlines()[0]
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["renderer"] for r in rows] == ["pic full", "mitsuba scalar_rgb"]
+    for r in rows:
+        assert _finite_positive(r, ("spp", "samples_per_s", "relmse", "flip", "efficiency", "ratio"))
+    assert rows[-1]["ratio"] == 1.0
+    with pytest.raises(SystemExit) as exit_:  # argparse: only the variants compared here
+        main(["speed", "--compare", "mitsuba", "--mitsuba-variant", "cuda_ad_rgb", "--res", "16x16"])
+    assert exit_.value.code == 2 and "invalid choice: 'cuda_ad_rgb'" in capsys.readouterr().err
+
+
 def test_compare_scene_choice_and_bad_arguments(capsys):
     _mitsuba_llvm()
     from app.mitsuba_scene import load_compare_scene

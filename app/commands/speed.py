@@ -10,6 +10,7 @@ from ..cli import UsageError
 from ..tracer_args import add_sampler_argument
 
 MISSING_MITSUBA = "pic speed: --compare mitsuba needs the test extra (pip install -e .[test])"
+MITSUBA_VARIANTS = ("llvm_ad_rgb", "scalar_rgb")  # the first is the default
 
 
 def register(sub) -> None:
@@ -20,7 +21,8 @@ def register(sub) -> None:
                        "per-stage clock gives the share of time per stage), and the raw Embree rate on the "
                        "very same rays (the ceiling), with the ratio. "
                        "Medians of --repeats runs; kernels are warmed first. With --compare mitsuba: "
-                       "pic's gold (and its full tracer) and Mitsuba 3's llvm_ad_rgb path tracer render "
+                       "pic's gold (and its full tracer) and Mitsuba 3's path tracer (llvm_ad_rgb, or "
+                       "--mitsuba-variant scalar_rgb) render "
                        "the same scene for the same wall-clock time (--seconds), scored against a cached "
                        "converged reference with its own noise subtracted: relMSE, HDR-FLIP, samples/s, "
                        "and the equal-time efficiency 1/(relMSE x seconds) as a ratio to Mitsuba's.")
@@ -35,7 +37,7 @@ def register(sub) -> None:
                    help="subset of D,ID,IG,IS,full (full: the routing path tracer that renders H and "
                    "whose classes add up to gold) [default: all a scene has]")
     p.add_argument("--compare", choices=("mitsuba",), default=None,
-                   help="equal-time comparison against Mitsuba 3 llvm_ad_rgb (needs the test extra)")
+                   help="equal-time comparison against Mitsuba 3 (needs the test extra)")
     p.add_argument("--seconds", type=float, default=4.0,
                    help="--compare: timed wall-clock seconds per render (equal for every renderer)")
     p.add_argument("--pic", default="gold,gold-separate,gold-primary,full",
@@ -49,6 +51,11 @@ def register(sub) -> None:
                    choices=("independent", "ldsampler", "multijitter", "orthogonal"),
                    help="--compare: Mitsuba's sampler plugin (ldsampler: scrambled (0,2)-sequence, the "
                    "counterpart of pic's sobol) [default: independent]")
+    p.add_argument("--mitsuba-variant", dest="mitsuba_variant", default=MITSUBA_VARIANTS[0],
+                   choices=MITSUBA_VARIANTS,
+                   help="--compare: Mitsuba's variant: llvm_ad_rgb (its vectorising JIT: many paths per "
+                   "SIMD instruction, float32) or scalar_rgb (one path at a time in compiled C++, the "
+                   "same structure as pic's megakernel) [default: llvm_ad_rgb]")
     p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
                    help="--compare: samples per pixel of the cached reference (two independent halves)")
     p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4,
@@ -114,7 +121,7 @@ def run_compare(args) -> int:
     import math
 
     from ..scene_args import parse_resolution
-    from ..speed import COMPARE_SCENES, MITSUBA_VARIANT, PIC_RENDERERS
+    from ..speed import COMPARE_SCENES, PIC_RENDERERS
 
     if args.spp is not None or args.estimators:
         raise UsageError("--spp and --estimators do not apply with --compare (it renders for --seconds)")
@@ -147,9 +154,9 @@ def run_compare(args) -> int:
         except OracleUnsupported as exc:
             raise UsageError(f"--scenes {name}: Mitsuba cannot render it as pic does ({exc})") from None
     try:
-        mi = import_mitsuba((MITSUBA_VARIANT,))
+        mi = import_mitsuba((args.mitsuba_variant,))
     except ImportError as exc:
-        raise UsageError(f"--compare mitsuba needs Mitsuba's {MITSUBA_VARIANT} variant ({exc})") from None
+        raise UsageError(f"--compare mitsuba needs Mitsuba's {args.mitsuba_variant} variant ({exc})") from None
     import drjit as dr
     import numba
     from tracer.bvh import worker_count
