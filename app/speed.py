@@ -11,7 +11,8 @@ calls, over the same numba threads, with no shading, so the ratio is the fractio
 of pure intersection speed the whole tracer keeps.
 
 ``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's path tracer,
-``llvm_ad_rgb`` (or ``scalar_rgb`` with ``--mitsuba-variant``).  For one scene at one resolution: a converged reference (``bench.render_reference``: pic's
+``llvm_ad_rgb`` (or ``scalar_rgb`` with ``--mitsuba-variant``).  For one scene at one
+resolution: a converged reference (``bench.render_reference``: pic's
 full tracer, two independent halves, cached under the bench's key), then for each renderer
 and repeat a progressive render whose samples per pixel double at every checkpoint (1, 2, 4,
 ...) until its timed wall clock reaches the budget T.  Only the render calls are timed, all
