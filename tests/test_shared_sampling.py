@@ -77,6 +77,24 @@ def test_shared_is_one_path_per_sample_for_every_component(scene):
     np.testing.assert_allclose(r.image("gold"), sum(r.films["full"].mean(c) for c in r.films["full"].names))
 
 
+def test_shared_renders_its_gbuffer_only_when_read(scene, monkeypatch):
+    """Shared sampling traces without the G-buffer, so it is made on first read (and once),
+    the same as the separate mode's."""
+    import tracer.render as R
+
+    calls = []
+    real = R.render_gbuffer_with
+    monkeypatch.setattr(R, "render_gbuffer_with", lambda *a: calls.append(1) or real(*a))
+    r = render(scene, "main", spp=1, seed=5, resolution=(16, 16), estimators="shared")
+    assert calls == []
+    gb = r.gbuffer
+    assert calls == [1] and r.gbuffer is gb and calls == [1]
+    sep = render(scene, "main", spp=1, seed=5, resolution=(16, 16), components=("D",))
+    assert len(calls) == 2  # separate mode needs it to choose the dedicated pixels
+    for name in ("depth", "material_id", "rho_d"):
+        np.testing.assert_array_equal(getattr(gb, name), getattr(sep.gbuffer, name))
+
+
 def test_shared_plan_survival():
     have = ("D", "ID", "IG", "IS", "H")
     n, keep, records = shared_plan(have, have, spp_per_component({"D": 4, "ID": 8, "IG": 2, "IS": 8, "H": 2}),

@@ -31,6 +31,7 @@ gold = D + ID + IG + IS + H, silver = D + ID + IG + IS.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,13 +54,22 @@ class RenderResult:
     height: int
     components: tuple[str, ...]  # components the scene has
     films: dict[str, Film]  # estimator name -> film ("D", "ID", "IG", "IS", "full")
-    gbuffer: GBuffer
+    gbuffer_source: GBuffer | Callable[[], GBuffer]  # read it as ``gbuffer``
     estimators: str = "separate"  # or "shared" (every component is the full film's routed class), "shared-primary"
     survival: dict[str, float] = field(default_factory=dict)  # shared: q_c of each recorded class
     stats: dict[str, TraceStats] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     spp: dict[str, int] = field(default_factory=dict)
     warmup_seconds: float = 0.0  # kernel compilation / cache loading, kept out of ``seconds``
+
+    @property
+    def gbuffer(self) -> GBuffer:
+        """The view's G-buffer.  A ``shared`` render does not need one to trace, so it renders
+        it only when first read (a camera-ray pass, 7 ms at 256x256: a progressive loop of
+        renders would pay it at every pass)."""
+        if callable(self.gbuffer_source):
+            self.gbuffer_source = self.gbuffer_source()
+        return self.gbuffer_source
 
     def _source(self, name: str) -> tuple[Film, str] | None:
         if name == "H" or self.estimators == "shared":
@@ -309,7 +319,8 @@ def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str
 
 def _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, *, seed: int,
                    progress: bool, first_sample: int, replicated: bool) -> RenderResult:
-    """The ``shared`` mode of :func:`render`: the full tracer with per-class survival."""
+    """The ``shared`` mode of :func:`render`: the full tracer with per-class survival; ``gb``
+    the G-buffer or a function that renders it (``RenderResult.gbuffer``)."""
     result = RenderResult(v.width, v.height, have, {}, gb, estimators="shared")
     n, keep, records = shared_plan(wanted, have, spp_of, integrator.first_lobe)
     if not records:
@@ -427,15 +438,16 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
         raise ValueError(f"estimators must be one of {ESTIMATOR_MODES}, got {estimators!r}")
     if integrator is None:
         integrator = Integrator(scene, max_bounces=max_bounces, classification=classification, sampler=sampler)
+    if estimators == "shared":
+        return _render_shared(scene, v, cam, lambda: render_gbuffer_with(scene, cam), have, wanted, spp_of,
+                              integrator, seed=seed, progress=progress, first_sample=first_sample,
+                              replicated=replicated)
     gb = render_gbuffer_with(scene, cam)
     mat_lobes = L.material_lobes(scene.materials)
     n_pix = v.width * v.height
     all_pixels = np.arange(n_pix)
     no_pixels = all_pixels[:0]
 
-    if estimators == "shared":
-        return _render_shared(scene, v, cam, gb, have, wanted, spp_of, integrator, seed=seed, progress=progress,
-                              first_sample=first_sample, replicated=replicated)
     if estimators == "shared-primary":
         if replicated:
             raise ValueError("replicated films are not supported with estimators='shared-primary'")
