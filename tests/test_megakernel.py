@@ -170,3 +170,21 @@ def test_without_native_embree_the_wavefront_loop_on_embreex_gives_the_same_film
         Integrator(fallback, loop="megakernel")
     np.testing.assert_array_equal(films[0].sum, films[1].sum)
     np.testing.assert_array_equal(films[0].count, films[1].count)
+
+
+def test_work_items_spread_their_ranges_over_the_batch():
+    """Each thread of numba's static schedule takes a contiguous block of work items; the
+    ranges of paths (and of flushed pixels) those items take are spread over the whole batch,
+    so that two parts of an image with unequal path lengths do not leave a thread idle."""
+    from tracer.path_kernels import spread_chunk
+
+    for chunks in (1, 2, 4, 256):
+        ranges = [spread_chunk(c, chunks) for c in range(chunks)]
+        assert sorted(ranges) == list(range(chunks))  # every range taken once
+        for threads in (2, 4):
+            if chunks >= threads:
+                block = chunks // threads
+                for t in range(threads):  # thread t's ranges: every threads-th one
+                    mine = sorted(ranges[t * block:(t + 1) * block])
+                    assert np.all(np.diff(mine) == threads) and mine[0] < threads, (chunks, threads, t)
+    assert [spread_chunk(c, 6) for c in range(6)] == list(range(6))  # not a power of two: as is

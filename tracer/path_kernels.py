@@ -530,8 +530,9 @@ def trace_paths(
     src[i] of ``p_*`` and its hit (shared by several estimators: not traced or counted again),
     for pixel[src[i]] and sample[src[i]], with its own key (``stream``).
     rayhits : ``embree_native.rayhit_buffers(chunks)``.
-    counts : (chunks, 4, 5) int64, zeroed, one row block per chunk of paths (chunk c takes the
-    contiguous paths c n / chunks .. (c + 1) n / chunks - 1); rows as ``COUNT_*``.
+    counts : (chunks, 4, 5) int64, zeroed, one row block per work item (item c takes the
+    contiguous paths r n / chunks .. (r + 1) n / chunks - 1, r = ``spread_chunk(c, chunks)``);
+    rows as ``COUNT_*``.
     """
     for c in prange(counts.shape[0]):
         _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
@@ -549,6 +550,26 @@ def trace_paths(
                      (next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class))
 
 
+@njit(cache=True, inline="always")
+def spread_chunk(c, chunks):
+    """The range of paths (of ``chunks`` equal ones) that work item ``c`` of
+    :func:`trace_paths` takes: ``c`` with its bits reversed when ``chunks`` is a power of two,
+    else ``c``.  numba's parallel loop gives each thread one contiguous block of work items;
+    reversed, a block's ranges lie spread over the whole batch instead of in one part of the
+    image, whose paths may be longer or shorter than the other's (the two halves of a
+    512x512 cornell batch differ by 16 % in rays, and one thread waited for the other)."""
+    if chunks & (chunks - 1):
+        return c
+    x = c  # inlined into parallel loops whose index c is: never assign to it
+    r = 0
+    k = 1
+    while k < chunks:
+        r = (r << 1) | (x & 1)
+        x >>= 1
+        k <<= 1
+    return r
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32, camera, primary, scene, params,
                  state, hits, outs):
@@ -562,7 +583,8 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
     n = key.shape[0]
     chunks = counts.shape[0]
     f, u, addr = rayhit_view(rayhits, c)
-    for pid in range(c * n // chunks, (c + 1) * n // chunks):
+    r = spread_chunk(c, chunks)
+    for pid in range(r * n // chunks, (r + 1) * n // chunks):
         # The path's state at its camera vertex, set here rather than by the caller so that
         # its cache lines are fresh when the path needs them (a batch's state is ~20 MB).
         label[pid] = CLASS_D
@@ -681,7 +703,7 @@ def _sample_finite(acc, i, class_slot):
     return True
 
 
-_FLUSH_PARTS = 4  # disjoint pixel ranges flushed in parallel
+_FLUSH_PARTS = 4  # disjoint pixel ranges flushed in parallel (spread over the threads, as the paths)
 
 
 @njit(cache=True, parallel=True)
@@ -692,13 +714,16 @@ def flush_paths(pixel, acc, class_slot, film_sum, film_sumsq, film_count):
     A sample with any non-finite value is discarded whole (counted as a zero
     sample, so the estimate stays consistent) and reported.  Returns the number discarded.
     The pixels are split into disjoint ranges flushed in parallel; each range takes its
-    samples in batch order, so the sums are the same as a serial flush's.
+    samples in batch order, so the sums are the same as a serial flush's.  The ranges go to
+    the threads interleaved (``spread_chunk``): a batch of half an image's pixels (512x512)
+    still keeps both threads busy.
     """
     n_pix = film_count.shape[1]
     discarded = np.zeros(_FLUSH_PARTS, np.int64)
     for part in prange(_FLUSH_PARTS):
-        lo = part * n_pix // _FLUSH_PARTS
-        hi = (part + 1) * n_pix // _FLUSH_PARTS
+        r = spread_chunk(part, _FLUSH_PARTS)
+        lo = r * n_pix // _FLUSH_PARTS
+        hi = (r + 1) * n_pix // _FLUSH_PARTS
         for i in range(pixel.shape[0]):
             p = pixel[i]
             if p < lo or p >= hi:
@@ -727,8 +752,9 @@ def flush_paths_weighted(pixel, acc, class_slot, class_weight, film_sum, film_su
     n_pix = film_count.shape[1]
     discarded = np.zeros(_FLUSH_PARTS, np.int64)
     for part in prange(_FLUSH_PARTS):
-        lo = part * n_pix // _FLUSH_PARTS
-        hi = (part + 1) * n_pix // _FLUSH_PARTS
+        r = spread_chunk(part, _FLUSH_PARTS)
+        lo = r * n_pix // _FLUSH_PARTS
+        hi = (r + 1) * n_pix // _FLUSH_PARTS
         for i in range(pixel.shape[0]):
             p = pixel[i]
             if p < lo or p >= hi:
@@ -759,8 +785,9 @@ def flush_replica(pixel, replica, acc, class_slot, class_weight, film_rsum, film
     the flush adds them to the film's: w x and w, a non-finite sample its weight alone."""
     n_pix = film_rwsum.shape[1]
     for part in prange(_FLUSH_PARTS):
-        lo = part * n_pix // _FLUSH_PARTS
-        hi = (part + 1) * n_pix // _FLUSH_PARTS
+        r = spread_chunk(part, _FLUSH_PARTS)
+        lo = r * n_pix // _FLUSH_PARTS
+        hi = (r + 1) * n_pix // _FLUSH_PARTS
         for i in range(pixel.shape[0]):
             p = pixel[i]
             if p < lo or p >= hi or replica[i] != 0:
