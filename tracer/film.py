@@ -125,8 +125,15 @@ class Film:
     def mean_variance(self, name: str) -> np.ndarray:
         """(H, W, 3) variance of the per-pixel mean, (S2 - Q2 m^2) / (Q1^2 - Q2), or at a
         replicated pixel from its replicates (module docstring); 0 with fewer than two samples."""
-        _, var, _ = film_moments_at(self, np.arange(self.width * self.height))  # the kernels' formula
-        return var[self.slot(name)].reshape(self.height, self.width, 3)
+        one = slice(self.slot(name), self.slot(name) + 1)  # this slot alone, through the kernels' formula
+        q1, q2, rep_on, replica, rsum, rwsum = _kernel_args(self)
+        if rep_on:
+            rsum, rwsum = rsum[one], rwsum[one]
+        p = self.width * self.height
+        mean, var, w = np.empty((1, p, 3)), np.empty((1, p, 3)), np.empty((1, p))
+        _moments_at(self.sum[one], self.sumsq[one], self.count[one], q1[one], q2[one], rep_on, replica, rsum,
+                    rwsum, np.arange(p), mean, var, w)
+        return var[0].reshape(self.height, self.width, 3)
 
     def variance(self, name: str) -> np.ndarray:
         """(H, W, 3) per-sample variance: unbiased s^2 for an unweighted film; for a weighted one

@@ -65,8 +65,8 @@ class RenderResult:
     @property
     def gbuffer(self) -> GBuffer:
         """The view's G-buffer.  A ``shared`` render does not need one to trace, so it renders
-        it only when first read (a camera-ray pass, 7 ms at 256x256: a progressive loop of
-        renders would pay it at every pass)."""
+        it only when first read (a camera-ray pass, 3-5 ms at 256x256, that a progressive loop of
+        renders would pay at every pass)."""
         if callable(self.gbuffer_source):
             self.gbuffer_source = self.gbuffer_source()
         return self.gbuffer_source
