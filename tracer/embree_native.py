@@ -16,7 +16,9 @@ import glob
 import os
 
 import numpy as np
+from llvmlite import ir
 from numba import njit, prange, types
+from numba.extending import intrinsic
 
 # Embree 4 enums (rtcore_common.h, rtcore_buffer.h, rtcore_geometry.h, rtcore_scene.h).
 _GEOMETRY_TYPE_TRIANGLE = 0
@@ -162,26 +164,50 @@ def rayhit_view(buffers, i):
     return f, f.view(np.uint32), np.uint64(a + off * 4)
 
 
+@intrinsic
+def _store_ray(typingctx, addr, ox, oy, oz, dx, dy, dz, tfar):
+    """Words 0-11 of the RTCRayHit at ``addr`` (org, tnear 0, dir, time 0, tfar, mask all ones,
+    id 0, flags 0) written as three 16-byte stores.  Embree reads each group with one 16-byte
+    load; written word by word, that load cannot take its data from the pending stores
+    (store-to-load forwarding needs one store that covers the load) and waits for them to
+    reach the cache, a stall of some 10-15 cycles per group on every ray."""
+    f32 = types.float32
+    sig = types.void(types.uint64, f32, f32, f32, f32, f32, f32, f32)
+
+    def codegen(context, builder, signature, args):
+        a, x0, x1, x2, y0, y1, y2, t = args
+        fv = ir.VectorType(ir.FloatType(), 4)
+        iv = ir.VectorType(ir.IntType(32), 4)
+        i32 = ir.IntType(32)
+
+        def vec(vt, vals):
+            v = ir.Constant(vt, None)
+            for i, x in enumerate(vals):
+                v = builder.insert_element(v, x, i32(i))
+            return v
+
+        zero = ir.Constant(ir.FloatType(), 0.0)
+        base = builder.inttoptr(a, fv.as_pointer())
+        builder.store(vec(fv, (x0, x1, x2, zero)), base, align=16)
+        builder.store(vec(fv, (y0, y1, y2, zero)), builder.gep(base, [i32(1)]), align=16)
+        third = builder.bitcast(builder.gep(base, [i32(2)]), iv.as_pointer())
+        words = (builder.bitcast(t, i32), i32(-1), i32(0), i32(0))  # mask: every geometry
+        builder.store(vec(iv, words), third, align=16)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @njit(cache=True, _nrt=False)
-def _set_ray(f, u, ox, oy, oz, dx, dy, dz, tfar):
-    f[0] = ox
-    f[1] = oy
-    f[2] = oz
-    f[3] = 0.0
-    f[4] = dx
-    f[5] = dy
-    f[6] = dz
-    f[7] = 0.0
-    f[8] = tfar
-    u[9] = INVALID_ID
-    u[10] = 0
-    u[11] = 0
+def _set_ray(f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
+    _store_ray(addr, np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx), np.float32(dy),
+               np.float32(dz), np.float32(tfar))
 
 
 @njit(cache=True, _nrt=False)
 def intersect1(scene, f, u, addr, ox, oy, oz, dx, dy, dz):
     """Closest hit of one ray (t in (0, 1e37)): (t, prim or -1, u, v) as embreex reports them."""
-    _set_ray(f, u, ox, oy, oz, dx, dy, dz, MISS_T)
+    _set_ray(f, u, addr, ox, oy, oz, dx, dy, dz, MISS_T)
     u[17] = INVALID_ID
     u[18] = INVALID_ID
     u[19] = INVALID_ID
@@ -195,7 +221,7 @@ def intersect1(scene, f, u, addr, ox, oy, oz, dx, dy, dz):
 @njit(cache=True, _nrt=False)
 def occluded1(scene, f, u, addr, ox, oy, oz, dx, dy, dz, tmax):
     """Whether anything lies on the ray for t in (0, tmax)."""
-    _set_ray(f, u, ox, oy, oz, dx, dy, dz, tmax)
+    _set_ray(f, u, addr, ox, oy, oz, dx, dy, dz, tmax)
     _rtc_occluded1(scene, addr, np.uint64(0))
     return f[8] < 0.0  # embree 4 sets tfar to -inf on occlusion
 

@@ -618,13 +618,16 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
             for j in range(3):
                 ray_d32[pid, j] = ray_d64[pid, j]
                 ray_o32[pid, j] = eye[j]
+        # The ray goes to Embree from these locals, not read back from ray_o32 / ray_d32: a
+        # wide load of words just written one by one waits for the stores to retire.
+        ox, oy, oz = ray_o32[pid, 0], ray_o32[pid, 1], ray_o32[pid, 2]
+        rx, ry, rz = ray_d32[pid, 0], ray_d32[pid, 1], ray_d32[pid, 2]
         given = primary_given
         while True:
             if given:  # the camera ray's hit is already in hit_* (shared primary)
                 given = False
             else:
-                t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ray_o32[pid, 0], ray_o32[pid, 1],
-                                             ray_o32[pid, 2], ray_d32[pid, 0], ray_d32[pid, 1], ray_d32[pid, 2])
+                t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ox, oy, oz, rx, ry, rz)
                 hit_t[pid] = t
                 hit_prim[pid] = prim
                 hit_u[pid] = bu
@@ -646,6 +649,8 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
                 ray_d64[pid, j] = next_d64[pid, j]
                 ray_o32[pid, j] = next_o32[pid, j]
                 ray_d32[pid, j] = next_d32[pid, j]
+            ox, oy, oz = next_o32[pid, 0], next_o32[pid, 1], next_o32[pid, 2]
+            rx, ry, rz = next_d32[pid, 0], next_d32[pid, 1], next_d32[pid, 2]
 
 
 @njit(cache=True)
