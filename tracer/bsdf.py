@@ -62,7 +62,8 @@ def lobe_probabilities_rho(materials, m, rho_d, rho_g, mask):
     total = a_d + a_g + a_s
     if not total > 0.0:
         return 0.0, 0.0, 0.0
-    return a_d / total, a_g / total, a_s / total
+    inv = 1.0 / total
+    return a_d * inv, a_g * inv, a_s * inv
 
 
 @njit(cache=True, _nrt=False)

@@ -233,18 +233,20 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
         if qk < 1.0:
             if qk <= 0.0 or uniform(key[pid], vertex_dim(v_idx, DIM_CLASS_KEEP)) >= qk:
                 return
-            tr /= qk
-            tg /= qk
-            tb /= qk
+            inv_qk = 1.0 / qk
+            tr *= inv_qk
+            tg *= inv_qk
+            tb *= inv_qk
 
     # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
     dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC
     nx, ny, nz = interpolate3(tri_normals, prim, bw, bu, bv)
     nl = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if nl > 1e-12:
-        nx /= nl
-        ny /= nl
-        nz /= nl
+    if nl > 1e-12:  # one division and three products: the division's latency is the path's
+        inl = 1.0 / nl
+        nx *= inl
+        ny *= inl
+        nz *= inl
     else:
         nx, ny, nz = gx, gy, gz
     if _dot(nx, ny, nz, gx, gy, gz) < 0.0:  # shading normal must share the geometric side
@@ -326,9 +328,10 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
         d2 = lx * lx + ly * ly + lz * lz
         if d2 > 0.0:
             dist = math.sqrt(d2)
-            lx /= dist
-            ly /= dist
-            lz /= dist
+            inv_dist = 1.0 / dist
+            lx *= inv_dist
+            ly *= inv_dist
+            lz *= inv_dist
             lm = tri_material[lt]
             cos_l = -_dot(tri_geo_normal[lt, 0], tri_geo_normal[lt, 1], tri_geo_normal[lt, 2], lx, ly, lz)
             if materials[lm, L.TWO_SIDED_EMIT] > 0.5:
@@ -365,9 +368,10 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
         q = min(0.95, max(tr, max(tg, tb)))
         if q <= 0.0 or uniform(pkey, vertex_dim(v_idx, DIM_ROULETTE)) >= q:
             return
-        tr /= q
-        tg /= q
-        tb /= q
+        inv_q = 1.0 / q
+        tr *= inv_q
+        tg *= inv_q
+        tb *= inv_q
 
     # BSDF sampling: only the first lobe is restricted (dedicated estimators).
     mask = first_mask if v_idx == 1 else L.ALL_LOBES
