@@ -17,7 +17,7 @@ from .embree_native import rayhit_buffers
 from .estimators import Estimator
 from .film import Film
 from .path_kernels import (CLASS_NAMES, COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, N_CLASSES,
-                           compact_rays, compact_shadows, flush_paths, flush_paths_weighted, flush_replica,
+                           SLOT_STRIDE, compact_rays, compact_shadows, flush_paths, flush_paths_weighted, flush_replica,
                            resolve_shadows, shade, trace_paths)
 from .rng import path_keys, replicate_samples
 from .scene import Scene
@@ -36,6 +36,10 @@ SOBOL_VERTICES = 1
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
 _MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (contiguous ranges of paths)
 MEGAKERNEL_STAGES = ("paths", "flush")
+
+
+class _Slots:
+    """A namespace for the megakernel's per-work-item path arrays (``Integrator._path_arrays``)."""
 
 
 class _StageClock:
@@ -171,36 +175,11 @@ class Integrator:
         self._no_index = np.zeros(0, np.int64)
 
     def _alloc(self, b: int) -> None:
+        self._path_arrays(self, b)
         f32, f64 = np.float32, np.float64
-        self.key = np.zeros(b, np.uint64)
-        self.throughput = np.zeros((b, 3), f64)
-        self.label = np.zeros(b, np.int32)
-        self.emit_class = np.zeros(b, np.int32)
-        self.prev_pdf = np.zeros(b, f64)
-        self.prev_env_pdf = np.zeros(b, f64)
-        self.prev_delta = np.zeros(b, np.bool_)
-        self.prev_cell = np.zeros(b, np.int64)
-        self.vertex = np.zeros(b, np.int32)
         self.acc = np.zeros((b, N_CLASSES, 3), f64)
         self.active = np.zeros(b, np.int32)
         self.active2 = np.zeros(b, np.int32)
-        self.ray_d64 = np.zeros((b, 3), f64)
-        self.ray_o32 = np.zeros((b, 3), f32)
-        self.ray_d32 = np.zeros((b, 3), f32)
-        self.hit_t = np.zeros(b, f32)
-        self.hit_prim = np.zeros(b, np.int32)
-        self.hit_u = np.zeros(b, f32)
-        self.hit_v = np.zeros(b, f32)
-        self.next_d64 = np.zeros((b, 3), f64)
-        self.next_o32 = np.zeros((b, 3), f32)
-        self.next_d32 = np.zeros((b, 3), f32)
-        self.next_alive = np.zeros(b, np.bool_)
-        self.sh_o32 = np.zeros((b, 3), f32)
-        self.sh_d32 = np.zeros((b, 3), f32)
-        self.sh_t = np.zeros(b, f32)
-        self.sh_has = np.zeros(b, np.bool_)
-        self.nee_val = np.zeros((b, 3), f64)
-        self.nee_class = np.zeros(b, np.int32)
         self.sh_slot = np.zeros(b, np.int32)
         self.shc_o32 = np.zeros((b, 3), f32)
         self.shc_d32 = np.zeros((b, 3), f32)
@@ -214,6 +193,40 @@ class Integrator:
         self.primary_prim = np.zeros(b, np.int32)
         self.primary_u = np.zeros(b, f32)
         self.primary_v = np.zeros(b, f32)
+        # The megakernel's work items keep the path they follow in slots of their own.
+        self._slots = _Slots()
+        self._path_arrays(self._slots, _MEGAKERNEL_CHUNKS * SLOT_STRIDE)
+
+    @staticmethod
+    def _path_arrays(ns, b: int) -> None:
+        """The state, ray, hit and shading-output arrays of ``b`` paths, as attributes of ``ns``."""
+        f32, f64 = np.float32, np.float64
+        ns.key = np.zeros(b, np.uint64)
+        ns.throughput = np.zeros((b, 3), f64)
+        ns.label = np.zeros(b, np.int32)
+        ns.emit_class = np.zeros(b, np.int32)
+        ns.prev_pdf = np.zeros(b, f64)
+        ns.prev_env_pdf = np.zeros(b, f64)
+        ns.prev_delta = np.zeros(b, np.bool_)
+        ns.prev_cell = np.zeros(b, np.int64)
+        ns.vertex = np.zeros(b, np.int32)
+        ns.ray_d64 = np.zeros((b, 3), f64)
+        ns.ray_o32 = np.zeros((b, 3), f32)
+        ns.ray_d32 = np.zeros((b, 3), f32)
+        ns.hit_t = np.zeros(b, f32)
+        ns.hit_prim = np.zeros(b, np.int32)
+        ns.hit_u = np.zeros(b, f32)
+        ns.hit_v = np.zeros(b, f32)
+        ns.next_d64 = np.zeros((b, 3), f64)
+        ns.next_o32 = np.zeros((b, 3), f32)
+        ns.next_d32 = np.zeros((b, 3), f32)
+        ns.next_alive = np.zeros(b, np.bool_)
+        ns.sh_o32 = np.zeros((b, 3), f32)
+        ns.sh_d32 = np.zeros((b, 3), f32)
+        ns.sh_t = np.zeros(b, f32)
+        ns.sh_has = np.zeros(b, np.bool_)
+        ns.nee_val = np.zeros((b, 3), f64)
+        ns.nee_class = np.zeros(b, np.int32)
 
     def _reset_paths(self, m: int) -> None:
         """State of paths 0..m-1 at their camera vertex (throughput set by the caller)."""
@@ -240,6 +253,7 @@ class Integrator:
         (all but throughput), keys and camera rays for ``pixel``, ``sample``; with ``src``, path i
         continues the shared camera ray src[i] held in ``primary_*`` (pixel[src[i]], ...)."""
         counts = np.zeros((_MEGAKERNEL_CHUNKS, 4, N_CLASSES), np.int64)
+        s = self._slots
         given = src is not None
         if not given:
             src = self._no_index
@@ -251,12 +265,11 @@ class Integrator:
                     *self._scene_args(),
                     estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
                     self.rr_start, self.sobol_vertices, keep, given,
-                    self.key[:m], self.throughput[:m], self.label[:m], self.emit_class[:m], self.prev_pdf[:m],
-                    self.prev_env_pdf[:m], self.prev_delta[:m], self.vertex[:m], self.acc[:m], self.prev_cell[:m],
-                    self.ray_d64[:m], self.ray_o32[:m], self.ray_d32[:m], self.hit_t[:m], self.hit_prim[:m],
-                    self.hit_u[:m], self.hit_v[:m], self.next_d64[:m], self.next_o32[:m], self.next_d32[:m],
-                    self.next_alive[:m], self.sh_o32[:m], self.sh_d32[:m], self.sh_t[:m], self.sh_has[:m],
-                    self.nee_val[:m], self.nee_class[:m], counts)
+                    self.throughput[:m], self.acc[:m],
+                    s.key, s.throughput, s.label, s.emit_class, s.prev_pdf, s.prev_env_pdf, s.prev_delta, s.vertex,
+                    s.prev_cell, s.ray_d64, s.ray_o32, s.ray_d32, s.hit_t, s.hit_prim, s.hit_u, s.hit_v,
+                    s.next_d64, s.next_o32, s.next_d32, s.next_alive, s.sh_o32, s.sh_d32, s.sh_t, s.sh_has,
+                    s.nee_val, s.nee_class, counts)
         total = counts.sum(axis=0)
         self.bvh.rays_traced += int(total[COUNT_TOTALS, 0])
         self.bvh.shadow_rays_traced += int(total[COUNT_TOTALS, 1])

@@ -135,9 +135,12 @@ def grid_cell(params, x, y, z):
 
 
 @njit(cache=True, inline="always", error_model="numpy", _nrt=False)
-def shade_vertex(k, pid, scene, params, state, hits, outs):
-    """Shade the hit of path ``pid`` held in slot ``k`` of the ray, hit and output arrays:
-    emission, next-event estimation, roulette, BSDF sampling (see :func:`shade`).
+def shade_vertex(k, pid, a, scene, params, state, hits, outs):
+    """Shade the hit of the path whose state is in slot ``pid`` of the state arrays, its sums in
+    row ``a`` of ``acc``, its ray and hit in slot ``k`` of the ray, hit and output arrays:
+    emission, next-event estimation, roulette, BSDF sampling (see :func:`shade`).  The
+    wavefront passes the path's id as both ``pid`` and ``a``; the megakernel keeps a path's
+    state in its work item's slot while it runs and only its sums in the path's row.
 
     The arguments come packed in five tuples (``scene``, ``params``, ``state``, ``hits``,
     ``outs``, in :func:`shade`'s order) so that the call stays under CPython's limit for plain
@@ -174,9 +177,9 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
             w = 1.0
             if v_idx > 1 and not prev_delta[pid] and p_env > 0.0:
                 w = mis_power(prev_pdf[pid], prev_env_pdf[pid])
-            acc[pid, ecls, 0] += tr * lr * w
-            acc[pid, ecls, 1] += tg * lg * w
-            acc[pid, ecls, 2] += tb * lb * w
+            acc[a, ecls, 0] += tr * lr * w
+            acc[a, ecls, 1] += tg * lg * w
+            acc[a, ecls, 2] += tb * lb * w
         return
     m = tri_material[prim]
     bu = np.float64(hit_u[k])
@@ -214,9 +217,9 @@ def shade_vertex(k, pid, scene, params, state, hits, outs):
                     p_sel = (1.0 - p_env) * grid_cell_pmf[prev_cell[pid], gi] * tri_within[prim] if gi >= 0 else 0.0
                 p_light = p_sel / tri_area[prim] * dist * dist / max(abs(cos_go), 1e-12)
                 w = mis_power(prev_pdf[pid], p_light)
-            acc[pid, ecls, 0] += tr * er * w
-            acc[pid, ecls, 1] += tg * eg * w
-            acc[pid, ecls, 2] += tb * eb * w
+            acc[a, ecls, 0] += tr * er * w
+            acc[a, ecls, 1] += tg * eg * w
+            acc[a, ecls, 2] += tb * eb * w
 
     lab = label[pid]
     if v_idx > max_vertex or not reachable(lab, record_mask, first_lobe_mode):
@@ -472,7 +475,8 @@ _SHADE_CHUNK = 256
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _shade_range(k0, k1, active, scene, params, state, hits, outs):
     for k in range(k0, k1):
-        shade_vertex(k, active[k], scene, params, state, hits, outs)
+        pid = active[k]
+        shade_vertex(k, pid, pid, scene, params, state, hits, outs)
 
 
 # Rows of the megakernel's per-chunk counters: ClassCounts' rays, arrivals and hybrid_from
@@ -515,8 +519,10 @@ def trace_paths(
     grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri, group_cdf,
     # estimator parameters
     record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep, primary_given,
-    # per-path state (indexed by path id)
-    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell,
+    # per path (indexed by path id): initial throughput (read), class sums (written)
+    weight, acc,
+    # the state of the path a work item is following (indexed by work item)
+    key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, prev_cell,
     ray_d64, ray_o32, ray_d32, hit_t, hit_prim, hit_u, hit_v,
     next_d64, next_o32, next_d32, next_alive,
     sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class,
@@ -527,10 +533,13 @@ def trace_paths(
     (``tracer.embree_native``), with no compaction between bounces.
 
     Every stage is the wavefront's (the same :func:`shade_vertex`, the shadow ray resolved
-    right after the vertex that cast it), so the film gets bit-identical sums.  Path ``i`` uses
-    slot ``i`` of every array; the kernel sets every path's state at its camera vertex except
-    ``throughput`` (the caller's initial weights), makes its key and its camera ray (the same as
-    ``camera.generate_camera_rays``).  primary_given : path i instead starts from camera ray
+    right after the vertex that cast it), so the film gets bit-identical sums.  Path ``i`` starts
+    with throughput weight[i] and leaves its class sums in acc[i]; while work item ``c``
+    follows it, its state, ray and hit live in slot ``c * SLOT_STRIDE`` of the other arrays
+    (``chunks * SLOT_STRIDE`` long), which therefore stay in the core's cache (a batch's worth
+    of per-path state is some 50 MB, and writing it cost 2-3 % of the loop); the stride keeps
+    the slots of work items that run at once on other threads on other cache lines.  The kernel makes each path's
+    key and camera ray (the same as ``camera.generate_camera_rays``).  primary_given : path i instead starts from camera ray
     src[i] of ``p_*`` and its hit (shared by several estimators: not traced or counted again),
     for pixel[src[i]] and sample[src[i]], with its own key (``stream``).
     rayhits : ``embree_native.rayhit_buffers(chunks)``.
@@ -548,6 +557,7 @@ def trace_paths(
                       (grid_params, grid_cell_pmf, grid_cell_cdf, tri_group, tri_within, group_start, group_tri,
                        group_cdf)),
                      (record_mask, first_mask, max_vertex, first_lobe_mode, rr_start, sobol_vertices, class_keep),
+                     weight,
                      (key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc,
                       prev_cell),
                      (ray_d64, hit_t, hit_prim, hit_u, hit_v),
@@ -574,87 +584,93 @@ def spread_chunk(c, chunks):
     return r
 
 
+SLOT_STRIDE = 64  # trace_paths' state slot of work item c is c * SLOT_STRIDE (one-byte flags: a cache line)
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32, camera, primary, scene, params,
-                 state, hits, outs):
-    """Work item ``c`` of :func:`trace_paths`: its range of paths, each to its end."""
+                 weight, state, hits, outs):
+    """Work item ``c`` of :func:`trace_paths`: its range of paths, each to its end, its state in
+    slot ``c * SLOT_STRIDE``."""
     key, throughput, label, emit_class, prev_pdf, prev_env_pdf, prev_delta, vertex, acc, prev_cell = state
     ray_d64, hit_t, hit_prim, hit_u, hit_v = hits
     next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class = outs
     eye, fwd, right, up, width, height, pixel, sample, seed, stream = camera
     src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v = primary
     _, _, _, _, _, sobol_vertices, _ = params  # shade_vertex unpacks the rest
-    n = key.shape[0]
+    n = acc.shape[0]
     chunks = counts.shape[0]
     f, u, addr = rayhit_view(rayhits, c)
     r = spread_chunk(c, chunks)
+    k = c * SLOT_STRIDE
     for pid in range(r * n // chunks, (r + 1) * n // chunks):
-        # The path's state at its camera vertex, set here rather than by the caller so that
-        # its cache lines are fresh when the path needs them (a batch's state is ~20 MB).
-        label[pid] = CLASS_D
-        emit_class[pid] = CLASS_D
-        prev_pdf[pid] = 0.0
-        prev_env_pdf[pid] = 0.0
-        prev_delta[pid] = True
-        prev_cell[pid] = 0
-        vertex[pid] = 1
+        # The path's state at its camera vertex.
+        for j in range(3):
+            throughput[k, j] = weight[pid, j]
+        label[k] = CLASS_D
+        emit_class[k] = CLASS_D
+        prev_pdf[k] = 0.0
+        prev_env_pdf[k] = 0.0
+        prev_delta[k] = True
+        prev_cell[k] = 0
+        vertex[k] = 1
         for i in range(N_CLASSES):
             for j in range(3):
                 acc[pid, i, j] = 0.0
         if primary_given:
             q = src[pid]
-            key[pid] = path_key(seed, stream, pixel[q], sample[q])
+            key[k] = path_key(seed, stream, pixel[q], sample[q])
             for j in range(3):
-                ray_o32[pid, j] = p_o32[q, j]
-                ray_d32[pid, j] = p_d32[q, j]
-                ray_d64[pid, j] = p_d64[q, j]
-            hit_t[pid] = p_t[q]
-            hit_prim[pid] = p_prim[q]
-            hit_u[pid] = p_u[q]
-            hit_v[pid] = p_v[q]
+                ray_o32[k, j] = p_o32[q, j]
+                ray_d32[k, j] = p_d32[q, j]
+                ray_d64[k, j] = p_d64[q, j]
+            hit_t[k] = p_t[q]
+            hit_prim[k] = p_prim[q]
+            hit_u[k] = p_u[q]
+            hit_v[k] = p_v[q]
         else:
             kp, dx, dy, dz = camera_ray(eye, fwd, right, up, width, height, pixel[pid], sample[pid], seed,
                                         stream, True, sobol_vertices > 0)
-            key[pid] = kp
-            ray_d64[pid, 0] = dx
-            ray_d64[pid, 1] = dy
-            ray_d64[pid, 2] = dz
+            key[k] = kp
+            ray_d64[k, 0] = dx
+            ray_d64[k, 1] = dy
+            ray_d64[k, 2] = dz
             for j in range(3):
-                ray_d32[pid, j] = ray_d64[pid, j]
-                ray_o32[pid, j] = eye[j]
+                ray_d32[k, j] = ray_d64[k, j]
+                ray_o32[k, j] = eye[j]
         # The ray goes to Embree from these locals, not read back from ray_o32 / ray_d32: a
         # wide load of words just written one by one waits for the stores to retire.
-        ox, oy, oz = ray_o32[pid, 0], ray_o32[pid, 1], ray_o32[pid, 2]
-        rx, ry, rz = ray_d32[pid, 0], ray_d32[pid, 1], ray_d32[pid, 2]
+        ox, oy, oz = ray_o32[k, 0], ray_o32[k, 1], ray_o32[k, 2]
+        rx, ry, rz = ray_d32[k, 0], ray_d32[k, 1], ray_d32[k, 2]
         given = primary_given
         while True:
             if given:  # the camera ray's hit is already in hit_* (shared primary)
                 given = False
             else:
                 t, prim, bu, bv = intersect1(rtc_scene, f, u, addr, ox, oy, oz, rx, ry, rz)
-                hit_t[pid] = t
-                hit_prim[pid] = prim
-                hit_u[pid] = bu
-                hit_v[pid] = bv
-                _count_hit(counts, c, label[pid], emit_class[pid], vertex[pid], prim)
-            shade_vertex(pid, pid, scene, params, state, hits, outs)
-            if sh_has[pid]:
-                cls = nee_class[pid]
+                hit_t[k] = t
+                hit_prim[k] = prim
+                hit_u[k] = bu
+                hit_v[k] = bv
+                _count_hit(counts, c, label[k], emit_class[k], vertex[k], prim)
+            shade_vertex(k, k, pid, scene, params, state, hits, outs)
+            if sh_has[k]:
+                cls = nee_class[k]
                 counts[c, COUNT_TOTALS, 1] += 1
                 counts[c, COUNT_RAYS, cls] += 1
-                if not occluded1(rtc_scene, f, u, addr, sh_o32[pid, 0], sh_o32[pid, 1], sh_o32[pid, 2],
-                                 sh_d32[pid, 0], sh_d32[pid, 1], sh_d32[pid, 2], sh_t[pid]):
-                    acc[pid, cls, 0] += nee_val[pid, 0]
-                    acc[pid, cls, 1] += nee_val[pid, 1]
-                    acc[pid, cls, 2] += nee_val[pid, 2]
-            if not next_alive[pid]:
+                if not occluded1(rtc_scene, f, u, addr, sh_o32[k, 0], sh_o32[k, 1], sh_o32[k, 2],
+                                 sh_d32[k, 0], sh_d32[k, 1], sh_d32[k, 2], sh_t[k]):
+                    acc[pid, cls, 0] += nee_val[k, 0]
+                    acc[pid, cls, 1] += nee_val[k, 1]
+                    acc[pid, cls, 2] += nee_val[k, 2]
+            if not next_alive[k]:
                 break
             for j in range(3):
-                ray_d64[pid, j] = next_d64[pid, j]
-                ray_o32[pid, j] = next_o32[pid, j]
-                ray_d32[pid, j] = next_d32[pid, j]
-            ox, oy, oz = next_o32[pid, 0], next_o32[pid, 1], next_o32[pid, 2]
-            rx, ry, rz = next_d32[pid, 0], next_d32[pid, 1], next_d32[pid, 2]
+                ray_d64[k, j] = next_d64[k, j]
+                ray_o32[k, j] = next_o32[k, j]
+                ray_d32[k, j] = next_d32[k, j]
+            ox, oy, oz = next_o32[k, 0], next_o32[k, 1], next_o32[k, 2]
+            rx, ry, rz = next_d32[k, 0], next_d32[k, 1], next_d32[k, 2]
 
 
 @njit(cache=True)
