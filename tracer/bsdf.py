@@ -116,7 +116,7 @@ def bsdf_eval(materials, m, rho_d, wo, wi, mask):
     return bsdf_eval_rho(materials, m, rho_d, table_rho_g(materials, m), wo, wi, mask)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def bsdf_eval_rho(materials, m, rho_d, rho_g, wo, wi, mask):
     """:func:`bsdf_eval` with the glossy reflectance ``rho_g`` given."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
@@ -147,7 +147,7 @@ def bsdf_sample(materials, m, rho_d, wo, mask, u0, u1, u2):
     return bsdf_sample_rho(materials, m, rho_d, table_rho_g(materials, m), wo, mask, u0, u1, u2)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def bsdf_sample_rho(materials, m, rho_d, rho_g, wo, mask, u0, u1, u2):
     """Sample one lobe, then a direction from it alone.
 
