@@ -66,7 +66,7 @@ def lobe_probabilities_rho(materials, m, rho_d, rho_g, mask):
     return a_d * inv, a_g * inv, a_s * inv
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _glossy_value_pdf(materials, m, wo, wi):
     """Scalar f_g / rho_g and pdf_g of the material's glossy lobe at (wo, wi)."""
     model = int(materials[m, L.GLOSSY_MODEL])
@@ -84,7 +84,7 @@ def _glossy_value_pdf(materials, m, wo, wi):
     return 0.0, 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _glossy_sample(materials, m, wo, u1, u2):
     model = int(materials[m, L.GLOSSY_MODEL])
     if model == L.WARD:
@@ -96,7 +96,7 @@ def _glossy_sample(materials, m, wo, u1, u2):
     return (0.0, 0.0, 1.0), 0.0, 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _non_delta_pdf(materials, m, p_d, p_g, wo, wi):
     """sum_k p_k pdf_k(wi) over the diffuse and glossy lobes (the p_k already encode the mask)."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:

@@ -77,7 +77,7 @@ def is_anisotropic(materials, m):
     return (model == L.WARD or model == L.GGX) and materials[m, L.ALPHA_X] != materials[m, L.ALPHA_Y]
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def shading_frame(materials, m, n, tri_vertices, tri_uvs, tri_geo_normal, prim):
     """``(t, b)`` completing the unit shading normal ``n`` at a hit on triangle ``prim``.
 
