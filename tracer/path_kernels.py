@@ -243,15 +243,24 @@ def shade_vertex(k, pid, a, scene, params, state, hits, outs):
 
     # Shading frame: two-sided reflection flips to the side of wo; a dielectric keeps its sides.
     dielectric = materials[m, L.SPECULAR_MODEL] == L.DIELECTRIC
-    nx, ny, nz = interpolate3(tri_normals, prim, bw, bu, bv)
-    nl = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if nl > 1e-12:  # one division and three products: the division's latency is the path's
-        inl = 1.0 / nl
-        nx *= inl
-        ny *= inl
-        nz *= inl
-    else:
-        nx, ny, nz = gx, gy, gz
+    nx = tri_normals[prim, 0, 0]
+    ny = tri_normals[prim, 0, 1]
+    nz = tri_normals[prim, 0, 2]
+    if not (nx == tri_normals[prim, 1, 0] and ny == tri_normals[prim, 1, 1] and nz == tri_normals[prim, 1, 2]
+            and nx == tri_normals[prim, 2, 0] and ny == tri_normals[prim, 2, 1] and nz == tri_normals[prim, 2, 2]):
+        # Smooth shading.  A flat triangle (its corners share one unit normal, as every
+        # triangle of a mesh without normals does) keeps that normal as it is: interpolated
+        # and normalised it would be the same up to rounding, after a square root and a
+        # division that the rest of the vertex waits for.
+        nx, ny, nz = interpolate3(tri_normals, prim, bw, bu, bv)
+        nl = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nl > 1e-12:  # one division and three products: the division's latency is the path's
+            inl = 1.0 / nl
+            nx *= inl
+            ny *= inl
+            nz *= inl
+        else:
+            nx, ny, nz = gx, gy, gz
     if _dot(nx, ny, nz, gx, gy, gz) < 0.0:  # shading normal must share the geometric side
         nx, ny, nz = -nx, -ny, -nz
     if not dielectric and cos_go < 0.0:
