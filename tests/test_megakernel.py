@@ -188,3 +188,27 @@ def test_work_items_spread_their_ranges_over_the_batch():
                     mine = sorted(ranges[t * block:(t + 1) * block])
                     assert np.all(np.diff(mine) == threads) and mine[0] < threads, (chunks, threads, t)
     assert [spread_chunk(c, 6) for c in range(6)] == list(range(6))  # not a power of two: as is
+
+
+def test_flat_triangles_shade_as_their_interpolated_normal_would():
+    """A triangle whose corners share one normal is shaded with that normal as it is (no
+    interpolation, no normalisation).  Nudging one corner's normal by one unit in the last
+    place sends every triangle through the interpolating branch, whose normal then differs
+    from the shared one by rounding alone: the films must agree to far below any Monte Carlo
+    difference (a wrong normal on the shortcut would change them at the percent level)."""
+    shortcut, smooth = load_scene("cornell-glossy"), load_scene("cornell-glossy")
+    n = smooth.tri_normals
+    assert np.all(n[:, 0] == n[:, 1]) and np.all(n[:, 0] == n[:, 2])  # every triangle is flat
+    n[:, 1, 0] = np.nextafter(n[:, 1, 0], 2.0)
+    view = shortcut.view(None).with_resolution(24, 18)
+    cam = camera_basis(view)
+    est = make_estimator("full", scene_components(shortcut.lobes_present()))
+    npix = view.width * view.height
+    pix, smp = np.tile(np.arange(npix), 4), np.repeat(np.arange(4), npix)
+    films = []
+    for scene in (shortcut, smooth):
+        films.append(Film.empty(est.records, view.width, view.height))
+        Integrator(scene).trace(est, cam, pix, smp, films[-1], seed=11)
+    assert films[0].sum.any()
+    np.testing.assert_allclose(films[1].sum, films[0].sum, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(films[1].count, films[0].count)
