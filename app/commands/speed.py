@@ -25,7 +25,11 @@ def register(sub) -> None:
                        "--mitsuba-variant scalar_rgb) render "
                        "the same scene for the same wall-clock time (--seconds), scored against a cached "
                        "converged reference with its own noise subtracted: relMSE, HDR-FLIP, samples/s, "
-                       "and the equal-time efficiency 1/(relMSE x seconds) as a ratio to Mitsuba's.")
+                       "and the equal-time efficiency 1/(relMSE x seconds) as a ratio to Mitsuba's. "
+                       "With --baseline REV: this checkout's tracer against the tracer of git revision REV, "
+                       "both in one process and traced alternately (--pairs pairs of --spp passes), as the "
+                       "median ratio of their paths/s per pair: a few percent stand out of a shared "
+                       "machine's drift that way.")
     p.add_argument("--scenes", default=None,
                    help="comma-separated scenes (default cornell,office; with --compare cornell,cornell-glossy, "
                    "where cornell-glossy's Phong block becomes GGX alpha 0.2: Mitsuba has no Phong)")
@@ -62,6 +66,13 @@ def register(sub) -> None:
                    help="--compare: indirect bounces (Mitsuba max_depth = this + 2)")
     p.add_argument("--cache", type=Path, default=None,
                    help="--compare: reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
+    p.add_argument("--baseline", default=None, metavar="REV",
+                   help="compare against the tracer of this git revision of the checkout (a commit, tag or "
+                   "branch), in one process; it is extracted once into the cache folder (--cache) and its "
+                   "kernels compile there on the first run [defaults then: --scenes cornell, --res 256x256, "
+                   "--estimators full, --spp 2]")
+    p.add_argument("--pairs", type=int, default=11,
+                   help="--baseline: alternating pairs of calls per row [default: 11]")
     p.add_argument("--json", type=Path, default=None,
                    help="also write the rows to this JSON file ({'written_by', 'rows': [...]})")
     p.add_argument("--force", action="store_true", help="replace --json even if pic did not write it")
@@ -69,8 +80,12 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.compare and args.baseline:
+        raise UsageError("--compare and --baseline are separate benchmarks: give one of them")
     if args.compare:
         return run_compare(args)
+    if args.baseline:
+        return run_baseline(args)
     from tracer import load_scene
     from tracer.bvh import worker_count
 
@@ -112,6 +127,42 @@ def run(args) -> int:
     print(format_rows(rows))
     if args.json:
         doc = {"written_by": "pic speed", "rows": [r.as_dict() for r in rows]}
+        write_output_file(args.json, json.dumps(doc, indent=2) + "\n", flag="--json", force=args.force)
+    return 0
+
+
+def run_baseline(args) -> int:
+    """``pic speed --baseline REV``."""
+    from tracer.estimators import ESTIMATORS
+
+    from ..bench import cache_dir
+    from ..outputs import check_output_file, write_output_file
+    from ..scene_args import parse_resolution
+    from ..speed_baseline import compare, extract_baseline, format_rows, resolve_revision
+
+    spp = 2 if args.spp is None else args.spp
+    if spp < 1 or args.pairs < 1:
+        raise UsageError("--spp and --pairs must be >= 1")
+    resolutions = [parse_resolution(r) for r in (args.res or "256x256").split(",") if r]
+    ests = [e for e in (args.estimators or "full").split(",") if e]
+    unknown = sorted(set(ests) - set(ESTIMATORS))
+    if unknown:
+        raise UsageError(f"--estimators: unknown {', '.join(unknown)}; choose from {','.join(ESTIMATORS)}")
+    from tracer import load_scene
+
+    # Both trees load each scene from its file (a SceneError here is the usual one-line error).
+    paths = [Path(load_scene(n).path).resolve() for n in (args.scenes or "cornell").split(",") if n]
+    if args.json:
+        check_output_file(args.json, flag="--json", force=args.force)
+    sha = resolve_revision(args.baseline)
+    folder = extract_baseline(sha, args.cache or cache_dir())
+    import numba
+
+    print(f"threads: numba {numba.get_num_threads()}; baseline {args.baseline} = {sha[:12]} in {folder}")
+    rows = compare(sha, folder, paths, resolutions, ests, spp=spp, pairs=args.pairs, sampler=args.sampler)
+    print(format_rows(rows, sha))
+    if args.json:
+        doc = {"written_by": "pic speed", "baseline": sha, "rows": [r.as_dict() for r in rows]}
         write_output_file(args.json, json.dumps(doc, indent=2) + "\n", flag="--json", force=args.force)
     return 0
 
