@@ -647,8 +647,8 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
             for j in range(3):
                 ray_d32[k, j] = ray_d64[k, j]
                 ray_o32[k, j] = eye[j]
-        # The ray goes to Embree from these locals, not read back from ray_o32 / ray_d32: a
-        # wide load of words just written one by one waits for the stores to retire.
+        # The ray travels to Embree in these locals; intersect1 writes it into the RTCRayHit with
+        # 16-byte stores (embree_native._store_ray), which Embree's 16-byte loads can forward.
         ox, oy, oz = ray_o32[k, 0], ray_o32[k, 1], ray_o32[k, 2]
         rx, ry, rz = ray_d32[k, 0], ray_d32[k, 1], ray_d32[k, 2]
         given = primary_given
