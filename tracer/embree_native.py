@@ -199,15 +199,10 @@ def _store_ray(typingctx, addr, ox, oy, oz, dx, dy, dz, tfar):
 
 
 @njit(cache=True, _nrt=False)
-def _set_ray(f, u, addr, ox, oy, oz, dx, dy, dz, tfar):
-    _store_ray(addr, np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx), np.float32(dy),
-               np.float32(dz), np.float32(tfar))
-
-
-@njit(cache=True, _nrt=False)
 def intersect1(scene, f, u, addr, ox, oy, oz, dx, dy, dz):
     """Closest hit of one ray (t in (0, 1e37)): (t, prim or -1, u, v) as embreex reports them."""
-    _set_ray(f, u, addr, ox, oy, oz, dx, dy, dz, MISS_T)
+    _store_ray(addr, np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx), np.float32(dy),
+               np.float32(dz), MISS_T)
     u[17] = INVALID_ID
     u[18] = INVALID_ID
     u[19] = INVALID_ID
@@ -221,7 +216,8 @@ def intersect1(scene, f, u, addr, ox, oy, oz, dx, dy, dz):
 @njit(cache=True, _nrt=False)
 def occluded1(scene, f, u, addr, ox, oy, oz, dx, dy, dz, tmax):
     """Whether anything lies on the ray for t in (0, tmax)."""
-    _set_ray(f, u, addr, ox, oy, oz, dx, dy, dz, tmax)
+    _store_ray(addr, np.float32(ox), np.float32(oy), np.float32(oz), np.float32(dx), np.float32(dy),
+               np.float32(dz), np.float32(tmax))
     _rtc_occluded1(scene, addr, np.uint64(0))
     return f[8] < 0.0  # embree 4 sets tfar to -inf on occlusion
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -36,10 +37,6 @@ SOBOL_VERTICES = 1
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
 _MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (contiguous ranges of paths)
 MEGAKERNEL_STAGES = ("paths", "flush")
-
-
-class _Slots:
-    """A namespace for the megakernel's per-work-item path arrays (``Integrator._path_arrays``)."""
 
 
 class _StageClock:
@@ -175,7 +172,7 @@ class Integrator:
         self._no_index = np.zeros(0, np.int64)
 
     def _alloc(self, b: int) -> None:
-        self._path_arrays(self, b)
+        _path_arrays(self, b)
         f32, f64 = np.float32, np.float64
         self.acc = np.zeros((b, N_CLASSES, 3), f64)
         self.active = np.zeros(b, np.int32)
@@ -194,39 +191,8 @@ class Integrator:
         self.primary_u = np.zeros(b, f32)
         self.primary_v = np.zeros(b, f32)
         # The megakernel's work items keep the path they follow in slots of their own.
-        self._slots = _Slots()
-        self._path_arrays(self._slots, _MEGAKERNEL_CHUNKS * SLOT_STRIDE)
-
-    @staticmethod
-    def _path_arrays(ns, b: int) -> None:
-        """The state, ray, hit and shading-output arrays of ``b`` paths, as attributes of ``ns``."""
-        f32, f64 = np.float32, np.float64
-        ns.key = np.zeros(b, np.uint64)
-        ns.throughput = np.zeros((b, 3), f64)
-        ns.label = np.zeros(b, np.int32)
-        ns.emit_class = np.zeros(b, np.int32)
-        ns.prev_pdf = np.zeros(b, f64)
-        ns.prev_env_pdf = np.zeros(b, f64)
-        ns.prev_delta = np.zeros(b, np.bool_)
-        ns.prev_cell = np.zeros(b, np.int64)
-        ns.vertex = np.zeros(b, np.int32)
-        ns.ray_d64 = np.zeros((b, 3), f64)
-        ns.ray_o32 = np.zeros((b, 3), f32)
-        ns.ray_d32 = np.zeros((b, 3), f32)
-        ns.hit_t = np.zeros(b, f32)
-        ns.hit_prim = np.zeros(b, np.int32)
-        ns.hit_u = np.zeros(b, f32)
-        ns.hit_v = np.zeros(b, f32)
-        ns.next_d64 = np.zeros((b, 3), f64)
-        ns.next_o32 = np.zeros((b, 3), f32)
-        ns.next_d32 = np.zeros((b, 3), f32)
-        ns.next_alive = np.zeros(b, np.bool_)
-        ns.sh_o32 = np.zeros((b, 3), f32)
-        ns.sh_d32 = np.zeros((b, 3), f32)
-        ns.sh_t = np.zeros(b, f32)
-        ns.sh_has = np.zeros(b, np.bool_)
-        ns.nee_val = np.zeros((b, 3), f64)
-        ns.nee_class = np.zeros(b, np.int32)
+        self._slots = SimpleNamespace()
+        _path_arrays(self._slots, _MEGAKERNEL_CHUNKS * SLOT_STRIDE)
 
     def _reset_paths(self, m: int) -> None:
         """State of paths 0..m-1 at their camera vertex (throughput set by the caller)."""
@@ -482,6 +448,37 @@ class Integrator:
             if progress is not None:
                 progress(m * len(estimators))
         return stats
+
+
+def _path_arrays(ns, b: int) -> None:
+    """The state, ray, hit and shading-output arrays of ``b`` paths, as attributes of ``ns``."""
+    f32, f64 = np.float32, np.float64
+    ns.key = np.zeros(b, np.uint64)
+    ns.throughput = np.zeros((b, 3), f64)
+    ns.label = np.zeros(b, np.int32)
+    ns.emit_class = np.zeros(b, np.int32)
+    ns.prev_pdf = np.zeros(b, f64)
+    ns.prev_env_pdf = np.zeros(b, f64)
+    ns.prev_delta = np.zeros(b, np.bool_)
+    ns.prev_cell = np.zeros(b, np.int64)
+    ns.vertex = np.zeros(b, np.int32)
+    ns.ray_d64 = np.zeros((b, 3), f64)
+    ns.ray_o32 = np.zeros((b, 3), f32)
+    ns.ray_d32 = np.zeros((b, 3), f32)
+    ns.hit_t = np.zeros(b, f32)
+    ns.hit_prim = np.zeros(b, np.int32)
+    ns.hit_u = np.zeros(b, f32)
+    ns.hit_v = np.zeros(b, f32)
+    ns.next_d64 = np.zeros((b, 3), f64)
+    ns.next_o32 = np.zeros((b, 3), f32)
+    ns.next_d32 = np.zeros((b, 3), f32)
+    ns.next_alive = np.zeros(b, np.bool_)
+    ns.sh_o32 = np.zeros((b, 3), f32)
+    ns.sh_d32 = np.zeros((b, 3), f32)
+    ns.sh_t = np.zeros(b, f32)
+    ns.sh_has = np.zeros(b, np.bool_)
+    ns.nee_val = np.zeros((b, 3), f64)
+    ns.nee_class = np.zeros(b, np.int32)
 
 
 def film_slots(estimator: Estimator, film: Film) -> np.ndarray:

@@ -674,10 +674,8 @@ def _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
                     acc[pid, cls, 2] += nee_val[k, 2]
             if not next_alive[k]:
                 break
-            for j in range(3):
+            for j in range(3):  # the float32 ray stays in locals, for Embree alone
                 ray_d64[k, j] = next_d64[k, j]
-                ray_o32[k, j] = next_o32[k, j]
-                ray_d32[k, j] = next_d32[k, j]
             ox, oy, oz = next_o32[k, 0], next_o32[k, 1], next_o32[k, 2]
             rx, ry, rz = next_d32[k, 0], next_d32[k, 1], next_d32[k, 2]
 
