@@ -170,3 +170,24 @@ def test_frame_is_orthonormal_everywhere():
     assert frame_checks(n, v) < 1e-12
     assert frame.normalize((0.0, 0.0, 0.0)) == (0.0, 0.0, 1.0)
     assert frame.length((1e-300, 1e-300, 0.0)) == pytest.approx(math.sqrt(2) * 1e-300, rel=1e-15)
+
+
+@njit(cache=True)
+def _sincos_many(a):
+    out = np.empty((a.shape[0], 2))
+    for k in range(a.shape[0]):
+        out[k, 0], out[k, 1] = warp.sincos_quarter(a[k])
+    return out
+
+
+def test_sincos_quarter_agrees_with_libm_to_an_ulp_or_two():
+    """The concentric map's polynomial sine and cosine on |a| <= pi/4 (both ends included):
+    within 2 ulp of libm's (each is within an ulp of the true value), and odd / even."""
+    a = np.concatenate([np.random.default_rng(11).uniform(-math.pi / 4, math.pi / 4, 100_000),
+                        [0.0, -0.0, 1e-300, 1e-8, math.pi / 4, -math.pi / 4, np.nextafter(math.pi / 4, 0.0)]])
+    sc = _sincos_many(a)
+    s_ref, c_ref = np.sin(a), np.cos(a)
+    assert np.all(np.abs(sc[:, 0] - s_ref) <= 2 * np.spacing(np.abs(s_ref)))
+    assert np.all(np.abs(sc[:, 1] - c_ref) <= 2 * np.spacing(c_ref))
+    neg = _sincos_many(-a)
+    assert np.array_equal(neg[:, 0], -sc[:, 0]) and np.array_equal(neg[:, 1], sc[:, 1])

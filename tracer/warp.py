@@ -17,6 +17,37 @@ TWO_PI = 2.0 * math.pi
 PI_OVER_4 = 0.25 * math.pi
 
 
+# Taylor coefficients of sin(a) / a - 1 and cos(a) - 1 in powers of a^2, to degree 15 / 16: on
+# |a| <= pi/4 the first term left out is below 6e-17 of the value, and the sums come out within
+# one ulp of the correctly rounded sine and cosine (checked against 40-digit arithmetic).
+_SIN_C = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 8))
+_COS_C = tuple((-1.0) ** k / math.factorial(2 * k) for k in range(1, 9))
+
+
+@njit(cache=True, inline="always")
+def sincos_quarter(a):
+    """(sin a, cos a) for |a| <= pi/4, as polynomials.  The concentric map needs no wider
+    range, and inline the two short sums cost less than libm's sincos, a call across which
+    every live register of the shading is spilled (5 % of the megakernel's time in perf)."""
+    a2 = a * a
+    s = _SIN_C[6]
+    s = _SIN_C[5] + a2 * s
+    s = _SIN_C[4] + a2 * s
+    s = _SIN_C[3] + a2 * s
+    s = _SIN_C[2] + a2 * s
+    s = _SIN_C[1] + a2 * s
+    s = _SIN_C[0] + a2 * s
+    c = _COS_C[7]
+    c = _COS_C[6] + a2 * c
+    c = _COS_C[5] + a2 * c
+    c = _COS_C[4] + a2 * c
+    c = _COS_C[3] + a2 * c
+    c = _COS_C[2] + a2 * c
+    c = _COS_C[1] + a2 * c
+    c = _COS_C[0] + a2 * c
+    return a + a * a2 * s, 1.0 + a2 * c
+
+
 @njit(cache=True)
 def square_to_concentric_disk(u1, u2):
     """Shirley-Chiu concentric map of [0,1)^2 onto the unit disk, area preserving."""
@@ -24,13 +55,12 @@ def square_to_concentric_disk(u1, u2):
     oy = 2.0 * u2 - 1.0
     if ox == 0.0 and oy == 0.0:
         return 0.0, 0.0
-    if abs(ox) > abs(oy):
-        r = ox
-        theta = PI_OVER_4 * (oy / ox)
-    else:
-        r = oy
-        theta = 0.5 * math.pi - PI_OVER_4 * (ox / oy)
-    return r * math.cos(theta), r * math.sin(theta)
+    if abs(ox) > abs(oy):  # angle pi/4 (oy / ox) about the x axis
+        s, c = sincos_quarter(PI_OVER_4 * (oy / ox))
+        return ox * c, ox * s
+    # angle pi/2 - pi/4 (ox / oy): its cosine is the sine of pi/4 (ox / oy), and so on
+    s, c = sincos_quarter(PI_OVER_4 * (ox / oy))
+    return oy * s, oy * c
 
 
 @njit(cache=True)
