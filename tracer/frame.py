@@ -47,7 +47,7 @@ def reflect_z(w):
     return (-w[0], -w[1], w[2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def make_frame(n):
     """Tangent and bitangent ``(t, b)`` completing the unit normal ``n`` to a right-handed basis.
 

@@ -48,7 +48,7 @@ def sincos_quarter(a):
     return a + a * a2 * s, 1.0 + a2 * c
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def square_to_concentric_disk(u1, u2):
     """Shirley-Chiu concentric map of [0,1)^2 onto the unit disk, area preserving."""
     ox = 2.0 * u1 - 1.0
