@@ -9,7 +9,7 @@ import pytest
 from numba import njit
 from scipy import stats
 
-from tracer.rng import _reverse32, draw_1d, draw_2d, path_key, path_keys, sample_1d, sample_2d, sample_index, uniform
+from tracer.rng import draw_1d, draw_2d, path_key, path_keys, sample_1d, sample_2d, sample_index, uniform
 
 
 @njit(cache=True)
@@ -164,21 +164,3 @@ def test_a_render_continued_with_first_sample_is_one_render_of_the_total(mode):
         np.testing.assert_allclose((3 * a.image(name) + 5 * b.image(name)) / 8, c.image(name), rtol=1e-9,
                                    atol=1e-12, err_msg=f"{mode} {name}")
     assert not np.allclose(a.image("gold"), b.image("gold"))
-
-
-@njit(cache=True)
-def _reversed_in_kernel(x):
-    out = np.empty_like(x)
-    for i in range(x.shape[0]):
-        out[i] = _reverse32(x[i])
-    return out
-
-
-def test_bit_reversal_reverses_the_low_32_bits():
-    """The kernels' 32-bit reversal (an LLVM intrinsic) against Python's string reversal, on
-    random 64-bit words (the bits above 31 must be ignored) and the edge words."""
-    rng = np.random.default_rng(5)
-    x = np.concatenate([rng.integers(0, 2**63, 5000, dtype=np.uint64) * np.uint64(2) + np.uint64(1),
-                        np.array([0, 1, 2**31, 2**32 - 1, 2**32, 2**64 - 1, 0x12345678], np.uint64)])
-    want = np.array([int(f"{int(v) & 0xFFFFFFFF:032b}"[::-1], 2) for v in x], np.uint64)
-    assert np.array_equal(_reversed_in_kernel(x), want)

@@ -23,9 +23,7 @@ scrambles work in), so the Sobol index is in the key and every block of 2^24
 samples of a pixel gets fresh scrambles.
 """
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _C1 = np.uint64(0xD1B54A32D192ED03)
@@ -172,28 +170,13 @@ _LK3 = np.uint64(0x53A22864)
 _HALF = np.float64(0.5)
 
 
-@intrinsic
-def _bitreverse32(typingctx, x):
-    """The low 32 bits of an unsigned integer in reverse order, as uint64: LLVM's
-    ``llvm.bitreverse.i32``, which x86 lowers to a byte swap and a GF(2) affine instruction
-    (or a few mask-and-shift steps where there is none) instead of the five steps of two
-    shifts, two masks and an or that the same reversal takes written out."""
-    if not isinstance(x, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        i32 = ir.IntType(32)
-        v = builder.trunc(context.cast(builder, args[0], x, types.uint64), i32)
-        fn = builder.module.declare_intrinsic("llvm.bitreverse", [i32])
-        return builder.zext(builder.call(fn, [v]), ir.IntType(64))
-
-    return types.uint64(x), codegen
-
-
 @njit(cache=True, inline="always")
 def _reverse32(x):
-    """Bits 0-31 of ``x`` reversed (bits above 31 ignored); nine of these per path vertex."""
-    return _bitreverse32(x)
+    x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
+    x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
+    x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
+    x = ((x >> np.uint64(8)) & np.uint64(0x00FF00FF)) | ((x & np.uint64(0x00FF00FF)) << np.uint64(8))
+    return ((x >> np.uint64(16)) | (x << np.uint64(16))) & _M32
 
 
 @njit(cache=True, inline="always")
