@@ -5,10 +5,12 @@ batches them (several sample indices per trace call when few pixels qualify);
 medians of several repeats are reported, for both loops of the integrator (the
 megakernel that ``pic`` uses and the wavefront loop, whose per-stage clock gives
 the share-of-time table).  The ceiling replays exactly the rays of one such trace
-call (every closest-hit and shadow ray, recorded once, joined into one closest-hit
-and one shadow batch) through the same Embree
-calls, over the same numba threads, with no shading, so the ratio is the fraction
-of pure intersection speed the whole tracer keeps.
+call (every closest-hit and shadow ray, recorded once) through the same Embree
+calls, over the same numba threads, with no shading, in the order the megakernel
+casts them (path after path), so the ratio is the fraction of pure intersection
+speed the whole tracer keeps.  The "batched" column is the same rays joined into
+one closest-hit and one shadow call (the ceiling of an earlier version: slower on
+two threads, so it flattered the ratio).
 
 ``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's path tracer,
 ``llvm_ad_rgb`` (or ``scalar_rgb`` with ``--mitsuba-variant``).  For one scene at one
@@ -42,37 +44,70 @@ class SpeedRow:
     spp: int
     paths_per_s: float
     rays_per_s: float  # closest-hit + shadow rays per second, whole tracer
-    raw_rays_per_s: float  # the same rays through embree alone
+    raw_rays_per_s: float  # the same rays through embree alone, in the megakernel's order
     ratio: float
     rays_per_path: float
     stage_share: dict  # fraction of the timed wall time per stage of the loop (+ "other")
+    raw_batched_rays_per_s: float  # the same rays through embree alone, batched by kind
 
     def as_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
-def replay_rate(bvh, log) -> float:
-    """Rays per second of Embree alone on the recorded rays: every closest-hit batch joined
-    into one call and every shadow batch into another (joined before the clock starts), so
-    the small batches of a wavefront's last bounces do not charge their per-call overhead to
-    the ceiling."""
-    hits = [(o, d) for kind, o, d, _ in log if kind == "hit"]
-    shadows = [(o, d, t) for kind, o, d, t in log if kind != "hit"]
+def _timed(call, runs: int) -> float:
+    """Median seconds of ``runs`` calls after one untimed one: numba's threads go to sleep after
+    a few milliseconds without work, and waking them on this machine's virtual CPUs took up to
+    6 ms, which a first call would charge to Embree."""
+    call()
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def replay_rates(bvh, log, runs: int = 3) -> tuple[float, float]:
+    """Rays per second of Embree alone on the recorded rays (``Integrator.ray_log``), two ways:
+
+    * in order: every ray in one call, path after path in the order the megakernel casts
+      them (``integrator.path_order``, ``embree_native.replay_in_order``): the ceiling;
+    * batched: every closest-hit batch joined into one call and every shadow batch into
+      another, as the wavefront loop would trace them with no small batches at its end.
+
+    The ceiling is the batched rate where Embree is not called natively.  On the rays of a
+    cornell 256x256 pass the order was the faster of the two (36 against 29-34 M rays/s)."""
+    from tracer import embree_native
+    from tracer.integrator import path_order
+
+    hits = [b for b in log if not b.shadow]
+    shadows = [b for b in log if b.shadow]
     calls = []
     if hits:
-        o, d = np.concatenate([h[0] for h in hits]), np.concatenate([h[1] for h in hits])
+        o, d = np.concatenate([b.origins for b in hits]), np.concatenate([b.dirs for b in hits])
         m = o.shape[0]
         out = (np.empty(m, np.float32), np.empty(m, np.int32), np.empty(m, np.float32), np.empty(m, np.float32))
-        calls.append((m, lambda: bvh.intersect(o, d, *out)))
+        calls.append(lambda: bvh.intersect(o, d, *out))
     if shadows:
-        so, sd = np.concatenate([x[0] for x in shadows]), np.concatenate([x[1] for x in shadows])
-        st = np.concatenate([x[2] for x in shadows])
+        so, sd = np.concatenate([b.origins for b in shadows]), np.concatenate([b.dirs for b in shadows])
+        st = np.concatenate([b.tmax for b in shadows])
         blocked = np.empty(so.shape[0], np.bool_)
-        calls.append((so.shape[0], lambda: bvh.occluded(so, sd, st, blocked)))
-    t0 = time.perf_counter()
-    for _, call in calls:
-        call()
-    return sum(m for m, _ in calls) / (time.perf_counter() - t0)
+        calls.append(lambda: bvh.occluded(so, sd, st, blocked))
+    n = sum(b.origins.shape[0] for b in log)
+    if n == 0:
+        return 0.0, 0.0
+
+    def batched():
+        for call in calls:
+            call()
+
+    rate_batched = n / _timed(batched, runs)
+    if bvh.native is None:
+        return rate_batched, rate_batched
+    po, pd, pt, ps = path_order(log)
+    tfar = np.empty(n, np.float32)
+    rate = n / _timed(lambda: embree_native.replay_in_order(bvh.handle, po, pd, pt, ps, tfar), runs)
+    return rate, rate_batched
 
 
 def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None, sampler: str = "sobol") -> list[SpeedRow]:
@@ -110,7 +145,7 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None, sampl
             integ.trace(est, cam, *first, film)
         log, integrators["wavefront"].ray_log = integrators["wavefront"].ray_log, None
         rates = {loop: ([], [], []) for loop in integrators}  # paths/s, rays/s, rays/path
-        raw_rates, timed = [], dict.fromkeys(integrators, 0.0)
+        raw_rates, batched_rates, timed = [], [], dict.fromkeys(integrators, 0.0)
         for integ in integrators.values():
             integ.stage_seconds = {}
         for rep in range(repeats):
@@ -128,27 +163,31 @@ def measure(scene, view, resolution, *, spp=4, repeats=3, estimators=None, sampl
                 rates[loop][0].append(st.paths / dt)
                 rates[loop][1].append((st.rays + st.shadow_rays) / dt)
                 rates[loop][2].append((st.rays + st.shadow_rays) / max(st.paths, 1))
-            raw_rates.append(replay_rate(integrators["wavefront"].bvh, log))  # embree alone
+            raw, batched = replay_rates(integrators["wavefront"].bvh, log)  # embree alone
+            raw_rates.append(raw)
+            batched_rates.append(batched)
         raw = statistics.median(raw_rates)
+        raw_batched = statistics.median(batched_rates)
         for loop, integ in integrators.items():
             stages, integ.stage_seconds = integ.stage_seconds, None
             keys = STAGES if loop == "wavefront" else MEGAKERNEL_STAGES
             share = {k: stages.get(k, 0.0) / timed[loop] for k in keys}
             share["other"] = max(0.0, 1.0 - sum(share.values()))
             pr, rr, rpp = (statistics.median(x) for x in rates[loop])
-            rows.append(SpeedRow(scene.name, tuple(resolution), name, loop, spp, pr, rr, raw, rr / raw, rpp, share))
+            rows.append(SpeedRow(scene.name, tuple(resolution), name, loop, spp, pr, rr, raw, rr / raw, rpp, share,
+                                 raw_batched))
     return rows
 
 
 def format_rows(rows: list[SpeedRow]) -> str:
     head = (f"{'scene':<16}{'res':>9}  {'estimator':<9} {'loop':<11}{'Mpaths/s':>9}{'Mrays/s':>9}"
-            f"{'raw Mrays/s':>12}{'ratio':>7}{'rays/path':>10}")
+            f"{'raw Mrays/s':>12}{'ratio':>7}{'rays/path':>10}{'batched Mrays/s':>16}")
     lines = [head, "-" * len(head)]
     for r in rows:
         res = f"{r.resolution[0]}x{r.resolution[1]}"
         lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<9} {r.loop:<11}{r.paths_per_s / 1e6:>9.3f}"
                      f"{r.rays_per_s / 1e6:>9.2f}{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}"
-                     f"{r.rays_per_path:>10.2f}")
+                     f"{r.rays_per_path:>10.2f}{r.raw_batched_rays_per_s / 1e6:>16.2f}")
     names = list(STAGES) + ["other"]
     short = {"compact_shadows": "cmp_sh", "compact_rays": "cmp_rays"}
     head = f"{'share of wavefront wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)

@@ -58,8 +58,9 @@ def test_fast_and_robust_triangle_tests_agree_on_path_rays(name):
     fast = Bvh(scene.tri_vertices, robust=False)
     robust = Bvh(scene.tri_vertices, robust=True)
     n_hit = n_shadow = leaks = other_triangle = shadow_changed = 0
-    for kind, o, d, tmax in log:
-        if kind == "hit":
+    for batch in log:
+        o, d, tmax = batch.origins, batch.dirs, batch.tmax
+        if not batch.shadow:
             tf, pf, _, _ = _hits(fast, o, d)
             tr, pr, _, _ = _hits(robust, o, d)
             n_hit += o.shape[0]

@@ -19,6 +19,7 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
     for r in rows:
         assert r["estimator"] in table
         assert r["paths_per_s"] > 0 and r["rays_per_s"] > 0 and r["raw_rays_per_s"] > 0
+        assert r["raw_batched_rays_per_s"] > 0
         assert r["ratio"] == r["rays_per_s"] / r["raw_rays_per_s"]
         # A path has a camera ray; the full tracer also traces shadow rays and bounces.
         assert r["rays_per_path"] >= 1.0

@@ -60,6 +60,93 @@ def test_native_queries_equal_embreex(name, robust):
     assert b_native[hit & (np.arange(n) % 2 == 1)].mean() > 0.99 and not b_native[~hit].any()
 
 
+@pytest.mark.parametrize("n", [1, 511, 512, 513, 3001, 70001])
+def test_batch_queries_answer_every_ray_whatever_the_batch_size(n):
+    """The batch kernels split a batch into ranges of 512 rays, one per work item: every ray is
+    answered, as embreex answers it, at sizes on either side of the range length."""
+    tri = load_scene("cornell").tri_vertices
+    native, wrapped = Bvh(tri, native=True), Bvh(tri, native=False)
+    o, d = _random_rays(tri, n, 5)
+    got = [np.full(n, np.nan, np.float32), np.full(n, -7, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)]
+    ref = [np.zeros(n, np.float32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)]
+    native.intersect(o, d, *got)
+    wrapped.intersect(o, d, *ref)
+    np.testing.assert_array_equal(got[0], ref[0])  # misses included: tfar 1e37 on both sides
+    np.testing.assert_array_equal(got[1], ref[1])
+    tmax = np.where(ref[1] >= 0, ref[0] * np.where(np.arange(n) % 2 == 0, 0.5, 1.5), 1e30).astype(np.float32)
+    b_native = np.zeros(n, np.bool_)
+    b_native[::3] = True  # stale values that a skipped ray would leave
+    b_wrapped = np.zeros(n, np.bool_)
+    native.occluded(o, d, tmax, b_native)
+    wrapped.occluded(o, d, tmax, b_wrapped)
+    np.testing.assert_array_equal(b_native, b_wrapped)
+
+
+def test_replay_in_order_answers_as_the_batch_queries():
+    """``pic speed``'s ceiling traces closest-hit and shadow rays mixed in one batch: each ray
+    gets the answer the separate batch queries give it."""
+    from tracer.embree_native import replay_in_order
+
+    tri = load_scene("cornell").tri_vertices
+    bvh = Bvh(tri, native=True)
+    n = 5001
+    o, d = _random_rays(tri, n, 9)
+    ref = [np.zeros(n, np.float32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)]
+    bvh.intersect(o, d, *ref)
+    shadow = np.arange(n) % 3 == 1
+    tmax = np.where(shadow, np.where(np.arange(n) % 2 == 0, 0.5, 1.5) * np.minimum(ref[0], 1e30), 1e37)
+    tmax = tmax.astype(np.float32)
+    blocked = np.zeros(n, np.bool_)
+    bvh.occluded(o, d, tmax, blocked)
+    tfar = np.full(n, np.nan, np.float32)
+    replay_in_order(bvh.handle, o, d, tmax, shadow, tfar)
+    np.testing.assert_array_equal(tfar[~shadow], ref[0][~shadow])
+    np.testing.assert_array_equal(tfar[shadow], np.where(blocked, -np.inf, tmax)[shadow])
+    assert blocked[shadow].any() and not blocked[shadow].all()
+
+
+def test_path_order_puts_the_recorded_rays_in_the_megakernels_order():
+    """The wavefront loop records its batches bounce by bounce; ``path_order`` lists them path
+    after path (trace batch after trace batch), each path's rays in the order it cast them.
+    On a real log: each path's closest-hit rays after the first start where the previous one
+    ended (its origin is offset from that hit point by the scene's epsilon), and each shadow ray
+    starts from the point found by the closest-hit ray before it."""
+    from tracer.integrator import path_order
+
+    scene = load_scene("cornell")
+    est = make_estimator("full", scene_components(scene.lobes_present()))
+    integ = Integrator(scene, loop="wavefront", batch_size=150)
+    integ.ray_log = []
+    view = scene.view(None).with_resolution(16, 16)
+    integ.trace(est, camera_basis(view), np.arange(256), np.zeros(256, np.int64), Film.empty(est.records, 16, 16))
+    log = integ.ray_log
+    assert {b.batch for b in log} == {0, 1}  # 256 paths in trace batches of 150
+    o, d, t, shadow = path_order(log)
+    n = sum(b.origins.shape[0] for b in log)
+    assert o.shape == (n, 3) and shadow.sum() == sum(b.origins.shape[0] for b in log if b.shadow)
+    # The rays, path by path: path ids in the order of the log's entries.
+    ids = np.concatenate([b.paths + 1000 * b.batch for b in log])
+    entry = np.concatenate([np.full(b.origins.shape[0], i) for i, b in enumerate(log)])
+    order = np.lexsort((entry, ids))
+    np.testing.assert_array_equal(o, np.concatenate([b.origins for b in log])[order])
+    # Each ray but a path's first starts near the point the closest-hit ray before it found.
+    bvh = Bvh(scene.tri_vertices, native=True)
+    m = n
+    hit = [np.zeros(m, np.float32), np.zeros(m, np.int32), np.zeros(m, np.float32), np.zeros(m, np.float32)]
+    bvh.intersect(o, d, *hit)
+    path = ids[order]
+    prev_hit = None
+    gaps = []
+    for i in range(n):
+        if i and path[i] == path[i - 1] and prev_hit is not None:
+            gaps.append(np.linalg.norm(o[i] - prev_hit))
+        if not shadow[i]:
+            prev_hit = o[i] + hit[0][i] * d[i] if hit[1][i] >= 0 else None
+        if i + 1 < n and path[i + 1] != path[i]:
+            prev_hit = None
+    assert len(gaps) > n / 2 and max(gaps) < 1e-2 * np.ptp(scene.tri_vertices)
+
+
 def _env_scene():
     """An open box under an environment map: escapes, map NEE and MIS on escape, all lobes."""
     mats = [material(rho_d=(0.5, 0.4, 0.3)), material(rho_d=(0.2, 0.2, 0.2), rho_g=(0.5, 0.5, 0.5), glossy=3,

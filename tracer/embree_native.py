@@ -20,6 +20,8 @@ from llvmlite import ir
 from numba import njit, prange, types
 from numba.extending import intrinsic
 
+from .work_split import power_of_two_chunks, spread_chunk
+
 # Embree 4 enums (rtcore_common.h, rtcore_buffer.h, rtcore_geometry.h, rtcore_scene.h).
 _GEOMETRY_TYPE_TRIANGLE = 0
 _BUFFER_TYPE_INDEX = 0
@@ -259,3 +261,31 @@ def _occluded_batch(scene, buffers, origins, dirs, tmax, out_blocked):
         for i in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
             out_blocked[i] = occluded1(scene, f, u, addr, origins[i, 0], origins[i, 1], origins[i, 2],
                                        dirs[i, 0], dirs[i, 1], dirs[i, 2], tmax[i])
+
+
+def replay_in_order(scene, origins, dirs, tmax, shadow, out_tfar):
+    """Closest-hit and shadow rays mixed in one batch, traced in the batch's order (as the
+    megakernel casts them, when the batch is in its order: ``tracer.integrator.path_order``),
+    over the numba threads.  out_tfar[i]: a closest-hit ray's tfar (1e37 for a miss); a
+    shadow ray's tmax[i], or -inf when something blocks it.  ``pic speed``'s ceiling."""
+    n = origins.shape[0]
+    items = power_of_two_chunks(n, _CHUNK)
+    _replay_in_order(scene, rayhit_buffers(items), (n + items - 1) // items, origins, dirs, tmax, shadow, out_tfar)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _replay_in_order(scene, buffers, per, origins, dirs, tmax, shadow, out_tfar):
+    n = origins.shape[0]
+    items = buffers.shape[0]
+    for c in prange(items):  # each thread's ranges spread over the batch, as the megakernel's paths
+        f, u, addr = rayhit_view(buffers, c)
+        r = spread_chunk(c, items)
+        for i in range(r * per, min(n, (r + 1) * per)):
+            if shadow[i]:
+                blocked = occluded1(scene, f, u, addr, origins[i, 0], origins[i, 1], origins[i, 2],
+                                    dirs[i, 0], dirs[i, 1], dirs[i, 2], tmax[i])
+                out_tfar[i] = -np.inf if blocked else tmax[i]
+            else:
+                t, p, bu, bv = intersect1(scene, f, u, addr, origins[i, 0], origins[i, 1], origins[i, 2],
+                                          dirs[i, 0], dirs[i, 1], dirs[i, 2])
+                out_tfar[i] = t

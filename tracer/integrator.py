@@ -55,6 +55,35 @@ class _StageClock:
 
 
 @dataclass
+class RayBatch:
+    """One batch of rays that the wavefront loop traced (``Integrator.ray_log``): closest-hit
+    rays (``shadow`` False, ``tmax`` None) or shadow rays to ``tmax``, and the path each ray
+    belongs to (``paths``, numbered within trace batch ``batch``), so that the rays can be put
+    back in the order in which the megakernel casts them (``path_order``)."""
+    shadow: bool
+    origins: np.ndarray  # (n, 3) float32
+    dirs: np.ndarray  # (n, 3) float32
+    tmax: np.ndarray | None  # (n,) float32
+    batch: int
+    paths: np.ndarray  # (n,) int64
+
+
+def path_order(log: list[RayBatch]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every ray of ``log`` in the megakernel's order: path after path, each path's rays in the
+    order they were cast (closest-hit ray, then the shadow ray of the vertex it found).
+    Returns (origins, dirs, tmax, shadow); a closest-hit ray has tmax 1e37 (a miss's tfar)."""
+    o = np.concatenate([b.origins for b in log])
+    d = np.concatenate([b.dirs for b in log])
+    t = np.concatenate([b.tmax if b.shadow else np.full(b.origins.shape[0], 1e37, np.float32) for b in log])
+    shadow = np.concatenate([np.full(b.origins.shape[0], b.shadow) for b in log])
+    entry = np.concatenate([np.full(b.origins.shape[0], i) for i, b in enumerate(log)])
+    batch = np.concatenate([np.full(b.origins.shape[0], b.batch) for b in log])
+    paths = np.concatenate([b.paths for b in log])
+    order = np.lexsort((entry, paths, batch))
+    return o[order], d[order], t[order], shadow[order]
+
+
+@dataclass
 class TraceStats:
     paths: int = 0
     rays: int = 0  # closest-hit rays, camera rays included
@@ -151,7 +180,8 @@ class Integrator:
             raise ValueError("the megakernel loop needs Embree called natively (tracer.embree_native)")
         self.loop = loop or ("megakernel" if self.bvh.native is not None else "wavefront")
         self.batch = int(batch_size)
-        # Set to a list to record copies of every ray batch (for `pic speed`'s raw-embree ceiling).
+        # Set to a list to record a copy of every ray batch, as RayBatch (for `pic speed`'s
+        # raw-embree ceiling); only the wavefront loop records.
         self.ray_log: list | None = None
         # Set to a dict to accumulate wall seconds per stage of the loop (keys from STAGES).
         self.stage_seconds: dict[str, float] | None = None
@@ -251,10 +281,12 @@ class Integrator:
         spare = self.active2
         active[:m] = np.arange(m, dtype=np.int32)
         k = m
+        log_batch = 0 if not self.ray_log else self.ray_log[-1].batch + 1
         clock.mark("camera")
         while k > 0:
             if self.ray_log is not None:
-                self.ray_log.append(("hit", self.ray_o32[:k].copy(), self.ray_d32[:k].copy(), None))
+                self.ray_log.append(RayBatch(False, self.ray_o32[:k].copy(), self.ray_d32[:k].copy(), None,
+                                             log_batch, active[:k].astype(np.int64)))
                 clock.mark("log")
             traced, first_hit_given = not first_hit_given, False
             if traced:
@@ -281,8 +313,9 @@ class Integrator:
                 self.class_counts.count_shadows(self.nee_class, self.sh_slot[:ns])
             if ns:
                 if self.ray_log is not None:
-                    self.ray_log.append(("shadow", self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
-                                         self.shc_t[:ns].copy()))
+                    self.ray_log.append(RayBatch(True, self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
+                                                 self.shc_t[:ns].copy(), log_batch,
+                                                 active[self.sh_slot[:ns]].astype(np.int64)))
                     clock.mark("log")
                 self.bvh.occluded(self.shc_o32[:ns], self.shc_d32[:ns], self.shc_t[:ns],
                                   self.sh_blocked[:ns])

@@ -28,6 +28,7 @@ from .texture_kernels import texture_factor
 from .warp import square_to_cosine_hemisphere, square_to_uniform_triangle
 from .camera import camera_ray
 from .embree_native import intersect1, occluded1, rayhit_view
+from .work_split import spread_chunk
 
 CLASS_D = 0
 CLASS_ID = 1
@@ -571,26 +572,6 @@ def trace_paths(
                       prev_cell),
                      (ray_d64, hit_t, hit_prim, hit_u, hit_v),
                      (next_d64, next_o32, next_d32, next_alive, sh_o32, sh_d32, sh_t, sh_has, nee_val, nee_class))
-
-
-@njit(cache=True, inline="always")
-def spread_chunk(c, chunks):
-    """The range of paths (of ``chunks`` equal ones) that work item ``c`` of
-    :func:`trace_paths` takes: ``c`` with its bits reversed when ``chunks`` is a power of two,
-    else ``c``.  numba's parallel loop gives each thread one contiguous block of work items;
-    reversed, a block's ranges lie spread over the whole batch instead of in one part of the
-    image, whose paths may be longer or shorter than the other's (the two halves of a
-    512x512 cornell batch differ by 16 % in rays, and one thread waited for the other)."""
-    if chunks & (chunks - 1):
-        return c
-    x = c  # inlined into parallel loops whose index c is: never assign to it
-    r = 0
-    k = 1
-    while k < chunks:
-        r = (r << 1) | (x & 1)
-        x >>= 1
-        k <<= 1
-    return r
 
 
 SLOT_STRIDE = 64  # trace_paths' state slot of work item c is c * SLOT_STRIDE (one-byte flags: a cache line)
