@@ -378,6 +378,9 @@ class MitsubaPath:
         return self.sum / self.n
 
 
+_SETTLE_SECONDS = 0.15
+
+
 def progressive_run(renderer, budget: float, seed: int, score) -> list[dict]:
     """Checkpoints at 1, 2, 4, ... spp until the timed seconds reach ``budget``; scoring untimed."""
     renderer.start(seed)
@@ -498,6 +501,9 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
         warm[rnd.label] = rnd.warm()
     for rep in range(repeats):
         for rnd, _ in renderers:  # interleaved, so slow phases of the shared machine hit all alike
+            # numba's workers spin for about 50 ms after a kernel (tracer/__init__.py): let them
+            # sleep before the next renderer starts, so that they take no core from it.
+            time.sleep(_SETTLE_SECONDS)
             pts = progressive_run(rnd, seconds, 1 + rep, score)
             runs.setdefault(rnd.label, []).append(summarise_run(pts, seconds, npix))
             s = runs[rnd.label][-1]
