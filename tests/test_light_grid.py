@@ -86,3 +86,21 @@ def test_grid_is_unbiased_and_lowers_direct_light_variance(kitchen):
     se = (va - ratio * vb).std(ddof=1) * np.sqrt(va.size) / vb.sum()
     print(f"kitchen view 1, D: variance with / without the grid = {ratio:.3f} +- {se:.3f}")
     assert ratio + 4 * se < 1.0
+
+
+def test_pick_emitter_takes_the_first_cdf_entry_above_u():
+    """The shading's emitter pick (a binary search) against numpy's searchsorted: the first i < n - 1 with cdf[i] > u, else n - 1; ties with u, emitters of
+    zero probability (repeated cdf values), u past the end and NaN u included."""
+    from tracer.path_kernels import _pick_emitter
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4, 5, 7, 8, 9, 16, 33):
+        for _ in range(40):
+            w = rng.random(n) * (rng.random(n) < 0.7)  # some zero probabilities
+            w[rng.integers(n)] += 0.1
+            cdf = np.cumsum(w) / w.sum()
+            us = np.concatenate([rng.random(50), cdf, [0.0, 1.0, 1.5, -0.5]])
+            for u in us:
+                want = min(int(np.searchsorted(cdf[:-1], u, side="right")), n - 1)
+                assert _pick_emitter(cdf, u) == want, (n, cdf, u)
+        assert _pick_emitter(np.linspace(0.1, 1.0, n), np.nan) == 0
