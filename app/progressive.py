@@ -57,6 +57,22 @@ class FrameTrace:
     def total_rays(self) -> int:
         return int(sum(self.rays.values()))
 
+    def plus(self, other: "FrameTrace") -> "FrameTrace":
+        """Both frames' tracing as one: counts and seconds summed; each class's survival the
+        mean of the two weighted by their arrivals, so that arrivals x keep (the survivors a
+        cost is measured on) stays the sum of both frames'."""
+        def add(a: dict, b: dict) -> dict:
+            return {k: a.get(k, 0) + b.get(k, 0) for k in a.keys() | b.keys()}
+
+        keep = {}
+        for c in self.keep.keys() | other.keep.keys():
+            na, nb = self.arrivals.get(c, 0), other.arrivals.get(c, 0)
+            qa, qb = self.keep.get(c, 0.0), other.keep.get(c, 0.0)
+            keep[c] = (na * qa + nb * qb) / (na + nb) if na + nb > 0 else qb
+        return FrameTrace(self.paths + other.paths, self.seconds + other.seconds, add(self.rays, other.rays),
+                          add(self.arrivals, other.arrivals), keep, self.discarded + other.discarded,
+                          add(self.hybrid_from, other.hybrid_from))
+
 
 class ViewFilms:
     """Films, G-buffer and pixel order of one view of one scene."""

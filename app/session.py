@@ -165,7 +165,15 @@ class Session:
         self._error: BaseException | None = None
         self._snapshot: Snapshot | None = None
         self._frames = 0
-        self._cost = {"D": None}  # seconds per spp (D: per camera path pass), smoothed
+        self._cost = {"D": None}  # seconds per spp (D: per camera path pass): _per_ray x _rays_per
+        # The costs' two factors, smoothed apart: seconds per ray (every learned frame measures
+        # it) and rays per spp of each estimator (measured only when it gets samples).  A
+        # stall that makes one frame slow then inflates the common factor alone, which the
+        # next frames correct for every estimator, including one the inflated cost had
+        # starved of samples.
+        self._per_ray: float | None = None
+        self._rays_per: dict[str, float] = {}
+        self._small_frames: FrameTrace | None = None  # frames too small to learn from, summed
         self._rate: dict[str, float] = {}
         self._feeds_h: dict[str, float] = {}  # H arrivals per surviving shared sample of each class
         self._keep_h = 1.0
@@ -308,6 +316,7 @@ class Session:
         from metric import IndicatorSmoother
 
         self._last_info = None
+        self._small_frames = None  # their rays may be another mode's (the policy changed)
         separate = self.settings.policy == "uniform"
         self.view = view
         old = getattr(self, "films", None)
@@ -578,25 +587,45 @@ class Session:
         old = self._cost.get(key)
         self._cost[key] = value if old is None else (1 - COST_SMOOTHING) * old + COST_SMOOTHING * value
 
+    def _update_costs(self) -> None:
+        for key, r in self._rays_per.items():
+            self._cost[key] = self._per_ray * r
+
     def _learn(self, ft: FrameTrace) -> None:
         """Update the running per-sample costs and first-vertex rates from a frame."""
         from .progressive import MIN_CHUNK
 
-        if ft.paths < MIN_CHUNK or ft.seconds <= 0:
-            return  # too few paths: fixed per-call costs would dominate the measurement
+        if ft.paths < MIN_CHUNK:
+            # Too few paths for one frame to measure its costs (fixed per-call costs would
+            # dominate), so frames are summed until they reach MIN_CHUNK.  Skipped outright, a
+            # cost estimate so high that frames plan fewer paths than that was never corrected:
+            # one slow early frame (a stall of the shared machine) left a 30 fps session
+            # tracing 1 ms per frame, 1/20 of its throughput, for as long as it ran.
+            self._small_frames = ft if self._small_frames is None else self._small_frames.plus(ft)
+            if self._small_frames.paths < MIN_CHUNK:
+                return
+            ft, self._small_frames = self._small_frames, None
+        if ft.seconds <= 0:
+            return
         n_pix = self.films.n_pix
         per_ray = ft.seconds / max(ft.total_rays, 1)
+        old = self._per_ray
+        self._per_ray = per_ray if old is None else (1 - COST_SMOOTHING) * old + COST_SMOOTHING * per_ray
 
-        smooth = self._smooth_cost
+        def smooth(key: str, rays_per_spp: float) -> None:
+            r = self._rays_per.get(key)
+            self._rays_per[key] = rays_per_spp if r is None else \
+                (1 - COST_SMOOTHING) * r + COST_SMOOTHING * rays_per_spp
 
         if self.films.separate:
             for c, rays in ft.rays.items():
                 if rays > 0:
-                    # seconds per sample per pixel of that estimator
+                    # rays per sample per pixel of that estimator
                     paths = ft.paths / max(len(self.films.dedicated) + ("H" in self.components), 1)
-                    smooth(f"sep:{c}", per_ray * rays / (paths / n_pix))
+                    smooth(f"sep:{c}", rays / (paths / n_pix))
+            self._update_costs()
             return
-        smooth("D", per_ray * ft.rays.get("D", 0) / (ft.paths / n_pix))
+        smooth("D", ft.rays.get("D", 0) / (ft.paths / n_pix))
         for c in self.components:
             if c == "D":
                 continue
@@ -605,11 +634,12 @@ class Session:
                 else arrivals / ft.paths
             survivors = arrivals * ft.keep.get(c, 0.0)
             if survivors > 0 and ft.rays.get(c, 0) > 0:
-                smooth(c, per_ray * ft.rays[c] / (survivors / n_pix))
+                smooth(c, ft.rays[c] / (survivors / n_pix))
             if c != "H" and survivors > 0:
                 rho = ft.hybrid_from.get(c, 0) / survivors
                 old = self._feeds_h.get(c)
                 self._feeds_h[c] = rho if old is None else 0.7 * old + 0.3 * rho
+        self._update_costs()
         if "H" in ft.keep and ft.keep["H"] > 0.0:
             self._keep_h = ft.keep["H"]
 

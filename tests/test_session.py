@@ -250,6 +250,40 @@ def test_a_rate_measured_far_too_low_recovers_within_a_few_frames(scene):
 
 
 @pytest.mark.parametrize("policy", ["perceptual", "uniform"])
+def test_one_stalled_frame_costs_nothing_for_long(scene, policy):
+    # One frame whose tracing stalls (the shared machine, a kernel loaded late) measures the
+    # per-sample costs far too high.  Frames then plan fewer paths than a cost is measured
+    # on, and components priced out get no samples to be measured on; if either taught
+    # nothing, the session crawled for good (it did: a 30 fps viewer session on cornell
+    # traced 1 ms per frame, 1/20 of its throughput, for 20 s).
+    s = Session(scene, view_of(scene, res=(64, 64)), Settings(policy=policy, fps=10))
+    s.step(0.5)
+    base = {k: v for k, v in s._cost.items() if v}
+    assert base
+    films = s.films
+    stalled = []
+
+    def stall(trace):
+        def traced(*args, **kwargs):
+            ft = trace(*args, **kwargs)
+            if not stalled:
+                stalled.append(ft.paths)
+                ft.seconds *= 1e3
+            return ft
+        return traced
+
+    films.trace_shared = stall(films.trace_shared)
+    films.trace_separate = stall(films.trace_separate)
+    s.frame()
+    assert stalled and max(s._cost[k] / v for k, v in base.items()) > 30  # the stall was learned
+    spp0 = s.films.samples["D"]
+    s.step(1.5)
+    for k, v in base.items():
+        assert s._cost[k] < 3 * v, (k, s._cost[k] / v)
+    assert s.films.samples["D"] - spp0 > 0.2 * (spp0 / 0.5) * 1.5  # a fifth of the normal rate at least
+
+
+@pytest.mark.parametrize("policy", ["perceptual", "uniform"])
 def test_noise_pixels_are_replicated_with_the_stratified_sampler(scene, policy):
     # The noise measure's pixels alternate between two scrambles (tracer.film), the others not;
     # tests/test_replicated_film.py checks that the estimate from them is unbiased.
@@ -268,3 +302,17 @@ def test_noise_pixels_are_replicated_with_the_stratified_sampler(scene, policy):
     plain = Session(scene, view_of(scene, res=res), Settings(policy=policy, fps=20), sampler="independent")
     plain.step(0.1)
     assert not plain.films.full.replicated
+
+
+def test_frame_traces_sum_keeping_the_survivors_a_cost_is_measured_on():
+    from app.progressive import FrameTrace
+
+    a = FrameTrace(1000, 0.01, {"D": 2000, "ID": 500}, {"ID": 400, "H": 10}, {"ID": 0.5, "H": 1.0}, 1, {"ID": 3})
+    b = FrameTrace(300, 0.004, {"D": 600, "IG": 50}, {"ID": 100, "IG": 20}, {"ID": 1.0, "IG": 0.25}, 0, {})
+    s = a.plus(b)
+    assert (s.paths, s.seconds, s.discarded) == (1300, pytest.approx(0.014), 1)
+    assert s.rays == {"D": 2600, "ID": 500, "IG": 50} and s.hybrid_from == {"ID": 3}
+    assert s.arrivals == {"ID": 500, "H": 10, "IG": 20}
+    for c in ("ID", "H", "IG"):  # arrivals x keep: the sum of both frames' survivors
+        want = a.arrivals.get(c, 0) * a.keep.get(c, 0.0) + b.arrivals.get(c, 0) * b.keep.get(c, 0.0)
+        assert s.arrivals[c] * s.keep[c] == pytest.approx(want)
