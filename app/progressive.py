@@ -89,6 +89,8 @@ class ViewFilms:
         self.components = scene_components(scene.lobes_present(), classification)
         self.gbuffer = render_gbuffer_with(scene, self.camera)
         self.order = np.random.default_rng(self.seed + 7919).permutation(self.n_pix).astype(np.int64)
+        self._place = np.empty(self.n_pix, np.int64)  # each pixel's place in the order
+        self._place[self.order] = np.arange(self.n_pix)
         self.separate = separate
         self._dedicated_sets: dict[str, np.ndarray] = {}
         self._throughput: dict[str, float] = {}  # paths per second per estimator, over whole calls
@@ -144,12 +146,7 @@ class ViewFilms:
                     if done > 0 and left * rate < MIN_CHUNK // 4:
                         break
                     m = min(m, max(MIN_CHUNK // 4, int(0.5 * left * rate)))
-            i = np.arange(self.cursor[name], self.cursor[name] + m, dtype=np.int64)
-            pix, smp = self.order[i % self.n_pix], i // self.n_pix
-            # Sorted by pixel: camera rays stay coherent and the film is written in order
-            # (a random order cost more than the shading at 512x512).
-            by = np.argsort(pix, kind="stable")
-            yield pix[by], smp[by]
+            yield self._walk(self.cursor[name], m)
             self.cursor[name] += m
             done += m
             elapsed = time.perf_counter() - t_start
@@ -168,6 +165,27 @@ class ViewFilms:
             measured = done / elapsed
             old = self._throughput.get(name)
             self._throughput[name] = measured if old is None else 0.5 * old + 0.5 * measured
+
+    def _walk(self, start: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """Steps start .. start + m - 1 of the walk over the pixel order (step i: pixel
+        order[i mod n_pix], sample i div n_pix), sorted by pixel: camera rays stay coherent and
+        the film is written in order (a random order cost more than the shading at 512x512).
+        Up to n_pix steps never repeat a pixel, so sorting the pixels is enough and each one's
+        sample follows from its place in the order: 0.4-0.6 ms for 32768 steps against 2.5-2.8
+        for the stable argsort of the pixels, which ran on the session's thread between kernels
+        (9 % of a 30 fps session's time on cornell at 256x256)."""
+        n = self.n_pix
+        if m <= n:
+            lo = start % n
+            if lo + m <= n:
+                pix = np.sort(self.order[lo:lo + m])
+            else:
+                pix = np.sort(np.concatenate((self.order[lo:], self.order[:lo + m - n])))
+            return pix, start // n + (self._place[pix] < lo)
+        i = np.arange(start, start + m, dtype=np.int64)
+        pix, smp = self.order[i % n], i // n
+        by = np.argsort(pix, kind="stable")
+        return pix[by], smp[by]
 
     def trace_shared(self, n_paths: int, keep: dict[str, float], deadline: float | None = None,
                      interrupt=None, feed: dict[str, float] | None = None) -> FrameTrace:

@@ -316,3 +316,21 @@ def test_frame_traces_sum_keeping_the_survivors_a_cost_is_measured_on():
     for c in ("ID", "H", "IG"):  # arrivals x keep: the sum of both frames' survivors
         want = a.arrivals.get(c, 0) * a.keep.get(c, 0.0) + b.arrivals.get(c, 0) * b.keep.get(c, 0.0)
         assert s.arrivals[c] * s.keep[c] == pytest.approx(want)
+
+
+def test_the_pixel_walk_is_the_sorted_window_of_the_order(scene):
+    """Each trace call takes the next steps of the walk over the pixel order, sorted by pixel
+    (``ViewFilms._walk``): the same pixels and samples, in the same order, as a stable argsort
+    of the window gives, for windows inside one pass, across a pass boundary and longer
+    than a pass (pixels repeated)."""
+    films = Session(scene, view_of(scene)).films
+    n = films.n_pix
+    for start, m in [(0, 1), (0, n), (5, 17), (n - 3, 7), (n - 1, n), (3 * n + 11, n - 11), (2 * n - 5, 3 * n + 2),
+                     (n // 2, n // 2), (7 * n, 1)]:
+        i = np.arange(start, start + m, dtype=np.int64)
+        pix, smp = films.order[i % n], i // n
+        by = np.argsort(pix, kind="stable")
+        got_pix, got_smp = films._walk(start, m)
+        np.testing.assert_array_equal(got_pix, pix[by])
+        np.testing.assert_array_equal(got_smp, smp[by])
+        assert got_pix.dtype == np.int64 and got_smp.dtype == np.int64
