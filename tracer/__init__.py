@@ -21,7 +21,7 @@ import os
 # metric, the allocation and its snapshot between kernels.  So with Embree called from the
 # kernels (nothing else then needs the cores between them) libgomp's workers first spin for
 # about 50 ms (GOMP_SPINCOUNT iterations, which override PASSIVE's zero).  A 30 fps cornell
-# 256x256 session reached 1.05-1.28 times the samples in 6 s; `pic render` measured alike.
+# 256x256 session reached 1.02-1.28 times the samples in 6 s; `pic render` measured alike.
 if "OMP_WAIT_POLICY" not in os.environ and os.environ.get("PIC_EMBREE", "native") != "embreex":
     os.environ.setdefault("GOMP_SPINCOUNT", "3000000")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
