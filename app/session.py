@@ -599,8 +599,9 @@ class Session:
             # Too few paths for one frame to measure its costs (fixed per-call costs would
             # dominate), so frames are summed until they reach MIN_CHUNK.  Skipped outright, a
             # cost estimate so high that frames plan fewer paths than that was never corrected:
-            # one slow early frame (a stall of the shared machine) left a 30 fps session
-            # tracing 1 ms per frame, 1/20 of its throughput, for as long as it ran.
+            # one slow early frame (the first run's kernel compile, a stall of the shared
+            # machine) left a 30 fps session tracing about 1 ms per frame, 1/16-1/20 of its
+            # throughput, for as long as it ran.
             self._small_frames = ft if self._small_frames is None else self._small_frames.plus(ft)
             if self._small_frames.paths < MIN_CHUNK:
                 return
