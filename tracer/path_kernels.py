@@ -558,7 +558,11 @@ def trace_paths(
     rows as ``COUNT_*``.
     """
     for c in prange(counts.shape[0]):
-        _trace_chunk(c, rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
+        # numba types c as int64 when it types this function and as uint64 in the parallel
+        # loop it then builds, and compiled _trace_chunk (the shading inlined) for each: half
+        # of a cold render's first compile.  uint64 is what ran; it keeps the slot indices
+        # unsigned (no negative-index wraparound).
+        _trace_chunk(np.uint64(c), rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
                      (cam_eye, cam_fwd, cam_right, cam_up, cam_width, cam_height, pixel, sample, seed, stream),
                      (src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v),
                      (tri_vertices, tri_normals, tri_uvs, tri_geo_normal, tri_material, tri_area, tri_light_pdf,
