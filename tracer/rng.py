@@ -35,6 +35,26 @@ _INV_2_32 = 1.0 / 4294967296.0
 _LOW24 = np.uint64(0xFFFFFF)
 _HIGH40 = np.uint64(0xFFFFFFFFFF000000)
 _M32 = np.uint64(0xFFFFFFFF)
+# Shift counts and masks of the kernels as uint64 constants.  Written inline as np.uint64(n),
+# each is a call in numba's IR, and numba copies an inlined function's IR into the caller at
+# every call site: the sampler's draws were a third of the megakernel's IR (cold compile of
+# pic render 48.5 -> 44.6 s).
+_U1 = np.uint64(1)
+_U2 = np.uint64(2)
+_U4 = np.uint64(4)
+_U8 = np.uint64(8)
+_U11 = np.uint64(11)
+_U16 = np.uint64(16)
+_U24 = np.uint64(24)
+_U27 = np.uint64(27)
+_U30 = np.uint64(30)
+_U31 = np.uint64(31)
+_U32 = np.uint64(32)
+_U255 = np.uint64(255)
+_UX55555555 = np.uint64(0x55555555)
+_UX33333333 = np.uint64(0x33333333)
+_UX0F0F0F0F = np.uint64(0x0F0F0F0F)
+_UX00FF00FF = np.uint64(0x00FF00FF)
 
 # Random dimensions: the camera uses 0-1, then each path vertex gets a block.
 DIMS_CAMERA = 2
@@ -51,9 +71,9 @@ DIM_CLASS_KEEP = 7  # per-class survival of the session's allocation
 
 @njit(cache=True, inline="always")
 def mix64(z):
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
+    z = (z ^ (z >> _U30)) * _M1
+    z = (z ^ (z >> _U27)) * _M2
+    return z ^ (z >> _U31)
 
 
 @njit(cache=True, inline="always")
@@ -63,14 +83,14 @@ def path_key(seed, stream, pixel, sample):
     s = np.uint64(sample)
     k = mix64(np.uint64(seed) * _GOLDEN + np.uint64(stream))
     k = mix64(k ^ (np.uint64(pixel) * _C1))
-    k = mix64(k ^ ((s >> np.uint64(24)) * _C2))
-    return (k & _HIGH40) | (_reverse32(s & _LOW24) >> np.uint64(8))
+    k = mix64(k ^ ((s >> _U24) * _C2))
+    return (k & _HIGH40) | (_reverse32(s & _LOW24) >> _U8)
 
 
 @njit(cache=True, inline="always")
 def uniform(key, dim):
     """A float64 in [0, 1) for dimension ``dim`` of the path with ``key``."""
-    return np.float64(mix64(key + np.uint64(dim + 1) * _GOLDEN) >> np.uint64(11)) * _INV_2_53
+    return np.float64(mix64(key + np.uint64(dim + 1) * _GOLDEN) >> _U11) * _INV_2_53
 
 
 @njit(cache=True, inline="always")
@@ -172,11 +192,11 @@ _HALF = np.float64(0.5)
 
 @njit(cache=True, inline="always")
 def _reverse32(x):
-    x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
-    x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
-    x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
-    x = ((x >> np.uint64(8)) & np.uint64(0x00FF00FF)) | ((x & np.uint64(0x00FF00FF)) << np.uint64(8))
-    return ((x >> np.uint64(16)) | (x << np.uint64(16))) & _M32
+    x = ((x >> _U1) & _UX55555555) | ((x & _UX55555555) << _U1)
+    x = ((x >> _U2) & _UX33333333) | ((x & _UX33333333) << _U2)
+    x = ((x >> _U4) & _UX0F0F0F0F) | ((x & _UX0F0F0F0F) << _U4)
+    x = ((x >> _U8) & _UX00FF00FF) | ((x & _UX00FF00FF) << _U8)
+    return ((x >> _U16) | (x << _U16)) & _M32
 
 
 @njit(cache=True, inline="always")
@@ -185,7 +205,7 @@ def _lk_hash(x, seed):
     seed): applied to bit-reversed digits it is a nested uniform (Owen) scramble."""
     x = (x ^ (x * _LK1)) & _M32
     x = (x + seed) & _M32
-    x = (x * ((seed >> np.uint64(16)) | np.uint64(1))) & _M32
+    x = (x * ((seed >> _U16) | _U1)) & _M32
     x = (x ^ (x * _LK2)) & _M32
     return (x ^ (x * _LK3)) & _M32
 
@@ -195,7 +215,7 @@ def _pair_seeds(key, dim):
     """Three 32-bit seeds of dimension (pair) ``dim`` of the key's pixel: shared by all its
     samples in a 2^24 block."""
     h = mix64((key & _HIGH40) + np.uint64(dim + 1) * _GOLDEN)
-    return h & _M32, h >> np.uint64(32), (h * _C1) >> np.uint64(32)
+    return h & _M32, h >> _U32, (h * _C1) >> _U32
 
 
 @njit(cache=True, inline="always")
@@ -203,7 +223,7 @@ def _shuffled_index(key, s_shuffle):
     """The sample's index in the pixel's Sobol sequence, permuted by a nested scramble (an
     aligned block of 2^k indices maps onto an aligned block, so prefixes stay stratified).
     The key holds the index bit-reversed, the order the scramble works in."""
-    return _reverse32(_lk_hash((key & _LOW24) << np.uint64(8), s_shuffle)) & _LOW24
+    return _reverse32(_lk_hash((key & _LOW24) << _U8, s_shuffle)) & _LOW24
 
 
 @njit(cache=True, inline="always")
@@ -215,14 +235,16 @@ def sample_1d(key, dim):
     return (np.float64(_reverse32(_lk_hash(i, s1))) + _HALF) * _INV_2_32
 
 
-@njit(cache=True, inline="always")
+# Not inline="always" (LLVM inlines it all the same): numba's IR inlining copied its 330
+# statements into the megakernel at each of five draws, 5.6 s of a cold compile.
+@njit(cache=True)
 def sample_2d(key, dim):
     """A point in (0, 1)^2 for dimensions ``dim``, ``dim + 1``: the first two Sobol
     dimensions, Owen scrambled."""
     s0, s1, s2 = _pair_seeds(key, dim)
     i = _shuffled_index(key, s0)
-    y_rev = (_SOBOL1_REV[0, i & np.uint64(255)] ^ _SOBOL1_REV[1, (i >> np.uint64(8)) & np.uint64(255)]
-             ^ _SOBOL1_REV[2, i >> np.uint64(16)])
+    y_rev = (_SOBOL1_REV[0, i & _U255] ^ _SOBOL1_REV[1, (i >> _U8) & _U255]
+             ^ _SOBOL1_REV[2, i >> _U16])
     x = _reverse32(_lk_hash(i, s1))
     y = _reverse32(_lk_hash(y_rev, s2))
     return (np.float64(x) + _HALF) * _INV_2_32, (np.float64(y) + _HALF) * _INV_2_32
