@@ -379,10 +379,15 @@ class MitsubaPath:
 
 
 _SETTLE_SECONDS = 0.15
+# After scoring a checkpoint, before timing the next: the scoring's threads (HDR-FLIP, numpy)
+# still ran into the next timed pass.  pic's full tracer in this harness on cornell 256x256,
+# 4 alternating rounds: 2.21 M samples/s scored, 2.35 with this pause, 2.32 unscored.
+_CHECKPOINT_SETTLE_SECONDS = 0.06
 
 
 def progressive_run(renderer, budget: float, seed: int, score) -> list[dict]:
-    """Checkpoints at 1, 2, 4, ... spp until the timed seconds reach ``budget``; scoring untimed."""
+    """Checkpoints at 1, 2, 4, ... spp until the timed seconds reach ``budget``; scoring untimed,
+    with a short untimed pause after it (every renderer alike)."""
     renderer.start(seed)
     points, spp, seconds, n = [], 0, 0.0, 1
     while True:
@@ -393,6 +398,7 @@ def progressive_run(renderer, budget: float, seed: int, score) -> list[dict]:
         points.append({"spp": spp, "seconds": seconds, **score(renderer.image())})
         if seconds >= budget:
             return points
+        time.sleep(_CHECKPOINT_SETTLE_SECONDS)
         n = spp
 
 
