@@ -89,8 +89,9 @@ def test_grid_is_unbiased_and_lowers_direct_light_variance(kitchen):
 
 
 def test_pick_emitter_takes_the_first_cdf_entry_above_u():
-    """The shading's emitter pick (a binary search) against numpy's searchsorted: the first i < n - 1 with cdf[i] > u, else n - 1; ties with u, emitters of
-    zero probability (repeated cdf values), u past the end and NaN u included."""
+    """The shading's emitter pick (a binary search) against numpy's searchsorted: the first
+    i < n - 1 with cdf[i] > u, else n - 1; ties with u, emitters of zero probability
+    (repeated cdf values), u past the end and NaN u included."""
     from tracer.path_kernels import _pick_emitter
 
     rng = np.random.default_rng(3)
