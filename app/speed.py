@@ -188,16 +188,19 @@ def format_rows(rows: list[SpeedRow]) -> str:
         lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<9} {r.loop:<11}{r.paths_per_s / 1e6:>9.3f}"
                      f"{r.rays_per_s / 1e6:>9.2f}{r.raw_rays_per_s / 1e6:>12.2f}{r.ratio:>7.2f}"
                      f"{r.rays_per_path:>10.2f}{r.raw_batched_rays_per_s / 1e6:>16.2f}")
-    names = list(STAGES) + ["other"]
     short = {"compact_shadows": "cmp_sh", "compact_rays": "cmp_rays"}
-    head = f"{'share of wavefront wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
-    lines += ["", head, "-" * len(head)]
-    for r in rows:
-        if r.loop != "wavefront":
-            continue
-        res = f"{r.resolution[0]}x{r.resolution[1]}"
-        lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<7}"
-                     + "".join(f"{100 * r.stage_share.get(n, 0.0):>9.1f}%" for n in names))
+    # The megakernel's "paths" is the whole path loop (Embree and shading in one kernel);
+    # what it leaves is the film flush and the Python between kernels.
+    for loop, stages in (("wavefront", STAGES), ("megakernel", MEGAKERNEL_STAGES)):
+        names = list(stages) + ["other"]
+        head = f"{'share of ' + loop + ' wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
+        lines += ["", head, "-" * len(head)]
+        for r in rows:
+            if r.loop != loop:
+                continue
+            res = f"{r.resolution[0]}x{r.resolution[1]}"
+            lines.append(f"{r.scene:<16}{res:>9}  {r.estimator:<7}"
+                         + "".join(f"{100 * r.stage_share.get(n, 0.0):>9.1f}%" for n in names))
     return "\n".join(lines)
 
 

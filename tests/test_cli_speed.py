@@ -32,6 +32,10 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
             assert share["intersect"] > 0 and share["shade"] > 0
         else:
             assert share["paths"] > 0
+    # Each loop's share table is printed, the megakernel's included (one line per estimator).
+    assert "share of wavefront wall time" in table and "share of megakernel wall time" in table
+    mega = table.split("share of megakernel wall time")[1].splitlines()
+    assert sum(line.startswith("cornell-glossy") for line in mega) == 5
     # Both loops trace the very same paths.
     for a, b in zip(rows[::2], rows[1::2]):
         assert a["rays_per_path"] == b["rays_per_path"]
