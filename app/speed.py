@@ -25,6 +25,7 @@ two checkpoints around T.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import statistics
 import time
@@ -337,6 +338,19 @@ class PicFull:
         return sum(self.film.mean(c) for c in self.est.records)
 
 
+@contextlib.contextmanager
+def _mitsuba_errors_only(mi):
+    """Mitsuba's log at Error level inside: ldsampler and the jittered samplers warn at the
+    scene's load and at every pass whose count they round up (the 1, 2, 4, ... doubling); that
+    rounding is expected and counted (``MitsubaPath.add``)."""
+    level = mi.log_level()
+    mi.set_log_level(mi.LogLevel.Error)
+    try:
+        yield
+    finally:
+        mi.set_log_level(level)
+
+
 class MitsubaPath:
     """Mitsuba 3's ``path`` integrator (the variant ``mi`` has set) on the converted scene
     (``app.mitsuba_scene``: max_depth = max_bounces + 2, the given sampler plugin, box filter);
@@ -348,14 +362,16 @@ class MitsubaPath:
         self.mi, self.view = mi, view
         self.label = f"mitsuba {mi.variant()}" + _sampler_tag(sampler, "independent")
         t0 = time.perf_counter()
-        self.loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=1,
-                                                      sampler=sampler))
+        with _mitsuba_errors_only(mi):
+            self.loaded = mi.load_dict(mitsuba_scene_dict(scene, view, max_depth=max_bounces + 2, spp=1,
+                                                          sampler=sampler))
         self.load_seconds = time.perf_counter() - t0
         npix = view.width * view.height
         self.max_pass = 1 << max(0, int(math.floor(math.log2(max(1, MAX_PASS_LANES // npix)))))
 
     def _render(self, spp: int, seed: int) -> np.ndarray:
-        return np.array(self.mi.render(self.loaded, spp=int(spp), seed=int(seed)), dtype=np.float64)
+        with _mitsuba_errors_only(self.mi):
+            return np.array(self.mi.render(self.loaded, spp=int(spp), seed=int(seed)), dtype=np.float64)
 
     def warm(self) -> float:
         t0 = time.perf_counter()

@@ -25,13 +25,13 @@ def _finite_positive(row, keys):
     return all(isinstance(row[k], float) and math.isfinite(row[k]) and row[k] > 0 for k in keys)
 
 
-def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capsys):
+def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capfd):
     _mitsuba_llvm()
     out, cache = tmp_path / "compare.json", tmp_path / "cache"
     args = ["speed", "--compare", "mitsuba", "--scenes", "cornell", "--res", "32x32", "--seconds", "0.15",
             "--repeats", "2", "--reference-spp", "1024", "--cache", str(cache)]
     assert main(args + ["--json", str(out)]) == 0
-    table = capsys.readouterr().out
+    table = capfd.readouterr().out
     doc = json.loads(out.read_text())
     assert doc["written_by"].startswith("pic speed")
     rows = doc["rows"]
@@ -59,9 +59,14 @@ def test_compare_prints_both_renderers_with_finite_numbers(tmp_path, capsys):
     assert [r["renderer"] for r in doc["rows"]] == ["pic full", "mitsuba llvm_ad_rgb"]
     assert doc["rows"][0]["reference"]["cached"]
     # Mitsuba's ldsampler rounds a pass up to a square power of two: the passes are counted
-    # (and weighted) by what was rendered.  pic with the independent sampler is labelled so.
+    # (and weighted) by what was rendered, without Mitsuba's warning at each rounded pass
+    # (its logger writes to the file descriptors).  pic with the independent sampler is labelled so.
+    capfd.readouterr()
     assert main(args + ["--pic", "full", "--repeats", "1", "--sampler", "independent", "--mitsuba-sampler",
                         "ldsampler", "--json", str(out)]) == 0
+    printed = capfd.readouterr()
+    assert "mitsuba llvm_ad_rgb [ldsampler]" in printed.out
+    assert "rounding to" not in printed.out + printed.err
     rows = json.loads(out.read_text())["rows"]
     assert [r["renderer"] for r in rows] == ["pic full [independent]", "mitsuba llvm_ad_rgb [ldsampler]"]
     spp = [c["spp"] for c in rows[1]["repeats"][0]["checkpoints"]]
