@@ -193,6 +193,8 @@ def format_rows(rows: list[SpeedRow]) -> str:
     # The megakernel's "paths" is the whole path loop (Embree and shading in one kernel);
     # what it leaves is the film flush and the Python between kernels.
     for loop, stages in (("wavefront", STAGES), ("megakernel", MEGAKERNEL_STAGES)):
+        if not any(r.loop == loop for r in rows):  # no megakernel without the native Embree library
+            continue
         names = list(stages) + ["other"]
         head = f"{'share of ' + loop + ' wall time':<34}" + "".join(f"{short.get(n, n):>10}" for n in names)
         lines += ["", head, "-" * len(head)]

@@ -54,3 +54,14 @@ def test_speed_estimators_the_scene_lacks_are_refused(capsys):
     assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--estimators", "IG"]) == 2
     err = capsys.readouterr()
     assert "cornell has none of them" in err.err and err.out == ""
+
+
+def test_share_tables_only_for_the_loops_that_ran():
+    """Without the native Embree library only the wavefront loop runs: no empty megakernel table."""
+    from app.speed import SpeedRow, format_rows
+
+    share = dict.fromkeys(STAGES, 0.1)
+    share["other"] = 1.0 - sum(share.values())
+    row = SpeedRow("cornell", (8, 8), "full", "wavefront", 1, 1.0, 2.0, 4.0, 0.5, 2.0, share, 3.0)
+    table = format_rows([row])
+    assert "share of wavefront wall time" in table and "share of megakernel wall time" not in table
