@@ -129,7 +129,8 @@ def run(args) -> int:
     check_memory(view, comps)
     with OutputDir(args.out, "render", force=args.force) as out:
         if not args.quiet and kernels_cached() is False:
-            print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...", file=sys.stderr)
+            print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
+                  file=sys.stderr)
         t0 = time.perf_counter()
         result = render(scene, view, spp=spp, components=comps, seed=args.seed,
                         classification=args.classification, max_bounces=args.max_bounces,
