@@ -67,6 +67,43 @@ def test_shared_agrees_with_separate_and_survival_is_unbiased(scene):
     assert np.max(np.abs(_z(unweighted, separate))) > bound
 
 
+# Scenes from the wild have H and lack one of ID/IG/IS (a glTF with a metallic-roughness lobe and
+# no mirror, Lambert plus glass): cornell-glossy with one lobe type taken out.
+ABSENT = {
+    "IS": {'specular = { model = "mirror", rho = [0.9, 0.9, 0.9] }': "rho_d = [0.5, 0.5, 0.5]"},
+    "IG": {'specular = { model = "mirror", rho = [0.9, 0.9, 0.9] }': "rho_d = [0.5, 0.5, 0.5]",
+           'rho_d = [0.354324, 0.279544, 0.266569]\nglossy = { model = "phong", rho = [0.5, 0.5, 0.5], n = 50 }':
+           'specular = { model = "dielectric", rho = [1, 1, 1], ior = 1.5 }'},
+}
+
+
+@pytest.mark.parametrize("absent", sorted(ABSENT))
+def test_shared_agrees_with_separate_when_a_component_is_absent(tmp_path, absent):
+    from tracer.scene_file import ASSETS
+
+    text = (ASSETS / "scenes" / "cornell-glossy.toml").read_text()
+    for old, new in ABSENT[absent].items():
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / f"no-{absent}.toml"
+    path.write_text(text)
+    scene = load_scene(path)
+    have = scene_components(scene.lobes_present())
+    assert "H" in have and absent not in have
+    separate = _stats(scene, "separate", 16, 1000)
+    shared = _stats(scene, "shared", 16, 2000)
+    uneven = _stats(scene, "shared", {"D": 8, "ID": 16, "IG": 4, "IS": 16, "H": 6}, 3000)
+    z = np.concatenate([_z(shared, separate).ravel(), _z(uneven, separate).ravel()])
+    bound = norm.isf(1e-3 / (2 * z.size))  # as in the test above
+    assert np.all(np.isfinite(z))
+    assert np.max(np.abs(z)) < bound, (np.max(np.abs(z)), bound)
+    # Power: H off by a factor is seen: 15 % without the mirror; half of it in the glass scene,
+    # whose H is mostly caustics through the glass, as noisy as H gets.
+    biased = shared.copy()
+    biased[:, COMPONENTS.index("H")] *= {"IS": 1.15, "IG": 0.5}[absent]
+    assert np.max(np.abs(_z(biased, separate))) > bound
+
+
 def test_shared_is_one_path_per_sample_for_every_component(scene):
     r = render(scene, "main", spp=4, seed=5, resolution=(16, 16), estimators="shared")
     assert list(r.films) == ["full"] and r.spp == {"full": 4}

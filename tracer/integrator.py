@@ -15,7 +15,7 @@ from . import light_grid
 from . import lobes as L
 from .camera import CameraBasis, generate_camera_rays
 from .embree_native import rayhit_buffers
-from .estimators import Estimator
+from .estimators import LOBE_OF_COMPONENT, Estimator
 from .film import Film
 from .path_kernels import (CLASS_NAMES, COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, N_CLASSES,
                            SLOT_STRIDE, compact_rays, compact_shadows, flush_paths, flush_paths_weighted, flush_replica,
@@ -359,8 +359,10 @@ class Integrator:
             if keep[CLASS_NAMES.index(c)] <= 0.0 and c != "D":
                 raise ValueError(f"class {c} is recorded with survival probability 0 (biased)")
         if "H" in estimator.records and not self.first_lobe:
+            present = self.scene.lobes_present()
             for c in ("ID", "IG", "IS"):  # their paths are H's too: none may be cut for good
-                if keep[CLASS_NAMES.index(c)] <= 0.0:
+                # A class whose lobe no material has never occurs: its probability is moot.
+                if keep[CLASS_NAMES.index(c)] <= 0.0 and present & LOBE_OF_COMPONENT[c]:
                     raise ValueError(f"class {c} has survival probability 0 while H is recorded (H biased)")
         cw = np.ones(N_CLASSES) if class_weight is None else np.ascontiguousarray(class_weight, np.float64)
         if cw.shape != (N_CLASSES,) or not np.all(np.isfinite(cw) & (cw > 0.0)):

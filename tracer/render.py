@@ -298,7 +298,9 @@ def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str
 
     A recorded class c survives its first vertex with q_c = spp_c / N.  A class that is not
     recorded (not wanted, or spp 0) is cut at its first vertex (q = 0), except while H is
-    recorded under ``pure`` classification: its paths are H's too, so it keeps q_H.
+    recorded under ``pure`` classification: its paths are H's too, so it keeps q_H.  A class
+    the scene cannot have (``have`` lacks it: no material has its lobe) never occurs; it gets
+    q_H too, so that no class H passes through is cut for good.
     """
     records = tuple(c for c in wanted if spp_of[c] > 0)
     n = max((spp_of[c] for c in records), default=0)
@@ -312,7 +314,7 @@ def shared_plan(wanted: tuple[str, ...], have: tuple[str, ...], spp_of: dict[str
         q_h = keep[COMPONENTS.index("H")]
         for c in ("ID", "IG", "IS"):
             i = COMPONENTS.index(c)
-            if c in have and keep[i] == 0.0:
+            if keep[i] == 0.0:
                 keep[i] = q_h
     return n, keep, records
 
