@@ -30,7 +30,7 @@ import numpy as np
 from tracer import lobes as L
 from tracer.camera import camera_basis
 from tracer.estimators import COMPONENTS, LOBE_OF_COMPONENT, Estimator, make_estimator, scene_components
-from tracer.film import Film, film_moments_at, film_stats
+from tracer.film import FLOAT32_MAX, Film, film_moments_at, film_stats
 from tracer.gbuffer import render_gbuffer_with
 from tracer.integrator import ClassCounts, Integrator
 from tracer.path_kernels import CLASS_NAMES
@@ -376,7 +376,7 @@ class ViewFilms:
                 # variance of the mean: (n_a v_a + n_b v_b) / (n_a + n_b)^2 with per-sample v = n * var_mean
                 pv = np.where(tot > 0, (n_d * n_d * v_d[0] + n_f * n_f * var[c]) / (tot * tot), 0.0)
             mean[c] = pooled.astype(np.float32)
-            var[c] = pv.astype(np.float32)
+            var[c] = np.minimum(pv, FLOAT32_MAX).astype(np.float32)  # as film_stats: never inf
             count[c] = (n_d + n_f)[..., 0].astype(np.int64)
         return mean, var, count
 

@@ -47,6 +47,36 @@ def test_furnace_unlimited_depth_with_roulette():
     assert abs(total - expected) < 4.0 * np.hypot(se_d, se_i)
 
 
+@pytest.mark.parametrize("max_bounces", [200, 1000, 3000])
+def test_deep_furnace_of_high_albedo_samples_its_tail(max_bounces):
+    """Albedo 0.999 at depth: L = E * sum_{i=0}^{k} a^i (183.0, 633.0 and 950.4 for E = 1).
+
+    Roulette must let paths live as long as their throughput holds: with survival capped
+    below 1 per vertex, paths past a few hundred vertices are never sampled, every sample
+    sees the same truncated sum and the standard error claims a certainty it lacks.  Each of
+    8 seeds is scored by its own reported standard error, and the 8 together by theirs.  The
+    box is grey, so one channel is scored (the three are the same samples), and the error is
+    the per-sample one (16 samples a pixel), steadier than two replicas' difference.
+    """
+    a = 0.999
+    scene = furnace_box(a, 1.0, res=4)
+    expected = (1.0 - a ** (max_bounces + 2)) / (1.0 - a)
+    means, ses = [], []
+    for seed in range(8):
+        res = render(scene, "main", spp=16, max_bounces=max_bounces, seed=seed)
+        means.append(sum(res.image(c)[..., 0].mean() for c in res.components))
+        var = sum(res.mean_variance(c)[..., 0].sum() for c in res.components)
+        ses.append(np.sqrt(var) / 16)
+    means, ses = np.array(means), np.array(ses)
+    assert np.all(ses > 0)
+    z = (means - expected) / ses
+    # 8 single-seed z and the pooled one: two-sided, 1e-3 family-wise (Bonferroni over 9).
+    bound = 4.0
+    assert np.max(np.abs(z)) < bound, (z, means, expected)
+    pooled = (means.mean() - expected) / (np.sqrt((ses ** 2).sum()) / len(ses))
+    assert abs(pooled) < bound, (pooled, means.mean(), expected)
+
+
 def test_white_furnace_lambert_albedo_one():
     """Albedo 1 conserves energy: each scattering vertex adds E, so L = E * (k + 1)."""
     scene = furnace_box(1.0, 0.25, res=16)

@@ -9,7 +9,7 @@ from numba import njit, prange
 
 from .errors import SceneError
 from .rng import draw_2d, path_key
-from .scene import View
+from .scene import MAX_COORDINATE, View
 
 
 class CameraBasis(NamedTuple):
@@ -25,6 +25,9 @@ class CameraBasis(NamedTuple):
 
 def camera_basis(view: View) -> CameraBasis:
     eye = np.asarray(view.eye, np.float64)
+    if not np.all(np.abs(eye) <= MAX_COORDINATE):
+        raise SceneError(f"view {view.name}: eye {eye.tolist()} lies beyond +-{MAX_COORDINATE:g} scene units, "
+                         "the range pic renders")
     fwd = np.asarray(view.look_at, np.float64) - eye
     norm = np.linalg.norm(fwd)
     if not np.isfinite(norm) or norm <= 0:

@@ -28,6 +28,7 @@ from numba import njit
 
 from . import env_kernels as K
 from .errors import SceneError
+from .scene import MAX_RADIANCE
 
 DEFAULT_ZENITH = 1.0
 DEFAULT_GROUND = 0.25
@@ -74,10 +75,22 @@ class Environment:
         if not math.isfinite(rotate_deg):
             raise SceneError(f"{prefix}{shown}: environment map rotation must be finite, got {rotate_deg}")
         texels = read_env_map(path, f"{prefix}{shown}")
+        peak = float(texels.max()) * float(scale) if texels.size else 0.0
+        if not peak <= MAX_RADIANCE:  # before the product, which can overflow
+            raise SceneError(f"{prefix}{shown}: environment map: its brightest texel times the scale {scale:g} "
+                             f"is {peak:.4g}, beyond the supported range (at most {MAX_RADIANCE:g} per channel)")
         return cls("map", texels=texels * float(scale), scale=float(scale), rotate_deg=float(rotate_deg),
                    source=shown)
 
     # ---------------------------------------------------------------- queries
+    def peak_radiance(self) -> float:
+        """The largest radiance of any channel in any direction (inf or NaN when it overflowed)."""
+        if self.kind == "constant":
+            return float(np.max(self.radiance))
+        if self.kind == "sky":
+            return float(max(np.max(self.zenith), np.max(self.ground)))
+        return float(np.max(self.texels)) if self.texels is not None and self.texels.size else 0.0
+
     @property
     def is_black(self) -> bool:
         if self.kind == "constant":

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 
 @dataclass
 class Film:
@@ -178,7 +180,8 @@ def _film_stats(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, mean_
             for c in range(3):
                 m, v = _mean_var(fsum, fsumsq, count, q1, q2, rep_on, replica, rsum, rwsum, s, p, c)
                 mean_out[s, p, c] = m
-                var_out[s, p, c] = v
+                # A variance beyond float32 reads as the largest float32 (very noisy), never inf.
+                var_out[s, p, c] = min(v, FLOAT32_MAX)
 
 
 _NO_REPLICA = (np.zeros(1, np.bool_), np.zeros((1, 1, 3)), np.zeros((1, 1)))

@@ -376,15 +376,20 @@ def shade_vertex(k, pid, a, scene, params, state, hits, outs):
                     sh_t[k] = dist - 4.0 * eps
                     sh_has[k] = sh_t[k] > 0.0
 
-    # Russian roulette on the throughput, after a minimum depth; unbiased (divide by survival).
+    # Russian roulette after a minimum depth, unbiased (divided by the survival).  Survival is the
+    # throughput's largest channel while that is below 1, and certain above: a survivor's
+    # throughput is lifted back to about 1, so a path dies only as its contribution fades.  A
+    # fixed cap below 1 would make deep paths of a bright, high-albedo scene (a furnace of albedo
+    # 0.999) so rare that the tail goes unsampled and the variance estimate claims certainty.
     if v_idx >= rr_start:
-        q = min(0.95, max(tr, max(tg, tb)))
-        if q <= 0.0 or uniform(pkey, vertex_dim(v_idx, DIM_ROULETTE)) >= q:
-            return
-        inv_q = 1.0 / q
-        tr *= inv_q
-        tg *= inv_q
-        tb *= inv_q
+        q = max(tr, max(tg, tb))
+        if q < 1.0:
+            if q <= 0.0 or uniform(pkey, vertex_dim(v_idx, DIM_ROULETTE)) >= q:
+                return
+            inv_q = 1.0 / q
+            tr *= inv_q
+            tg *= inv_q
+            tb *= inv_q
 
     # BSDF sampling: only the first lobe is restricted (dedicated estimators).
     mask = first_mask if v_idx == 1 else L.ALL_LOBES

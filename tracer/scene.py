@@ -15,6 +15,17 @@ import numpy as np
 from . import lobes as L
 from .errors import SceneError
 
+# Ranges the float32 ray queries and the float32 outputs can hold.  Embree's triangle test forms
+# products of three coordinates in float32, so coordinates beyond about 1e12 overflow and extents
+# below about 1e-12 underflow; ray origins are float32 too, so a model far from the origin
+# relative to its size loses its shape (1e4 sizes away its vertices sit 6e-4 of its size apart).
+MAX_COORDINATE = 1e10
+MIN_EXTENT = 1e-10
+MAX_OFFSET = 1e4  # the largest |coordinate| over the bounding box's largest side
+# Radiance per channel of emitters and the environment: squares and sums of samples, and the
+# float32 images and variances written from them, stay finite with a wide margin.
+MAX_RADIANCE = 1e12
+
 
 @dataclass
 class View:
@@ -48,6 +59,11 @@ class Textures:
     @property
     def count(self) -> int:
         return int(self.offset.shape[0])
+
+    def max_of(self, k: int) -> float:
+        """The largest channel value of texture ``k``."""
+        texels = self.data[self.offset[k]:self.offset[k] + self.width[k] * self.height[k]]
+        return float(texels.max()) if texels.size else 0.0
 
 
 @dataclass
@@ -115,9 +131,10 @@ class Scene:
         if self.tri_material.min() < 0 or self.tri_material.max() >= self.materials.shape[0]:
             raise SceneError(f"{where}: geometry: triangle refers to a missing material")
         self._check_materials(where)
+        lo, hi = v.reshape(-1, 3).min(0), v.reshape(-1, 3).max(0)
+        centre_scale = _check_scale(lo, hi, where)
         cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
         length = np.linalg.norm(cross, axis=1)
-        lo, hi = v.reshape(-1, 3).min(0), v.reshape(-1, 3).max(0)
         self.extent = float(np.max(hi - lo)) or 1.0
         self.radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
         # Degenerate triangles would give NaN normals: loaders drop them; refuse any left.
@@ -132,9 +149,10 @@ class Scene:
             n = np.where(bad[..., None], self.tri_geo_normal[:, None, :], n)
             nl = np.linalg.norm(n, axis=2)
         self.tri_normals = np.ascontiguousarray(n / nl[..., None])
-        # Float32 BVH: offset ray origins by a scene-scaled epsilon (STACK-NOTES).
-        centre_scale = float(np.max(np.abs(np.concatenate([lo, hi])))) or 1.0
-        self.epsilon = 2e-5 * max(self.extent, centre_scale)
+        # Float32 BVH: ray origins are offset by an epsilon scaled to the model's size, and to
+        # at least 16 float32 steps of its coordinates (far from the origin those steps are
+        # coarser than the model's size allows for).
+        self.epsilon = max(2e-5 * self.extent, 1e-6 * centre_scale)
         self._build_emitters()
         self._light_grid = None
         self.set_environment(self.env)
@@ -148,6 +166,11 @@ class Scene:
 
         if env is None:
             env = Environment.constant(self.environment)
+        peak = env.peak_radiance()
+        if not peak <= MAX_RADIANCE:
+            what = f"environment map {env.source}" if env.kind == "map" else "environment"
+            raise SceneError(f"{self.path or self.name}: {what}: radiance {peak:.4g} is beyond the supported "
+                             f"range (at most {MAX_RADIANCE:g} per channel)")
         self.env = env
         if env.kind == "constant":
             self.environment = np.asarray(env.radiance, np.float64).reshape(3).copy()
@@ -180,6 +203,12 @@ class Scene:
                 if index != int(index) or index < -1 or index >= self.textures.count:
                     raise SceneError(f"{where}: materials.{name}: {label} texture {row[column]:g} does not exist "
                                      f"({self.textures.count} textures)")
+            emit = row[L.EMIT:L.EMIT + 3].max()
+            if row[L.TEX_E] > 0 and emit > 0:
+                emit *= self.textures.max_of(int(row[L.TEX_E]) - 1)
+            if not emit <= MAX_RADIANCE:
+                raise SceneError(f"{where}: materials.{name}: emission {emit:.4g} is beyond the supported range "
+                                 f"(at most {MAX_RADIANCE:g} per channel)")
             # A texture's scale is checked by its loader (per texel).
             rho = row[L.RHO_D:L.RHO_D + 3] * (row[L.TEX_D] < 0)
             rho = rho + row[L.RHO_G:L.RHO_G + 3] * (row[L.GLOSSY_MODEL] > 0) * (row[L.TEX_G] == 0)
@@ -267,3 +296,21 @@ class Scene:
 
             self._bvh = Bvh(self.tri_vertices)
         return self._bvh
+
+
+def _check_scale(lo: np.ndarray, hi: np.ndarray, where: str) -> float:
+    """The largest |coordinate| of the bounding box [lo, hi], once it is known to lie in the
+    range the ray queries hold (MAX_COORDINATE, MIN_EXTENT, MAX_OFFSET); SceneError if not."""
+    reach = float(np.max(np.abs(np.concatenate([lo, hi]))))
+    extent = float(np.max(hi - lo))
+    if reach > MAX_COORDINATE:
+        raise SceneError(f"{where}: geometry: coordinates reach {reach:.4g}; pic renders scenes within "
+                         f"+-{MAX_COORDINATE:g} scene units (scale the model down)")
+    if extent < MIN_EXTENT:
+        raise SceneError(f"{where}: geometry: the model is {extent:.4g} scene units across; pic renders "
+                         f"models of at least {MIN_EXTENT:g} (scale the model up)")
+    if reach > MAX_OFFSET * extent:
+        raise SceneError(f"{where}: geometry: the model is {extent:.4g} across and {reach:.4g} from the origin; "
+                         f"pic renders models within {MAX_OFFSET:g} times their size of the origin "
+                         "(move the model near the origin)")
+    return reach or 1.0
