@@ -150,7 +150,7 @@ class Scene:
             nl = np.linalg.norm(n, axis=2)
         self.tri_normals = np.ascontiguousarray(n / nl[..., None])
         # Float32 BVH: ray origins are offset by an epsilon scaled to the model's size, and to
-        # at least 16 float32 steps of its coordinates (far from the origin those steps are
+        # at least 8 float32 steps of its coordinates (far from the origin those steps are
         # coarser than the model's size allows for).
         self.epsilon = max(2e-5 * self.extent, 1e-6 * centre_scale)
         self._build_emitters()
