@@ -33,7 +33,7 @@ from tracer.estimators import COMPONENTS, LOBE_OF_COMPONENT, Estimator, make_est
 from tracer.film import FLOAT32_MAX, Film, film_moments_at, film_stats
 from tracer.gbuffer import render_gbuffer_with
 from tracer.integrator import ClassCounts, Integrator
-from tracer.path_kernels import CLASS_NAMES
+from tracer.path_classes import CLASS_NAMES
 
 CHUNK = 1 << 15  # paths per trace call at most
 MIN_CHUNK = 2048  # ... and at least (the per-bounce overheads of a call are fixed)

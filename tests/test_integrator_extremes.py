@@ -7,7 +7,7 @@ from tracer import SceneError, load_scene
 from tracer import lobes as L
 from tracer.estimators import make_estimator
 from tracer.film import Film
-from tracer.path_kernels import flush_paths
+from tracer.film_kernels import flush_film
 from tracer.render import dedicated_pixels, probe_batches, render, render_gbuffer
 from tracer.scene import View
 
@@ -167,7 +167,7 @@ def test_ten_million_samples_accumulate_accurately_in_float64():
     acc[:, 1:] = 0.0
     film = Film.empty(("D",), 1, 1)
     slots = np.array([0, -1, -1, -1, -1], np.int32)
-    flush_paths(np.zeros(n, np.int64), acc, slots, film.sum, film.sumsq, film.count)
+    flush_film(film, np.zeros(n, np.int64), acc, slots)
     assert film.count[0, 0] == n
     assert abs(film.mean("D")[0, 0, 0] - value) < n * np.finfo(float).eps * value  # naive float64 bound
     assert film.variance("D")[0, 0, 0] < 1e-9 * value**2
@@ -183,7 +183,7 @@ def test_non_finite_samples_are_discarded_and_counted():
     acc[2, 0, 0] = np.inf
     film = Film.empty(("D",), 2, 1)
     slots = np.array([0, -1, -1, -1, -1], np.int32)
-    d = flush_paths(np.array([0, 0, 1, 1]), acc, slots, film.sum, film.sumsq, film.count)
+    d = flush_film(film, np.array([0, 0, 1, 1]), acc, slots)
     assert d == 2
     assert np.all(np.isfinite(film.sum))
     np.testing.assert_allclose(film.mean("D")[0, :, 0], [0.5, 0.5])  # a dropped sample counts as 0

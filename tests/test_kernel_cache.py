@@ -7,7 +7,7 @@ from pathlib import Path
 import numba
 
 import tracer  # noqa: F401 - installs the package-wide stamp
-from tracer import kernel_cache, path_kernels
+from tracer import film_kernels, kernel_cache
 
 
 def test_digest_follows_every_source_file(tmp_path):
@@ -25,7 +25,7 @@ def test_digest_follows_every_source_file(tmp_path):
 
 def test_package_kernels_carry_the_package_digest():
     assert kernel_cache.install()  # idempotent; tracer/__init__ ran it already
-    stamp = path_kernels.flush_paths._cache._cache_file._source_stamp
+    stamp = film_kernels.flush_paths._cache._cache_file._source_stamp
     assert isinstance(stamp, tuple) and stamp[1] == kernel_cache.package_digest()
 
 

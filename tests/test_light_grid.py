@@ -8,7 +8,7 @@ import pytest
 
 from tracer import light_grid
 from tracer.integrator import Integrator
-from tracer.path_kernels import grid_cell
+from tracer.shading import grid_cell
 from tracer.render import render
 from tracer.scene_file import load_scene
 
@@ -88,11 +88,15 @@ def test_grid_is_unbiased_and_lowers_direct_light_variance(kitchen):
     assert ratio + 4 * se < 1.0
 
 
-def test_pick_emitter_takes_the_first_cdf_entry_above_u():
-    """The shading's emitter pick (a binary search) against numpy's searchsorted: the first
+def test_sample_discrete_takes_the_first_cdf_entry_above_u():
+    """The emitter pick of the shading and the environment map's row and column picks (one
+    binary search, ``warp.sample_discrete``) against numpy's searchsorted: the first
     i < n - 1 with cdf[i] > u, else n - 1; ties with u, emitters of zero probability
-    (repeated cdf values), u past the end and NaN u included."""
-    from tracer.path_kernels import _pick_emitter
+    (repeated cdf values), u past the end and NaN u included; and within a sub-range."""
+    from tracer.warp import sample_discrete
+
+    def _pick_emitter(cdf, u):
+        return sample_discrete(cdf, 0, cdf.shape[0], u)
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 4, 5, 7, 8, 9, 16, 33):
@@ -105,3 +109,8 @@ def test_pick_emitter_takes_the_first_cdf_entry_above_u():
                 want = min(int(np.searchsorted(cdf[:-1], u, side="right")), n - 1)
                 assert _pick_emitter(cdf, u) == want, (n, cdf, u)
         assert _pick_emitter(np.linspace(0.1, 1.0, n), np.nan) == 0
+        # A sub-range [lo, hi) of a longer table, as the light grid's groups and the map's rows.
+        padded = np.concatenate([np.full(3, 0.5), cdf, np.full(2, 0.9)])
+        for u in rng.random(20):
+            want = 3 + min(int(np.searchsorted(cdf[:-1], u, side="right")), n - 1)
+            assert sample_discrete(padded, 3, 3 + n, u) == want

@@ -263,7 +263,7 @@ def test_work_items_spread_their_ranges_over_the_batch():
     """Each thread of numba's static schedule takes a contiguous block of work items; the
     ranges of paths (and of flushed pixels) those items take are spread over the whole batch,
     so that two parts of an image with unequal path lengths do not leave a thread idle."""
-    from tracer.path_kernels import spread_chunk
+    from tracer.work_split import spread_chunk
 
     for chunks in (1, 2, 4, 256):
         ranges = [spread_chunk(c, chunks) for c in range(chunks)]

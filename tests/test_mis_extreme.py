@@ -7,7 +7,9 @@ import pytest
 from scene_builders import make_scene, material, quad
 from tracer import lobes as L
 from tracer.integrator import Integrator
-from tracer.path_kernels import CLASS_ID, mis_power, shade
+from tracer.path_classes import CLASS_ID
+from tracer.shading import mis_power
+from tracer.wavefront import shade
 from tracer.scene import View
 
 EXTREME = [0.0, 1e-320, 1e-300, 1e-200, 1e-3, 1.0, 7.5, 1e150, 1e200, 1e300, 1.7e308, math.inf]

@@ -13,7 +13,7 @@ from tracer.camera import camera_basis
 from tracer.estimators import make_estimator, scene_components
 from tracer.film import Film, film_moments_at, film_stats
 from tracer.integrator import Integrator
-from tracer.path_kernels import N_CLASSES
+from tracer.path_classes import N_CLASSES
 from tracer.render import _as_view
 from tracer.rng import path_keys, replicate_samples, sample_index
 

@@ -20,9 +20,9 @@ def test_the_revisions_tracer_is_extracted_once_as_its_own_package(tmp_path):
     assert len(sha) == 40
     folder = extract_baseline(sha, tmp_path)
     pkg = folder / BASELINE_PACKAGE
-    committed = subprocess.run(["git", "-C", str(ROOT), "show", f"{sha}:tracer/path_kernels.py"],
+    committed = subprocess.run(["git", "-C", str(ROOT), "show", f"{sha}:tracer/shading.py"],
                                capture_output=True, check=True).stdout
-    assert (pkg / "path_kernels.py").read_bytes() == committed
+    assert (pkg / "shading.py").read_bytes() == committed
     listed = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "-r", "--name-only", sha, "tracer"],
                             capture_output=True, check=True, text=True).stdout.split()
     assert sorted(str(p.relative_to(folder)).replace(BASELINE_PACKAGE, "tracer", 1)

@@ -3,7 +3,8 @@ samples, and (S2 - Q2 m^2) / (Q1^2 - Q2) estimates the variance of that mean wit
 import numpy as np
 
 from tracer.film import Film, film_stats
-from tracer.path_kernels import N_CLASSES, flush_paths_weighted
+from tracer.film_kernels import flush_film
+from tracer.path_classes import N_CLASSES
 
 
 def simulate(rng, weights, n_pixels=4000):
@@ -18,8 +19,7 @@ def simulate(rng, weights, n_pixels=4000):
         acc[:, 0, :] = (np.where(keep, y / q, 0.0))[:, None]
         cw = np.ones(N_CLASSES)
         cw[0] = q
-        flush_paths_weighted(np.arange(n_pixels), acc, slots, cw, film.sum, film.sumsq, film.count,
-                             film.wsum, film.w2sum)
+        flush_film(film, np.arange(n_pixels), acc, slots, cw)
     return film
 
 

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .warp import sample_discrete
+
 ENV_NONE = 0
 ENV_SKY = 1
 ENV_MAP = 2
@@ -124,19 +126,6 @@ def env_radiance(params, texels, dx, dy, dz):
     return 0.0, 0.0, 0.0
 
 
-@njit(cache=True, inline="always")
-def _pick(cdf, lo, hi, u):
-    """First index k in [lo, hi) with cdf[k] > u (binary search), clamped to hi - 1."""
-    hi = hi - 1
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if cdf[mid] <= u:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
 @njit(cache=True, _nrt=False)
 def map_pdf_uv(params, row_cdf, col_cdf, u, v):
     """Density over [0, 1)^2 of :func:`map_sample_uv` at (u, v)."""
@@ -156,11 +145,11 @@ def map_sample_uv(params, row_cdf, col_cdf, u1, u2):
     uniform within the texel."""
     w = int(params[ENV_WIDTH])
     h = int(params[ENV_HEIGHT])
-    j = _pick(row_cdf, 0, h, u1)
+    j = sample_discrete(row_cdf, 0, h, u1)
     lo_r = row_cdf[j - 1] if j > 0 else 0.0
     p_row = row_cdf[j] - lo_r
     base = j * w
-    i = _pick(col_cdf, base, base + w, u2) - base
+    i = sample_discrete(col_cdf, base, base + w, u2) - base
     lo_c = col_cdf[base + i - 1] if i > 0 else 0.0
     p_col = col_cdf[base + i] - lo_c
     fv = (u1 - lo_r) / p_row if p_row > 0.0 else 0.5

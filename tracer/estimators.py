@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import lobes as L
-from .path_kernels import CLASS_NAMES
+from .path_classes import CLASS_NAMES
 
 CLASSIFICATIONS = ("pure", "first-lobe")
 COMPONENTS = ("D", "ID", "IG", "IS", "H")

@@ -17,11 +17,12 @@ from .camera import CameraBasis, generate_camera_rays
 from .embree_native import rayhit_buffers
 from .estimators import LOBE_OF_COMPONENT, Estimator
 from .film import Film
-from .path_kernels import (CLASS_NAMES, COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, N_CLASSES,
-                           SLOT_STRIDE, compact_rays, compact_shadows, flush_paths, flush_paths_weighted, flush_replica,
-                           resolve_shadows, shade, trace_paths)
+from .film_kernels import flush_film, flush_replica
+from .megakernel import COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, SLOT_STRIDE, trace_paths
+from .path_classes import CLASS_NAMES, N_CLASSES
 from .rng import path_keys, replicate_samples
 from .scene import Scene
+from .wavefront import compact_rays, compact_shadows, resolve_shadows, shade
 
 DEFAULT_BATCH = 1 << 17
 PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (theirs are 1-5)
@@ -128,7 +129,7 @@ class ClassCounts:
         self.hybrid_from += np.bincount(prev[first_h], minlength=N_CLASSES)[:N_CLASSES]
 
     def add_counts(self, counts: np.ndarray) -> None:
-        """Add the megakernel's (4, 5) counter rows (``path_kernels.COUNT_*``)."""
+        """Add the megakernel's (4, 5) counter rows (``megakernel.COUNT_*``)."""
         self.rays += counts[COUNT_RAYS]
         self.arrivals += counts[COUNT_ARRIVALS]
         self.hybrid_from += counts[COUNT_HYBRID_FROM]
@@ -149,7 +150,7 @@ class Integrator:
     scattering vertices; Mitsuba's max_depth = max_bounces + 2).
     classification : "pure" (the paper's) or "first-lobe" (Cycles/LuxCore passes).
     loop : "megakernel" (default where Embree is called natively: each path followed to its end
-      in one numba thread, ``path_kernels.trace_paths``) or "wavefront" (one stage at a time over
+      in one numba thread, ``megakernel.trace_paths``) or "wavefront" (one stage at a time over
       the whole batch, with compaction; per-stage timing and ray logging use it).  Both run
       the same shading code in the same order per path and give bit-identical films.
     spatial_lights : pick lights for next-event estimation by the scene's light grid
@@ -245,7 +246,7 @@ class Integrator:
 
     def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, camera: CameraBasis,
                           pixel: np.ndarray, sample: np.ndarray, seed: int, src: np.ndarray | None = None) -> None:
-        """Paths 0..m-1 to their ends in ``path_kernels.trace_paths``, which also sets their state
+        """Paths 0..m-1 to their ends in ``megakernel.trace_paths``, which also sets their state
         (all but throughput), keys and camera rays for ``pixel``, ``sample``; with ``src``, path i
         continues the shared camera ray src[i] held in ``primary_*`` (pixel[src[i]], ...)."""
         counts = np.zeros((_MEGAKERNEL_CHUNKS, 4, N_CLASSES), np.int64)
@@ -397,11 +398,7 @@ class Integrator:
                                      self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
                 self._reset_paths(m)
                 self._trace_wavefront(estimator, keep, m, clock)
-            if film.weighted:
-                d = flush_paths_weighted(pix, self.acc[:m], slots, cw, film.sum, film.sumsq, film.count,
-                                         film.wsum, film.w2sum)
-            else:
-                d = flush_paths(pix, self.acc[:m], slots, film.sum, film.sumsq, film.count)
+            d = flush_film(film, pix, self.acc[:m], slots, cw)
             if replica is not None:
                 flush_replica(pix, replica[start:start + m], self.acc[:m], slots, cw, film.rsum, film.rwsum)
             clock.mark("flush")
@@ -477,7 +474,7 @@ class Integrator:
                     self.hit_v[:k] = self.primary_v[sel]
                     self._reset_paths(k)
                     self._trace_wavefront(est, keep, k, _StageClock(self.stage_seconds), first_hit_given=True)
-                d = flush_paths(pix[sel], self.acc[:k], film_slots(est, film), film.sum, film.sumsq, film.count)
+                d = flush_film(film, pix[sel], self.acc[:k], film_slots(est, film))
                 film.discarded += d
                 st.add(TraceStats(k, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))
             if progress is not None:

@@ -2,7 +2,7 @@
 
 numba stamps each cached kernel with the hash of the one source file that defines it, but
 the cached machine code also holds every device function the kernel calls or inlines from
-other files: after an edit to ``bsdf.py`` the megakernel of ``path_kernels.py`` would load
+other files: after an edit to ``bsdf.py`` the megakernel of ``megakernel.py`` would load
 from the cache with the old BSDF in it, silently.  :func:`install` makes the stamp of every
 kernel defined in this package also carry a digest of all the package's sources, so any
 edit to any of them recompiles its kernels, and an unchanged package loads them as before.

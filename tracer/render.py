@@ -269,12 +269,12 @@ def kernels_cached() -> bool | None:
     """Whether numba's on-disk cache holds the path-tracing kernels for the current source
     (False: the first render of this process compiles them, 10-30 s); None if unknown."""
     try:
-        from . import path_kernels
+        from . import film_kernels, megakernel, wavefront
         from .bvh import native_available
 
-        loop = ((path_kernels.trace_paths,) if native_available() else
-                (path_kernels.shade, path_kernels.compact_rays))  # the kernels the default loop runs
-        return all(bool(k._cache._cache_file._load_index()) for k in (*loop, path_kernels.flush_paths))
+        loop = ((megakernel.trace_paths,) if native_available() else
+                (wavefront.shade, wavefront.compact_rays))  # the kernels the default loop runs
+        return all(bool(k._cache._cache_file._load_index()) for k in (*loop, film_kernels.flush_paths))
     except Exception:  # noqa: BLE001 - numba internals differ between versions
         return None
 

@@ -189,3 +189,18 @@ def cosine_power_lobe_inverse(w, exponent, axis):
     if phi < 0.0:
         phi += TWO_PI
     return u1, phi / TWO_PI
+
+
+@njit(cache=True)
+def sample_discrete(cdf, lo, hi, u):
+    """Index k in [lo, hi) drawn with probability cdf[k] - cdf[k - 1] (cdf[lo - 1] read as 0)
+    for u uniform in [0, 1): the first k with cdf[k] > u, by binary search, clamped to hi - 1
+    (pbrt's SampleDiscrete over a cumulative table; u at or past the last entry takes it)."""
+    hi = hi - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if cdf[mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
