@@ -36,31 +36,37 @@ def grid(x0, x1, y0, y1, z, nx, ny, u0=0.0, u1=1.0):
     return positions, uvs, np.array(indices, np.uint32)
 
 
-def write_gltf(path: Path, material: dict, images: list[np.ndarray], positions, uvs, indices) -> Path:
-    """One mesh, one primitive, one material; ``material`` may reference ``images[k]`` as texture k.
+def gltf_document(material: dict, images: list[np.ndarray], positions, uvs, indices, normals=None):
+    """(doc, blob): the JSON document and binary buffer of one mesh with one primitive and one
+    material (``material`` may reference ``images[k]`` as texture k), for :func:`save_gltf`.
 
-    ``.glb`` paths get a binary container (the geometry in its BIN chunk), others a ``.gltf``
-    with the buffer as a data URI.
+    Accessors: 0 POSITION, 1 TEXCOORD_0, 2 the uint32 indices, 3 NORMAL (when ``normals`` is
+    given). Tests that need a broken or unusual file edit ``doc`` (or the blob) before saving.
     """
-    path = Path(path)
     positions = np.asarray(positions, np.float32)
     uvs = np.asarray(uvs, np.float32)
     indices = np.asarray(indices, np.uint32)
-    blob = positions.tobytes() + uvs.tobytes() + indices.tobytes()
-    n_pos, n_uv = positions.nbytes, uvs.nbytes
+    parts = [positions, uvs, indices] + ([np.asarray(normals, np.float32)] if normals is not None else [])
+    views, offset = [], 0
+    for part in parts:
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": part.nbytes})
+        offset += part.nbytes
+    blob = b"".join(part.tobytes() for part in parts)
+    attributes = {"POSITION": 0, "TEXCOORD_0": 1}
+    accessors = [{"bufferView": 0, "componentType": 5126, "count": len(positions), "type": "VEC3",
+                  "min": positions.min(0).tolist(), "max": positions.max(0).tolist()},
+                 {"bufferView": 1, "componentType": 5126, "count": len(uvs), "type": "VEC2"},
+                 {"bufferView": 2, "componentType": 5125, "count": len(indices), "type": "SCALAR"}]
+    if normals is not None:
+        attributes["NORMAL"] = 3
+        accessors.append({"bufferView": 3, "componentType": 5126, "count": len(parts[3]), "type": "VEC3"})
     doc = {
         "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
-        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2,
-                                    "material": 0}]}],
+        "meshes": [{"primitives": [{"attributes": attributes, "indices": 2, "material": 0}]}],
         "materials": [material],
         "buffers": [{"byteLength": len(blob)}],
-        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": n_pos},
-                        {"buffer": 0, "byteOffset": n_pos, "byteLength": n_uv},
-                        {"buffer": 0, "byteOffset": n_pos + n_uv, "byteLength": indices.nbytes}],
-        "accessors": [{"bufferView": 0, "componentType": 5126, "count": len(positions), "type": "VEC3",
-                       "min": positions.min(0).tolist(), "max": positions.max(0).tolist()},
-                      {"bufferView": 1, "componentType": 5126, "count": len(uvs), "type": "VEC2"},
-                      {"bufferView": 2, "componentType": 5125, "count": len(indices), "type": "SCALAR"}],
+        "bufferViews": views,
+        "accessors": accessors,
     }
     if images:
         doc["images"] = [{"uri": png_data_uri(im)} for im in images]
@@ -68,6 +74,14 @@ def write_gltf(path: Path, material: dict, images: list[np.ndarray], positions, 
     used = {ext for ext in material.get("extensions", {})}
     if used:
         doc["extensionsUsed"] = sorted(used)
+    return doc, blob
+
+
+def save_gltf(path: Path, doc: dict, blob: bytes) -> Path:
+    """Write ``doc`` and ``blob``: ``.glb`` paths as a binary container (the buffer in its BIN
+    chunk), others as a ``.gltf`` with the buffer as a data URI."""
+    path = Path(path)
+    doc = json.loads(json.dumps(doc))  # a copy: the caller's document stays as it was
     if path.suffix.lower() == ".glb":
         text = json.dumps(doc).encode()
         text += b" " * (-len(text) % 4)
@@ -78,3 +92,9 @@ def write_gltf(path: Path, material: dict, images: list[np.ndarray], positions, 
         doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(blob).decode()
         path.write_text(json.dumps(doc))
     return path
+
+
+def write_gltf(path: Path, material: dict, images: list[np.ndarray], positions, uvs, indices,
+               normals=None) -> Path:
+    """One mesh, one primitive, one material (:func:`gltf_document`), written by :func:`save_gltf`."""
+    return save_gltf(path, *gltf_document(material, images, positions, uvs, indices, normals))
