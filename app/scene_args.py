@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from .cli import UsageError
 
-MAX_PIXELS = 1 << 26  # 8192 x 8192
 DEFAULT_UP = "0,1,0"
 DEFAULT_FOV = 45.0
 CLI_RESOLUTION = (512, 512)
@@ -43,6 +42,8 @@ def add_scene_arguments(p, *, views: bool = True, required: bool = True) -> None
 
 def parse_resolution(text: str | None):
     """'WxH' -> (W, H), or None for None."""
+    from tracer.scene import MAX_PIXELS  # the limit of scene files too (imported here: numba is slow to load)
+
     if text is None:
         return None
     try:
@@ -88,6 +89,14 @@ def load_from_args(args):
     camera_basis(view)  # validates the camera before anything is written
     print_notices(args, scene, view)
     return scene, view
+
+
+def resolution_origin(args, scene, view) -> str:
+    """What gave ``view`` (from :func:`load_from_args`) its resolution, as messages about it
+    name it: ``--res``, the scene file's field, or the default."""
+    if getattr(args, "res", None) is not None:
+        return "--res"
+    return scene.resolution_from.get(view.name, "the default resolution (--res to choose another)")
 
 
 def env_overrides(args) -> dict:

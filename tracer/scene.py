@@ -15,6 +15,39 @@ import numpy as np
 from . import lobes as L
 from .errors import SceneError
 
+# The most pixels a view may have (8192 x 8192); its buffers then take tens of GB.
+MAX_PIXELS = 1 << 26
+# The BVH stores vertices in float32: a coordinate beyond its range cannot be traced at all.
+MAX_COORDINATE = float(np.finfo(np.float32).max)
+# A triangle is degenerate when twice its area is at most this fraction of its longest edge
+# squared (a needle or a point, whatever its size); the test is scale-free, so a tiny lamp in a
+# large room stays.  Rounding in the cross product is about 1e-16 of that square.
+DEGENERATE_RATIO = 1e-12
+
+
+def degenerate_triangles(vertices: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangles of (T, 3, 3) ``vertices`` that have no usable normal (zero area
+    or a sliver thinner than DEGENERATE_RATIO of its longest edge)."""
+    v = np.asarray(vertices, np.float64)
+    e01, e02, e12 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], v[:, 2] - v[:, 1]
+    twice_area = np.linalg.norm(np.cross(e01, e02), axis=1)
+    longest = np.max(np.stack([np.einsum("ij,ij->i", e, e) for e in (e01, e02, e12)]), axis=0)
+    return twice_area <= DEGENERATE_RATIO * longest
+
+
+def check_coordinates(values: np.ndarray, where: str) -> None:
+    """Refuse coordinates that are not finite or lie beyond the BVH's float32 range."""
+    flat = np.asarray(values, np.float64).reshape(-1)
+    if flat.size == 0:
+        return
+    bad = ~np.isfinite(flat)
+    if np.any(bad):
+        raise SceneError(f"{where}: non-finite vertex coordinate {flat[bad][0]}")
+    largest = float(np.abs(flat).max())
+    if largest > MAX_COORDINATE:
+        raise SceneError(f"{where}: vertex coordinate {largest:.3g} beyond the largest the float32 BVH holds "
+                         f"({MAX_COORDINATE:.3g})")
+
 
 @dataclass
 class View:
@@ -93,6 +126,9 @@ class Scene:
     # One-line notices of what loading supplied ("views": the auto view, "light": the default sky),
     # printed by the command-line tools as "pic CMD: note: ..." lines.
     notices: dict[str, str] = field(default_factory=dict)
+    # Where each view's resolution was given ("scene.toml: views.main.resolution"), for messages
+    # about it; a view not listed has the loader's default.
+    resolution_from: dict[str, str] = field(default_factory=dict)
     _bvh: object = None
     _light_grid: object = None
 
@@ -104,6 +140,7 @@ class Scene:
             raise SceneError(f"{where}: geometry: no triangles")
         if not np.all(np.isfinite(v)):
             raise SceneError(f"{where}: geometry: non-finite vertex coordinates")
+        check_coordinates(v, f"{where}: geometry")
         self.tri_vertices = v
         self.tri_normals = np.ascontiguousarray(self.tri_normals, dtype=np.float64)
         self.tri_uvs = np.ascontiguousarray(self.tri_uvs, dtype=np.float64)
@@ -121,7 +158,7 @@ class Scene:
         self.extent = float(np.max(hi - lo)) or 1.0
         self.radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
         # Degenerate triangles would give NaN normals: loaders drop them; refuse any left.
-        if np.any(length <= 1e-12 * self.extent**2):
+        if np.any(degenerate_triangles(v)):
             raise SceneError(f"{where}: geometry: degenerate (zero-area) triangles remain")
         self.tri_geo_normal = cross / length[:, None]
         self.tri_area = 0.5 * length

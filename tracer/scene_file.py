@@ -20,7 +20,7 @@ from .errors import SceneError
 from .mesh_io import MaterialSpec, MeshData, face_normals, load_mesh
 from .framing import AUTO_VIEW, auto_view
 from .framing import describe as framing_description
-from .scene import Scene, View
+from .scene import MAX_COORDINATE, MAX_PIXELS, Scene, View, check_coordinates, degenerate_triangles
 from .textures import TextureTable
 
 log = logging.getLogger("tracer.scene")
@@ -30,6 +30,9 @@ SCENES = ASSETS / "scenes"
 MESH_SUFFIXES = (".obj", ".gltf", ".glb")
 DEFAULT_RESOLUTION = (512, 512)
 CYLINDER_SEGMENTS = 16
+# Four triangles per segment: 10000 segments are 40000 triangles (about 8 MB of geometry), and
+# the polygon then differs from the circle by under 5e-8 of the radius.
+CYLINDER_MAX_SEGMENTS = 10000
 
 TOP_LEVEL_FIELDS = {"name", "metric", "environment", "environment_map", "resolution", "materials", "meshes",
                     "quads", "boxes", "cylinders", "views"}
@@ -140,6 +143,9 @@ def _resolution(value, where: str) -> tuple[int, int]:
     width, height = int(value[0]), int(value[1])
     if width <= 0 or height <= 0:
         raise SceneError(f"{where}: must be positive, got {width}x{height}")
+    if width * height > MAX_PIXELS:
+        raise SceneError(f"{where}: {width}x{height} is {width * height:,} pixels, above the limit of "
+                         f"{MAX_PIXELS:,} (8192x8192)")
     return width, height
 
 
@@ -273,6 +279,7 @@ class _Builder:
         return self.index[name]
 
     def add(self, vertices, normals, uvs, material, source: str) -> None:
+        check_coordinates(vertices, source)
         self.vertices.append(np.asarray(vertices, np.float64).reshape(-1, 3, 3))
         self.normals.append(np.asarray(normals, np.float64).reshape(-1, 3, 3))
         self.uvs.append(np.asarray(uvs, np.float64).reshape(-1, 3, 2))
@@ -281,6 +288,18 @@ class _Builder:
             material = np.full(self.vertices[-1].shape[0], material[0], np.int32)
         self.material.append(material)
         self.source.append(source)
+
+    def _warn_dropped(self, part: int, material: np.ndarray) -> None:
+        """The warning for the degenerate triangles dropped from one part; those of emissive
+        materials are named, since their light is lost with them."""
+        count = len(material)
+        text = f"dropped {count} degenerate (zero-area) triangle{'' if count == 1 else 's'}"
+        emissive = [k for k in np.unique(material) if np.any(self.specs[k].emission > 0)]
+        if emissive:
+            lost = int(np.count_nonzero(np.isin(material, emissive)))
+            names = ", ".join(self.names[k] for k in emissive)
+            text += f"; {lost} of them emissive (material {names}): their light is lost"
+        log.warning("%s: %s", self.source[part], text)
 
     def build(self, name: str, where: str, views: dict[str, View], environment: np.ndarray, metric: str,
               path: Path | None) -> Scene:
@@ -291,16 +310,11 @@ class _Builder:
         uvs = np.concatenate(self.uvs)
         material = np.concatenate(self.material)
         part = np.concatenate([np.full(v.shape[0], i) for i, v in enumerate(self.vertices)])
-        # Same zero-area test as Scene.finalize(), so nothing it would refuse survives.
-        lo, hi = vertices.reshape(-1, 3).min(0), vertices.reshape(-1, 3).max(0)
-        extent = float(np.max(hi - lo)) or 1.0
-        cross = np.cross(vertices[:, 1] - vertices[:, 0], vertices[:, 2] - vertices[:, 0])
-        degenerate = np.linalg.norm(cross, axis=1) <= 1e-12 * extent**2
+        # Same test as Scene.finalize(), so nothing it would refuse survives.
+        degenerate = degenerate_triangles(vertices)
         if np.any(degenerate):
             for i in np.unique(part[degenerate]):
-                count = int(np.count_nonzero(degenerate & (part == i)))
-                log.warning("%s: dropped %d degenerate (zero-area) triangle%s", self.source[i], count,
-                            "" if count == 1 else "s")
+                self._warn_dropped(i, material[degenerate & (part == i)])
             keep = ~degenerate
             vertices, normals, uvs, material = vertices[keep], normals[keep], uvs[keep], material[keep]
         textures = TextureTable()
@@ -342,10 +356,20 @@ def _transform(table, where: str) -> np.ndarray:
     return m
 
 
-def _apply_transform(mesh: MeshData, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _apply_transform(mesh: MeshData, m: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh moved by ``m`` (a transform of ``_transform``, checked there); ``where`` names the
+    transform for errors."""
     linear = m[:3, :3]
-    vertices = mesh.vertices @ linear.T + m[:3, 3]
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused just below
+        vertices = mesh.vertices @ linear.T + m[:3, 3]
+    largest = float(np.max(np.abs(vertices))) if np.all(np.isfinite(vertices)) else math.inf
+    if largest > MAX_COORDINATE:
+        raise SceneError(f"{where} puts vertices at {largest:.3g}, beyond the largest coordinate the float32 "
+                         f"BVH holds ({MAX_COORDINATE:.3g})")
     normals = mesh.normals @ np.linalg.inv(linear)  # inverse transpose, applied to row vectors
+    # Unit length again: a large scale would shrink them below the length finalize() trusts.
+    length = np.linalg.norm(normals, axis=2, keepdims=True)
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     uvs = mesh.uvs
     if np.linalg.det(linear) < 0:  # mirroring flips the winding; restore it
         vertices, normals, uvs = vertices[:, ::-1], normals[:, ::-1], uvs[:, ::-1]
@@ -389,19 +413,25 @@ def _cylinder_triangles(base: np.ndarray, top: np.ndarray, radius: float, segmen
     radial = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v  # (segments + 1, 3), last = first
     ring0 = base + radius * radial
     ring1 = top + radius * radial
-    tris, norms, uvs = [], [], []
-    for k in range(segments):
-        a, b = k, k + 1
-        # Counter-clockwise seen from outside: u x v = w, so going round by increasing angle.
-        tris += [[ring0[a], ring0[b], ring1[b]], [ring0[a], ring1[b], ring1[a]]]
-        norms += [[radial[a], radial[b], radial[b]], [radial[a], radial[b], radial[a]]]
-        s0, s1 = k / segments, (k + 1) / segments
-        uvs += [[[s0, 0], [s1, 0], [s1, 1]], [[s0, 0], [s1, 1], [s0, 1]]]
-        if caps:
-            tris += [[top, ring1[a], ring1[b]], [base, ring0[b], ring0[a]]]
-            norms += [[w, w, w], [-w, -w, -w]]
-            uvs += [[[0.5, 0.5], [0.5, 0.5], [0.5, 0.5]]] * 2
-    return np.array(tris), np.array(norms), np.array(uvs, dtype=np.float64)
+    a, b = np.arange(segments), np.arange(1, segments + 1)  # each segment's corners, by increasing angle
+    ones = np.ones((segments, 3))
+    uv_a0, uv_b0 = np.stack([a / segments, 0 * a], 1), np.stack([b / segments, 0 * b], 1)
+    uv_a1, uv_b1 = uv_a0 + [0, 1], uv_b0 + [0, 1]
+    # Per segment, counter-clockwise seen from outside (u x v = w): two side triangles, then the caps.
+    tris = [(ring0[a], ring0[b], ring1[b]), (ring0[a], ring1[b], ring1[a])]
+    norms = [(radial[a], radial[b], radial[b]), (radial[a], radial[b], radial[a])]
+    uvs = [(uv_a0, uv_b0, uv_b1), (uv_a0, uv_b1, uv_a1)]
+    if caps:
+        tris += [(top * ones, ring1[a], ring1[b]), (base * ones, ring0[b], ring0[a])]
+        norms += [(w * ones,) * 3, (-w * ones,) * 3]
+        uvs += [(np.full((segments, 2), 0.5),) * 3] * 2
+    return tuple(_segment_by_segment(parts) for parts in (tris, norms, uvs))
+
+
+def _segment_by_segment(triangles: list[tuple[np.ndarray, ...]]) -> np.ndarray:
+    """Triangles given as corner arrays ((segments, k) each, three per triangle) -> one
+    (segments * len(triangles), 3, k) array, the triangles of segment 0 first, in the order listed."""
+    return np.stack([np.stack(corners, 1) for corners in triangles], 1).reshape(-1, 3, triangles[0][0].shape[-1])
 
 
 def _material_ref(table: dict, builder: _Builder, defined: set[str], where: str) -> int:
@@ -418,14 +448,16 @@ def _uv_scale(table: dict, where: str) -> np.ndarray:
     return np.array([_number(x, f"{where}.uv_scale", positive=True) for x in value])
 
 
-def _add_mesh(builder: _Builder, path: Path, where: str, matrix: np.ndarray | None, override: int | None) -> None:
-    """Add a mesh file's triangles; its own materials are added once per file (named ``stem/material``)."""
+def _add_mesh(builder: _Builder, path: Path, where: str, matrix: np.ndarray | None, override: int | None,
+              transform_where: str = "") -> None:
+    """Add a mesh file's triangles; its own materials are added once per file (named ``stem/material``).
+    ``transform_where`` names ``matrix`` (the file and field) for errors."""
     key = path.resolve()
     if key not in builder.mesh_cache:
         builder.mesh_cache[key] = (load_mesh(path, where), None)
     mesh, global_index = builder.mesh_cache[key]
     vertices, normals, uvs = (mesh.vertices, mesh.normals, mesh.uvs) if matrix is None \
-        else _apply_transform(mesh, matrix)
+        else _apply_transform(mesh, matrix, transform_where)
     if override is not None:
         material = np.full(len(vertices), override, np.int32)
     else:
@@ -493,8 +525,9 @@ def _load_toml(path: Path) -> tuple[_Builder, dict, str]:
         if np.linalg.norm(top - base) <= 0:
             raise SceneError(f"{where}.top: equals base")
         segments = table.get("segments", CYLINDER_SEGMENTS)
-        if not isinstance(segments, int) or isinstance(segments, bool) or segments < 3:
-            raise SceneError(f"{where}.segments: expected an integer >= 3, got {segments!r}")
+        if not isinstance(segments, int) or isinstance(segments, bool) or not 3 <= segments <= CYLINDER_MAX_SEGMENTS:
+            raise SceneError(f"{where}.segments: expected an integer from 3 to {CYLINDER_MAX_SEGMENTS}, "
+                             f"got {segments!r}")
         caps = table.get("caps", True)
         if not isinstance(caps, bool):
             raise SceneError(f"{where}.caps: expected true or false, got {caps!r}")
@@ -509,13 +542,19 @@ def _load_toml(path: Path) -> tuple[_Builder, dict, str]:
         mesh_path = base_dir / relative
         if not mesh_path.is_file():
             raise SceneError(f"{where}.path: file not found: {relative}")
-        matrix = _transform(table["transform"], f"{where}.transform") if "transform" in table else None
+        matrix, transform_where = None, ""
+        if "transform" in table:
+            matrix = _transform(table["transform"], f"{where}.transform")
+            transform_where = f"{where}.transform: " + ", ".join(f"{k} {v}" for k, v in table["transform"].items())
         override = _material_ref(table, builder, defined, where) if "material" in table else None
-        _add_mesh(builder, mesh_path, f"{where}.path", matrix, override)
+        _add_mesh(builder, mesh_path, f"{where}.path", matrix, override, transform_where)
     return builder, doc, shown
 
 
-def _toml_views(doc: dict, shown: str, resolution: tuple[int, int]) -> dict[str, View]:
+def _toml_views(doc: dict, shown: str, resolution: tuple[int, int], resolution_from: dict[str, str],
+                default_from: str | None) -> dict[str, View]:
+    """The file's views; ``resolution_from`` gets the field that gave each view's resolution
+    (``default_from``, the file's top-level ``resolution``, for those without their own)."""
     views: dict[str, View] = {}
     for name, table in _table(doc.get("views", {}), f"{shown}: views").items():
         where = f"{shown}: views.{name}"
@@ -523,6 +562,9 @@ def _toml_views(doc: dict, shown: str, resolution: tuple[int, int]) -> dict[str,
         _check_fields(table, VIEW_FIELDS, {"eye", "look_at", "fov"}, where)
         width, height = _resolution(table["resolution"], f"{where}.resolution") if "resolution" in table \
             else resolution
+        origin = f"{where}.resolution" if "resolution" in table else default_from
+        if origin is not None:
+            resolution_from[name] = origin
         view = View(name, _vec3(table["eye"], f"{where}.eye"), _vec3(table["look_at"], f"{where}.look_at"),
                     _vec3(table.get("up", [0.0, 1.0, 0.0]), f"{where}.up"), table["fov"], width, height)
         views[name] = validate_view(view, where)
@@ -577,11 +619,14 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
     if resolution is not None:
         resolution = _resolution(list(resolution), f"{shown}: resolution (argument)")
     map_spec = None  # (path, scale, rotate, where, shown)
+    resolution_from: dict[str, str] = {}
+    default_from = None  # the field that gave the default resolution (None: DEFAULT_RESOLUTION)
     if path.suffix.lower() == ".toml":
         builder, doc, shown = _load_toml(path)
         default_res = _resolution(doc["resolution"], f"{shown}: resolution") if "resolution" in doc \
             else DEFAULT_RESOLUTION
-        scene_views = _toml_views(doc, shown, default_res)
+        default_from = f"{shown}: resolution" if "resolution" in doc else None
+        scene_views = _toml_views(doc, shown, default_res, resolution_from, default_from)
         name = _string(doc.get("name", path.stem), f"{shown}: name")
         metric = _string(doc.get("metric", "office"), f"{shown}: metric")
         environment = _rgb(doc.get("environment", 0.0), f"{shown}: environment")
@@ -596,8 +641,11 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
         default_res = DEFAULT_RESOLUTION
     for view_name, view in (views or {}).items():
         scene_views[view_name] = validate_view(view, f"{shown}: views.{view_name}")
+        resolution_from.pop(view_name, None)
     if resolution is not None:
         scene_views = {k: v.with_resolution(*resolution) for k, v in scene_views.items()}
+        resolution_from = {k: "resolution (argument)" for k in scene_views}
+        default_from = "resolution (argument)"
     # Environment overrides (the command line's --env / --env-map / --env-scale / --env-rotate).
     if env is not None and env_map is not None:
         raise SceneError("--env and --env-map: give one environment, not both")
@@ -614,6 +662,7 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
         map_spec = (file, scale if env_scale is None else _number(env_scale, "--env-scale", minimum=0.0),
                     rotate if env_rotate is None else _number(env_rotate, "--env-rotate"), where_map, shown_map)
     scene = builder.build(name, shown, scene_views, environment, metric, path)
+    scene.resolution_from = resolution_from
     if map_spec is not None:
         file, scale, rotate, where_map, shown_map = map_spec
         scene.set_environment(Environment.from_map(file, scale=scale, rotate_deg=rotate, where=where_map,
@@ -626,6 +675,8 @@ def load_scene(source: str | Path, *, views: dict[str, View] | None = None,
     if not scene.views:
         width, height = resolution or default_res
         scene.views[AUTO_VIEW] = auto_view(scene, width, height)
+        if default_from is not None:
+            resolution_from[AUTO_VIEW] = default_from
         scene.notices["views"] = f"{shown} has no views; using view {AUTO_VIEW!r}, {framing_description()}"
         log.info("%s", scene.notices["views"])
     return scene

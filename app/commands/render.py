@@ -12,6 +12,7 @@ import numpy as np
 from ..cli import UsageError
 from ..imageio import auto_exposure, write_exr, write_png
 from ..scene_args import add_scene_arguments, load_from_args, parse_resolution  # noqa: F401 (re-exported)
+from ..scene_args import resolution_origin
 from ..tracer_args import add_path_arguments, check_path_arguments
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
@@ -91,7 +92,8 @@ def parse_spp(values) -> dict[str, int]:
 
 
 def check_memory(view, components, flag: str = "--res") -> None:
-    """Refuse a render whose buffers would not fit in the memory the machine has available."""
+    """Refuse a render whose buffers would not fit in the memory the machine has available;
+    ``flag`` names what gave the resolution (``scene_args.resolution_origin``)."""
     from tracer.render import available_memory, estimate_memory
 
     need = estimate_memory(view.width, view.height, components)
@@ -126,7 +128,7 @@ def run(args) -> int:
         if not args.quiet:
             print(f"pic render: note: {scene.name} has no {why}; rendering {', '.join(comps)}",
                   file=sys.stderr)
-    check_memory(view, comps)
+    check_memory(view, comps, resolution_origin(args, scene, view))
     with OutputDir(args.out, "render", force=args.force) as out:
         if not args.quiet and kernels_cached() is False:
             print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
