@@ -34,6 +34,7 @@ import numpy as np
 
 from . import lobes as L
 from .errors import SceneError
+from .scene import check_coordinates
 
 log = logging.getLogger("tracer.scene")
 
@@ -234,7 +235,7 @@ def read_mtl(path: Path) -> dict[str, dict[str, object]]:
 
     where = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
+        text = Path(path).read_text(encoding="utf-8-sig", errors="replace")  # -sig: a byte-order mark is no text
     except OSError as exc:
         raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
     blender = _written_by_blender(text)
@@ -531,7 +532,7 @@ def load_obj(path: Path) -> MeshData:
     path = Path(path)
     where = str(path)
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        text = path.read_text(encoding="utf-8-sig", errors="replace")  # -sig: a byte-order mark is no text
     except OSError as exc:
         raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
     text = _obj_text(text.replace("\r\n", "\n").replace("\\\n", " "))
@@ -582,17 +583,21 @@ def load_obj(path: Path) -> MeshData:
     for _, name, geom in parts:
         vertices = np.asarray(geom.vertices, np.float64)
         faces = np.asarray(geom.faces, np.int64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:  # trimesh cuts every vertex to the shortest v statement
+            k, statement = _first_short_vertex(text)
+            raise SceneError(f"{where}: vertices: vertex {k} ('v {statement}') has {len(statement.split())} "
+                             "coordinates; expected x y z")
         if not np.all(np.isfinite(vertices)):
             raise SceneError(f"{where}: vertices: non-finite coordinates in vertex {_first_bad_vertex(text)}")
+        check_coordinates(vertices, f"{where}: vertices")
         tri = vertices[faces]
         tri_n = face_normals(tri)
         if "vertex_normals" in geom._cache:  # normals from the file (trimesh caches those it read)
             file_n = np.asarray(geom.vertex_normals, np.float64)[faces]
             usable = np.all(np.isfinite(file_n), axis=2) & (np.linalg.norm(file_n, axis=2) > 0)
             tri_n[usable] = file_n[usable]
-        uv = getattr(geom.visual, "uv", None)
-        tri_uv = np.asarray(uv, np.float64)[faces] if uv is not None and len(uv) == len(vertices) \
-            else np.zeros(faces.shape + (2,))
+        uv = _obj_uvs(getattr(geom.visual, "uv", None), text, where)
+        tri_uv = uv[faces] if uv is not None and len(uv) == len(vertices) else np.zeros(faces.shape + (2,))
         if name not in spec_of:
             spec_of[name] = len(specs)
             if name is None:
@@ -614,6 +619,33 @@ def load_obj(path: Path) -> MeshData:
         uvs.append(tri_uv)
         mats.append(np.full(len(faces), k, np.int64))
     return MeshData(np.concatenate(verts), np.concatenate(norms), np.concatenate(uvs), np.concatenate(mats), specs)
+
+
+def _obj_uvs(uv, text: str, where: str) -> np.ndarray | None:
+    """trimesh's uvs of an OBJ part as (n, 2): ``vt u`` alone means v = 0.  trimesh cuts every
+    uv to the shortest ``vt`` statement, so a file that mixes ``vt u`` and ``vt u v`` cannot be
+    read back exactly and is refused."""
+    if uv is None:
+        return None
+    uv = np.asarray(uv, np.float64)
+    uv = uv.reshape(len(uv), -1) if uv.ndim != 2 else uv
+    if uv.shape[1] >= 2:
+        return uv[:, :2]
+    counts = [len(rest.split()) for rest in _statements(text, "vt")]
+    if max(counts, default=1) > 1:
+        k = next(i for i, n in enumerate(counts, start=1) if n < 2)
+        raise SceneError(f"{where}: texture coordinates: vt {k} has only u while others have u v; give both "
+                         "in every vt statement")
+    return np.concatenate([uv[:, :1], np.zeros((len(uv), 1))], axis=1)
+
+
+def _first_short_vertex(text: str) -> tuple[int, str]:
+    """(1-based number, rest of the line) of the first ``v`` statement with fewer than three
+    coordinates ((0, "") if none)."""
+    for k, statement in enumerate(_statements(text, "v"), start=1):
+        if len(statement.split()) < 3:
+            return k, statement
+    return 0, ""
 
 
 def _first_bad_vertex(text: str) -> int:
@@ -700,8 +732,11 @@ def gltf_material(material, index: int, path: Path, header: dict | None = None) 
 
     from .textures import image_to_linear, image_values, resample
 
+    if header is None:  # not one of the file's materials (trimesh's own for a primitive without one)
+        name = getattr(material, "name", None) or "default"
+    else:  # the file's name; an unnamed material is known by its index (trimesh's name is the loader's tag)
+        name = header.get("name") if isinstance(header.get("name"), str) and header["name"] else f"materials[{index}]"
     header = header or {}
-    name = header.get("name") or getattr(material, "name", None) or f"material{index}"
     where = f"{path}: materials[{index}]"
     spec = MaterialSpec(name=name)
     if not isinstance(material, PBRMaterial):
@@ -778,6 +813,172 @@ def gltf_material(material, index: int, path: Path, header: dict | None = None) 
 _GLB_MAGIC = b"glTF"
 _GLB_JSON = 0x4E4F534A
 _MATERIAL_TAG = "__tracer_material_{}__"
+_MESH_TAG = "__tracer_mesh_{}__"
+_MESH_TAG_PATTERN = re.compile(r"__tracer_mesh_(\d+)__(?:_(\d+))?$")
+
+# glTF 2.0 accessor component types and element types; indices must be unsigned integers.
+_GLTF_COMPONENT_TYPES = {5120: "BYTE", 5121: "UNSIGNED_BYTE", 5122: "SHORT", 5123: "UNSIGNED_SHORT",
+                         5125: "UNSIGNED_INT", 5126: "FLOAT"}
+_GLTF_INDEX_TYPES = (5121, 5123, 5125)
+_GLTF_ELEMENT_TYPES = ("SCALAR", "VEC2", "VEC3", "VEC4", "MAT2", "MAT3", "MAT4")
+# Primitive modes trimesh reads (points, lines, triangles, strips), each under its own name.
+_GLTF_READ_MODES = (0, 1, 4, 5)
+# A node's 3x3 part is singular when |det| is at most this fraction of the product of its
+# column lengths (Hadamard's bound: 1 for a rotation times any scale).
+GLTF_SINGULAR_RATIO = 1e-12
+
+
+def _json_numbers(value, count: int) -> np.ndarray | None:
+    """``value`` as ``count`` finite float64 numbers, or None when it is anything else."""
+    if not isinstance(value, list) or len(value) != count or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return None
+    numbers = np.array(value, np.float64)
+    return numbers if np.all(np.isfinite(numbers)) else None
+
+
+def _singular(linear: np.ndarray) -> bool:
+    """Whether a 3x3 matrix collapses space (relative to its size, see GLTF_SINGULAR_RATIO)."""
+    if not np.all(np.isfinite(linear)):
+        return True
+    columns = np.linalg.norm(linear, axis=0)
+    if not np.all(columns > 0) or not np.all(np.isfinite(columns)):
+        return True
+    return abs(float(np.linalg.det(linear / columns))) <= GLTF_SINGULAR_RATIO
+
+
+def _gltf_index(value, length: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < length
+
+
+def _validate_gltf_accessors(doc: dict, where: str) -> list[dict]:
+    accessors = doc.get("accessors", [])
+    if not isinstance(accessors, list) or not all(isinstance(a, dict) for a in accessors):
+        raise SceneError(f"{where}: accessors: expected an array of objects")
+    for i, accessor in enumerate(accessors):
+        at = f"{where}: accessors[{i}]"
+        count = accessor.get("count")
+        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
+            raise SceneError(f"{at}.count: expected an integer >= 1, got {count!r}")
+        if accessor.get("componentType") not in _GLTF_COMPONENT_TYPES:
+            raise SceneError(f"{at}.componentType: unknown component type {accessor.get('componentType')!r}")
+        if accessor.get("type") not in _GLTF_ELEMENT_TYPES:
+            raise SceneError(f"{at}.type: unknown type {accessor.get('type')!r}")
+    return accessors
+
+
+def _validate_gltf_meshes(doc: dict, accessors: list[dict], where: str) -> None:
+    meshes = doc.get("meshes", [])
+    if not isinstance(meshes, list) or not all(isinstance(m, dict) for m in meshes):
+        raise SceneError(f"{where}: meshes: expected an array of objects")
+    for i, mesh in enumerate(meshes):
+        primitives = mesh.get("primitives")
+        if not isinstance(primitives, list) or not all(isinstance(p, dict) for p in primitives):
+            raise SceneError(f"{where}: meshes[{i}].primitives: expected an array of objects")
+        for j, primitive in enumerate(primitives):
+            at = f"{where}: meshes[{i}].primitives[{j}]"
+            attributes = primitive.get("attributes")
+            if not isinstance(attributes, dict) or "POSITION" not in attributes:
+                raise SceneError(f"{at}.attributes: no POSITION")
+            for name, index in attributes.items():
+                if not _gltf_index(index, len(accessors)):
+                    raise SceneError(f"{at}.attributes.{name}: accessor {index!r} does not exist "
+                                     f"({len(accessors)} accessors)")
+            count = accessors[attributes["POSITION"]]["count"]
+            for name, index in attributes.items():
+                if accessors[index]["count"] != count:
+                    raise SceneError(f"{at}.attributes.{name}: accessor {index} has {accessors[index]['count']} "
+                                     f"elements, POSITION has {count} (they must agree)")
+            if "indices" not in primitive:
+                continue
+            index = primitive["indices"]
+            if not _gltf_index(index, len(accessors)):
+                raise SceneError(f"{at}.indices: accessor {index!r} does not exist ({len(accessors)} accessors)")
+            accessor = accessors[index]
+            if accessor["componentType"] not in _GLTF_INDEX_TYPES or accessor["type"] != "SCALAR":
+                raise SceneError(f"{at}.indices: accessor {index} holds {accessor['type']} of "
+                                 f"{_GLTF_COMPONENT_TYPES[accessor['componentType']]}; indices must be SCALAR "
+                                 "UNSIGNED_BYTE, UNSIGNED_SHORT or UNSIGNED_INT")
+
+
+def _validate_gltf_nodes(doc: dict, where: str) -> None:
+    """The node hierarchy is a forest (glTF: each node has at most one parent, no cycles), and
+    every node above a mesh has a finite, invertible transform."""
+    nodes = doc.get("nodes", [])
+    if not isinstance(nodes, list) or not all(isinstance(n, dict) for n in nodes):
+        raise SceneError(f"{where}: nodes: expected an array of objects")
+    parent: dict[int, int] = {}
+    for i, node in enumerate(nodes):
+        children = node.get("children", [])
+        if not isinstance(children, list) or not all(_gltf_index(c, len(nodes)) for c in children):
+            raise SceneError(f"{where}: nodes[{i}].children: expected indices of nodes (0 to {len(nodes) - 1}), "
+                             f"got {children!r}")
+        for child in children:
+            if child in parent or child == i:
+                other = parent.get(child, i)
+                raise SceneError(f"{where}: nodes[{i}].children: node {child} already is a child of node {other} "
+                                 "(glTF nodes form trees: one parent each, no cycles)")
+            parent[child] = i
+    for i in range(len(nodes)):  # a cycle of parents never reaches a root
+        seen, k = {i}, i
+        while k in parent:
+            k = parent[k]
+            if k in seen:
+                raise SceneError(f"{where}: nodes[{k}].children: the node hierarchy has a cycle through node {k}")
+            seen.add(k)
+    for s, scene in enumerate(doc.get("scenes", []) if isinstance(doc.get("scenes"), list) else []):
+        roots = scene.get("nodes", []) if isinstance(scene, dict) else None
+        if not isinstance(roots, list) or not all(_gltf_index(r, len(nodes)) for r in roots):
+            raise SceneError(f"{where}: scenes[{s}].nodes: expected indices of nodes, got {roots!r}")
+    above_mesh = set()
+    for i, node in enumerate(nodes):
+        if "mesh" in node:
+            k = i
+            above_mesh.add(k)
+            while k in parent:
+                k = parent[k]
+                above_mesh.add(k)
+    for i in sorted(above_mesh):
+        _validate_gltf_transform(nodes[i], f"{where}: nodes[{i}]")
+
+
+def _validate_gltf_transform(node: dict, where: str) -> None:
+    for key, count in (("matrix", 16), ("translation", 3), ("rotation", 4), ("scale", 3)):
+        if key in node and _json_numbers(node[key], count) is None:
+            raise SceneError(f"{where}.{key}: expected {count} finite numbers, got {node[key]!r}")
+    if "matrix" in node and _singular(np.array(node["matrix"], np.float64).reshape(4, 4).T[:3, :3]):
+        raise SceneError(f"{where}.matrix: {node['matrix']} is singular: it collapses the node's meshes")
+    if "scale" in node and np.any(np.array(node["scale"], np.float64) == 0):
+        raise SceneError(f"{where}.scale: {node['scale']} has a zero factor: it collapses the node's meshes")
+    if "rotation" in node and not np.any(np.array(node["rotation"], np.float64)):
+        raise SceneError(f"{where}.rotation: [0, 0, 0, 0] is no rotation (a unit quaternion x, y, z, w)")
+
+
+def _validate_gltf(doc: dict, where: str) -> None:
+    """Refuse what trimesh would read wrongly or fail on deep inside (one line naming the field)."""
+    if not isinstance(doc, dict):
+        raise SceneError(f"{where}: cannot read glTF: the JSON document is not an object")
+    accessors = _validate_gltf_accessors(doc, where)
+    _validate_gltf_meshes(doc, accessors, where)
+    _validate_gltf_nodes(doc, where)
+
+
+def _check_gltf_indices(faces: np.ndarray, vertex_count: int, where: str) -> None:
+    if faces.size and (faces.min() < 0 or faces.max() >= vertex_count):
+        bad = int(faces.max()) if faces.max() >= vertex_count else int(faces.min())
+        raise SceneError(f"{where}: vertex index {bad} out of range (the primitive has {vertex_count} vertices)")
+
+
+def _gltf_mesh_label(doc: dict, geometry_name: str) -> str:
+    """``meshes[i].primitives[j] (name)`` of a trimesh geometry name from the tagged copy."""
+    match = _MESH_TAG_PATTERN.match(str(geometry_name))
+    if match is None:
+        return f"mesh {geometry_name}"
+    i, k = int(match.group(1)), int(match.group(2) or 0)
+    mesh = doc["meshes"][i]
+    read = [j for j, p in enumerate(mesh["primitives"]) if p.get("mode", 4) in _GLTF_READ_MODES]
+    label = f"meshes[{i}].primitives[{read[k]}]" if k < len(read) else f"meshes[{i}]"
+    return f"{label} ({mesh['name']})" if isinstance(mesh.get("name"), str) and mesh["name"] else label
 
 
 def _gltf_header(path: Path, data: bytes) -> tuple[dict, bytes | None]:
@@ -796,10 +997,12 @@ def _gltf_header(path: Path, data: bytes) -> tuple[dict, bytes | None]:
 
 
 def _tagged_copy(doc: dict, rest: bytes | None) -> bytes:
-    """The file with every material renamed to a tag of its index, so that trimesh's material
-    objects can be matched to the JSON objects exactly (names may be missing or repeated)."""
+    """The file with every material and mesh renamed to a tag of its index, so that trimesh's
+    material and geometry objects can be matched to the JSON objects exactly (names may be
+    missing or repeated)."""
     doc = dict(doc)
     doc["materials"] = [dict(m, name=_MATERIAL_TAG.format(i)) for i, m in enumerate(doc.get("materials", []))]
+    doc["meshes"] = [dict(m, name=_MESH_TAG.format(i)) for i, m in enumerate(doc.get("meshes", []))]
     text = json.dumps(doc).encode("utf-8")
     if rest is None:
         return text
@@ -822,6 +1025,7 @@ def load_gltf(path: Path) -> MeshData:
     except OSError as exc:
         raise SceneError(f"{where}: cannot read {path}: {exc.strerror}") from None
     doc, rest = _gltf_header(path, data)
+    _validate_gltf(doc, where)
     header_materials = doc.get("materials", []) if isinstance(doc.get("materials"), list) else []
     try:
         loaded = trimesh.load(io.BytesIO(_tagged_copy(doc, rest)), file_type="glb" if rest is not None else "gltf",
@@ -837,18 +1041,27 @@ def load_gltf(path: Path) -> MeshData:
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             log.warning("%s: node %s holds no triangles; skipped", where, node)
             continue
+        mesh_label = _gltf_mesh_label(doc, geom_name)
         vertices = np.asarray(geom.vertices, dtype=np.float64)
         faces = np.asarray(geom.faces, dtype=np.int64)
         if not np.all(np.isfinite(vertices)):
-            raise SceneError(f"{where}: vertices: non-finite coordinates in mesh {geom_name}")
+            raise SceneError(f"{where}: vertices: non-finite coordinates in {mesh_label}")
+        _check_gltf_indices(faces, len(vertices), f"{where}: {mesh_label}.indices")
         # Normals only when the file has them ("vertex_normals" cached at load); else face normals.
         file_normals = np.asarray(geom.vertex_normals, dtype=np.float64) if "vertex_normals" in geom._cache else None
         m = np.asarray(transform, dtype=np.float64)
-        world = vertices @ m[:3, :3].T + m[:3, 3]
+        if _singular(m[:3, :3]):  # each node's own transform was checked; their product may still under/overflow
+            raise SceneError(f"{where}: node {node}: its transform, times those of the nodes above it, is "
+                             f"singular or not finite: it collapses {mesh_label}")
+        with np.errstate(over="ignore", invalid="ignore"):  # refused just below
+            world = vertices @ m[:3, :3].T + m[:3, 3]
+        check_coordinates(world, f"{where}: node {node}: {mesh_label} after the node transforms")
         tri = world[faces]
         if file_normals is not None:
             normal_matrix = np.linalg.inv(m[:3, :3]).T
-            tri_n = (file_normals @ normal_matrix.T)[faces]
+            normals = file_normals @ normal_matrix.T
+            length = np.linalg.norm(normals, axis=1, keepdims=True)  # unit again after a scaling node
+            tri_n = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)[faces]
         else:
             tri_n = face_normals(tri)
         uv = getattr(geom.visual, "uv", None)
