@@ -53,8 +53,8 @@ def test_the_same_room_at_the_edges_of_the_range_renders_the_same(unit, scale, o
 
 
 @pytest.mark.parametrize("scale,offset,needle", [
-    (MAX_COORDINATE * 100, 0.0, "coordinates reach"),
-    (1e30, 0.0, "coordinates reach"),
+    (MAX_COORDINATE * 100, 0.0, "is beyond"),
+    (1e30, 0.0, "is beyond"),
     (MIN_EXTENT / 100, 0.0, "at least"),
     (1e-3, 1e8, "from the origin"),  # a 1 mm part 1e8 units from the origin
     (1.0, MAX_OFFSET * 10, "from the origin"),

@@ -25,6 +25,37 @@ MAX_OFFSET = 1e4  # the largest |coordinate| over the bounding box's largest sid
 # Radiance per channel of emitters and the environment: squares and sums of samples, and the
 # float32 images and variances written from them, stay finite with a wide margin.
 MAX_RADIANCE = 1e12
+# The most pixels a view may have (8192 x 8192); its buffers then take tens of GB.
+MAX_PIXELS = 1 << 26
+# A triangle is degenerate when twice its area is at most this fraction of its longest edge
+# squared (a needle or a point, whatever its size); the test is scale-free, so a tiny lamp in a
+# large room stays.  Rounding in the cross product is about 1e-16 of that square.
+DEGENERATE_RATIO = 1e-12
+
+
+def degenerate_triangles(vertices: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangles of (T, 3, 3) ``vertices`` that have no usable normal (zero area
+    or a sliver thinner than DEGENERATE_RATIO of its longest edge)."""
+    v = np.asarray(vertices, np.float64)
+    e01, e02, e12 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], v[:, 2] - v[:, 1]
+    twice_area = np.linalg.norm(np.cross(e01, e02), axis=1)
+    longest = np.max(np.stack([np.einsum("ij,ij->i", e, e) for e in (e01, e02, e12)]), axis=0)
+    return twice_area <= DEGENERATE_RATIO * longest
+
+
+def check_coordinates(values: np.ndarray, where: str) -> None:
+    """Refuse coordinates that are not finite or lie beyond MAX_COORDINATE (the loaders call it
+    where they can name the mesh and transform; ``Scene.finalize`` checks the whole scene)."""
+    flat = np.asarray(values, np.float64).reshape(-1)
+    if flat.size == 0:
+        return
+    bad = ~np.isfinite(flat)
+    if np.any(bad):
+        raise SceneError(f"{where}: non-finite vertex coordinate {flat[bad][0]}")
+    largest = float(np.abs(flat).max())
+    if largest > MAX_COORDINATE:
+        raise SceneError(f"{where}: vertex coordinate {largest:.3g} is beyond +-{MAX_COORDINATE:g} scene units, "
+                         "the range pic renders")
 
 
 @dataclass
@@ -109,6 +140,9 @@ class Scene:
     # One-line notices of what loading supplied ("views": the auto view, "light": the default sky),
     # printed by the command-line tools as "pic CMD: note: ..." lines.
     notices: dict[str, str] = field(default_factory=dict)
+    # Where each view's resolution was given ("scene.toml: views.main.resolution"), for messages
+    # about it; a view not listed has the loader's default.
+    resolution_from: dict[str, str] = field(default_factory=dict)
     _bvh: object = None
     _light_grid: object = None
 
@@ -120,6 +154,7 @@ class Scene:
             raise SceneError(f"{where}: geometry: no triangles")
         if not np.all(np.isfinite(v)):
             raise SceneError(f"{where}: geometry: non-finite vertex coordinates")
+        check_coordinates(v, f"{where}: geometry")
         self.tri_vertices = v
         self.tri_normals = np.ascontiguousarray(self.tri_normals, dtype=np.float64)
         self.tri_uvs = np.ascontiguousarray(self.tri_uvs, dtype=np.float64)
@@ -138,7 +173,7 @@ class Scene:
         self.extent = float(np.max(hi - lo)) or 1.0
         self.radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
         # Degenerate triangles would give NaN normals: loaders drop them; refuse any left.
-        if np.any(length <= 1e-12 * self.extent**2):
+        if np.any(degenerate_triangles(v)):
             raise SceneError(f"{where}: geometry: degenerate (zero-area) triangles remain")
         self.tri_geo_normal = cross / length[:, None]
         self.tri_area = 0.5 * length
@@ -299,13 +334,11 @@ class Scene:
 
 
 def _check_scale(lo: np.ndarray, hi: np.ndarray, where: str) -> float:
-    """The largest |coordinate| of the bounding box [lo, hi], once it is known to lie in the
-    range the ray queries hold (MAX_COORDINATE, MIN_EXTENT, MAX_OFFSET); SceneError if not."""
+    """The largest |coordinate| of the bounding box [lo, hi] (within MAX_COORDINATE: see
+    :func:`check_coordinates`), once the box is known to be large enough (MIN_EXTENT) and near
+    enough to the origin (MAX_OFFSET) for the ray queries; SceneError if not."""
     reach = float(np.max(np.abs(np.concatenate([lo, hi]))))
     extent = float(np.max(hi - lo))
-    if reach > MAX_COORDINATE:
-        raise SceneError(f"{where}: geometry: coordinates reach {reach:.4g}; pic renders scenes within "
-                         f"+-{MAX_COORDINATE:g} scene units (scale the model down)")
     if extent < MIN_EXTENT:
         raise SceneError(f"{where}: geometry: the model is {extent:.4g} scene units across; pic renders "
                          f"models of at least {MIN_EXTENT:g} (scale the model up)")
