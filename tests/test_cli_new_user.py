@@ -1,4 +1,5 @@
 """Issue 6's new-user defects of `pic render` and the CLI (items 1, 2, 7, 8, 10, 11, 12, 15, 16)."""
+import importlib
 import json
 import os
 import stat
@@ -107,12 +108,12 @@ def test_component_partly_absent_renders_the_rest_with_a_note(tmp_path, capsys):
 # ------------------------------------------------------------------ 8. output checked before any work
 @pytest.mark.parametrize("target", ["/proc/pic-cannot-write-here", "/sys/pic-cannot-write-here"])
 def test_unwritable_out_fails_before_rendering(target, capsys, monkeypatch):
-    import tracer.render
+    render_module = importlib.import_module("tracer.render")  # tracer.render is the function
 
     def boom(*a, **k):
         raise AssertionError("rendered before checking the output")
 
-    monkeypatch.setattr(tracer.render, "render", boom)
+    monkeypatch.setattr(render_module, "render", boom)
     assert main(["render", "--scene", "cornell", "--out", target, *FAST]) == 2
     assert "cannot write there" in one_line_error(capsys)
 
@@ -128,9 +129,9 @@ def test_resolution_limits_name_the_limit_and_the_estimate(tmp_path, capsys, mon
     assert main(["render", "--scene", "cornell", "--res", "20000x20000", "--out", str(tmp_path / "o"),
                  "--quiet"]) == 2
     assert "8192x8192" in one_line_error(capsys)
-    import tracer.render
+    render_module = importlib.import_module("tracer.render")  # tracer.render is the function
 
-    monkeypatch.setattr(tracer.render, "available_memory", lambda: 4 << 30)
+    monkeypatch.setattr(render_module, "available_memory", lambda: 4 << 30)
     assert main(["render", "--scene", "cornell", "--res", "8192x8192", "--out", str(tmp_path / "o"),
                  "--quiet"]) == 2
     err = one_line_error(capsys)

@@ -4,11 +4,13 @@ time, each run through ``tracer.load_scene`` and then ``tracer.render`` in both 
 Every case declares its outcome: a :class:`SceneError` whose message is one line naming the file,
 the field and the value, or a render at 8x8 whose every image is finite.  A handful of the error
 cases also go through ``pic render`` / ``pic metric``: exit status 2, one line on stderr, nothing
-written.  Radiance overflow (emission or environment 1e300), Russian roulette at depth and scene
-scales far from 1 belong to the kernels and are tested with them.
+written.  Radiance beyond the supported range (emission or environment 1e300, a map's scale
+1e308) and scenes outside the supported scales and positions are in tests/test_scene_range.py;
+Russian roulette at depth in tests/test_integrator_furnace.py.
 """
 from __future__ import annotations
 
+import importlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -378,9 +380,9 @@ def test_pic_refuses_a_broken_file_in_one_line_with_status_2_and_writes_nothing(
 def test_a_resolution_beyond_memory_names_the_scene_files_field_not_res(tmp_path, capsys, monkeypatch):
     """The memory check of pic render names what gave the resolution: the scene file's field when
     the user gave no --res."""
-    import tracer.render
+    render_module = importlib.import_module("tracer.render")  # tracer.render is the function
 
-    monkeypatch.setattr(tracer.render, "available_memory", lambda: 10**9)
+    monkeypatch.setattr(render_module, "available_memory", lambda: 10**9)
     path = _edited_room(tmp_path, ("resolution = [8, 8]", "resolution = [8192, 8192]"))
     out = tmp_path / "out"
     assert main(["render", "--scene", str(path), "--spp", "1", "--out", str(out), "--quiet"]) == 2

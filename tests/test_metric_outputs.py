@@ -1,5 +1,6 @@
 """Issue 6 item 8 (metric-side commands): every output path is checked before any work, with
 one line and exit 2; pic never replaces what it did not write (without --force)."""
+import importlib
 import json
 import os
 
@@ -37,13 +38,13 @@ def experiment(tmp_path):
 
 @pytest.fixture
 def no_rendering(monkeypatch):
-    import tracer.render
+    render_module = importlib.import_module("tracer.render")  # tracer.render is the function
 
     def refuse(*args, **kwargs):
         raise AssertionError("rendered before the output was checked")
 
-    monkeypatch.setattr(tracer.render, "render", refuse)
-    monkeypatch.setattr(tracer.render, "render_gbuffer", refuse)
+    monkeypatch.setattr(render_module, "render", refuse)
+    monkeypatch.setattr(render_module, "render_gbuffer", refuse)
 
 
 # --- pic stimuli: a directory -------------------------------------------------------------

@@ -117,7 +117,9 @@ def test_shared_is_one_path_per_sample_for_every_component(scene):
 def test_shared_renders_its_gbuffer_only_when_read(scene, monkeypatch):
     """Shared sampling traces without the G-buffer, so it is made on first read (and once),
     the same as the separate mode's."""
-    import tracer.render as R
+    import importlib
+
+    R = importlib.import_module("tracer.render")  # the module (tracer.render is the function)
 
     calls = []
     real = R.render_gbuffer_with

@@ -37,16 +37,11 @@ from .errors import SceneError  # noqa: E402
 from .lobes import Lobe  # noqa: E402
 
 
-def load_scene(*args, **kwargs):
-    from .scene_file import load_scene as _load
-
-    return _load(*args, **kwargs)
-
-
-def render(*args, **kwargs):
-    from .render import render as _render
-
-    return _render(*args, **kwargs)
+# Bound after the submodule of the same name is imported, so that the package attribute
+# ``render`` stays this function: importing ``tracer.render`` later does not rebind it (a lazy
+# wrapper here was replaced by the module as soon as anything imported ``tracer.render``).
+from .render import render  # noqa: E402
+from .scene_file import load_scene  # noqa: E402
 
 
 __all__ = ["SceneError", "Lobe", "load_scene", "render"]

@@ -24,7 +24,7 @@ MIN_EXTENT = 1e-10
 MAX_OFFSET = 1e4  # the largest |coordinate| over the bounding box's largest side
 # Radiance per channel of emitters and the environment: squares and sums of samples, and the
 # float32 images and variances written from them, stay finite with a wide margin.
-MAX_RADIANCE = 1e12
+MAX_RADIANCE = 1e15
 # The most pixels a view may have (8192 x 8192); its buffers then take tens of GB.
 MAX_PIXELS = 1 << 26
 # A triangle is degenerate when twice its area is at most this fraction of its longest edge
