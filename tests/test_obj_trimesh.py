@@ -11,7 +11,7 @@ from app.cli import main
 from app.imageio import read_exr
 from tracer import lobes as L
 from tracer.errors import SceneError
-from tracer.mesh_io import load_obj, read_mtl
+from tracer.meshes import load_obj, read_mtl
 from tracer.scene_file import load_scene
 
 QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"

@@ -17,7 +17,7 @@ import numpy as np
 from . import lobes as L
 from .environment import Environment, default_sky
 from .errors import SceneError
-from .mesh_io import MaterialSpec, MeshData, face_normals, load_mesh
+from .meshes import MaterialSpec, MeshData, face_normals, load_mesh
 from .framing import AUTO_VIEW, auto_view
 from .framing import describe as framing_description
 from .scene import MAX_COORDINATE, MAX_PIXELS, Scene, View, check_coordinates, degenerate_triangles
