@@ -13,7 +13,7 @@ Sampling uses the distribution of visible normals (Heitz 2018, "Sampling
 the GGX Distribution of Visible Normals", JCGT 7(4)), so
 pdf(wi) = G1(wo) D(m) / (4 wo.z) and the weight is G2 / G1(wo) <= 1.
 
-Roughness is clamped to ``MIN_ALPHA`` = 1e-4, and D is written as
+Roughness is clamped to ``microfacet.MIN_ALPHA`` = 1e-4, and D is written as
 1 / (pi ax ay (mx^2/ax^2 + my^2/ay^2 + mz^2)^2), which has no division by m_z,
 so grazing directions stay finite.
 """
@@ -22,16 +22,11 @@ import math
 from numba import njit
 
 from ..frame import normalize
+from .microfacet import FAILED, clamp_alpha, reflect, rgb
 
 TWO_PI = 2.0 * math.pi
-MIN_ALPHA = 1e-4
 MAX_TAN2 = 1e200  # caps alpha^2 tan^2(theta) at grazing so Lambda stays finite
 MAX_VALUE = 1e300
-
-
-@njit(cache=True)
-def _clamp_alpha(alpha_x, alpha_y):
-    return max(alpha_x, MIN_ALPHA), max(alpha_y, MIN_ALPHA)
 
 
 @njit(cache=True)
@@ -63,7 +58,7 @@ def value(alpha_x, alpha_y, wo, wi):
     """The scalar f / rho_g of the lobe."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
         return 0.0
-    ax, ay = _clamp_alpha(alpha_x, alpha_y)
+    ax, ay = clamp_alpha(alpha_x, alpha_y)
     m = _half(wo, wi)
     g2 = 1.0 / (1.0 + smith_lambda(ax, ay, wo) + smith_lambda(ax, ay, wi))
     return min(ndf(ax, ay, m) * g2 / (4.0 * wo[2]) / wi[2], MAX_VALUE)
@@ -72,8 +67,7 @@ def value(alpha_x, alpha_y, wo, wi):
 @njit(cache=True)
 def eval(rho_g, alpha_x, alpha_y, wo, wi):
     """RGB value of the GGX lobe (without the cosine)."""
-    v = value(alpha_x, alpha_y, wo, wi)
-    return (rho_g[0] * v, rho_g[1] * v, rho_g[2] * v)
+    return rgb(rho_g, value(alpha_x, alpha_y, wo, wi))
 
 
 @njit(cache=True)
@@ -81,7 +75,7 @@ def pdf(alpha_x, alpha_y, wo, wi):
     """Visible-normal sampling density at wi: G1(wo) D(m) / (4 wo.z)."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
         return 0.0
-    ax, ay = _clamp_alpha(alpha_x, alpha_y)
+    ax, ay = clamp_alpha(alpha_x, alpha_y)
     m = _half(wo, wi)
     g1 = 1.0 / (1.0 + smith_lambda(ax, ay, wo))
     return min(g1 * ndf(ax, ay, m) / (4.0 * wo[2]), MAX_VALUE)
@@ -114,20 +108,15 @@ def sample_visible_normal(ax, ay, wo, u1, u2):
 @njit(cache=True)
 def sample(alpha_x, alpha_y, wo, u1, u2):
     """``(wi, weight, pdf)`` with weight = f cos(wi) / pdf / rho_g = G2 / G1(wo)."""
-    fail = (0.0, 0.0, 1.0)
     if wo[2] <= 0.0:
-        return fail, 0.0, 0.0
-    ax, ay = _clamp_alpha(alpha_x, alpha_y)
-    m = sample_visible_normal(ax, ay, wo, u1, u2)
-    o_dot_m = wo[0] * m[0] + wo[1] * m[1] + wo[2] * m[2]
-    if o_dot_m <= 0.0:
-        return fail, 0.0, 0.0
-    wi = (2.0 * o_dot_m * m[0] - wo[0], 2.0 * o_dot_m * m[1] - wo[1], 2.0 * o_dot_m * m[2] - wo[2])
-    if wi[2] <= 0.0:
-        return fail, 0.0, 0.0
+        return FAILED
+    ax, ay = clamp_alpha(alpha_x, alpha_y)
+    wi, o_dot_m = reflect(wo, sample_visible_normal(ax, ay, wo, u1, u2))
+    if o_dot_m <= 0.0 or wi[2] <= 0.0:
+        return FAILED
     density = pdf(alpha_x, alpha_y, wo, wi)
     if density <= 0.0:
-        return fail, 0.0, 0.0
+        return FAILED
     lambda_o = smith_lambda(ax, ay, wo)
     lambda_i = smith_lambda(ax, ay, wi)
     return wi, (1.0 + lambda_o) / (1.0 + lambda_o + lambda_i), density

@@ -15,7 +15,7 @@ p_h(H) = exp(-tan^2(theta_h) (cos^2 phi / ax^2 + sin^2 phi / ay^2)) / (pi ax ay 
 so pdf(wi) = p_h(H) / (4 wo.H).  Half vectors with wo.H <= 0 or reflected
 directions below the surface are failed samples.
 
-Roughness is clamped to ``MIN_ALPHA`` = 1e-4: narrower lobes are mirrors in
+Roughness is clamped to ``microfacet.MIN_ALPHA`` = 1e-4: narrower lobes are mirrors in
 all but name and only lose precision.  Values are computed in log space so
 that tiny alpha and grazing directions give 0 or a large finite number, never
 inf or NaN.
@@ -25,15 +25,10 @@ import math
 from numba import njit
 
 from ..frame import length as vector_length
+from .microfacet import FAILED, clamp_alpha, reflect, rgb
 
 TWO_PI = 2.0 * math.pi
-MIN_ALPHA = 1e-4
 MAX_LOG = 700.0  # exp(700) ~ 1e304: cap of the (singular, measure-zero) peak at opposite grazing directions
-
-
-@njit(cache=True)
-def _clamp_alpha(alpha_x, alpha_y):
-    return max(alpha_x, MIN_ALPHA), max(alpha_y, MIN_ALPHA)
 
 
 @njit(cache=True)
@@ -41,7 +36,7 @@ def value(alpha_x, alpha_y, wo, wi):
     """The scalar f / rho_g of the lobe."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
         return 0.0
-    ax, ay = _clamp_alpha(alpha_x, alpha_y)
+    ax, ay = clamp_alpha(alpha_x, alpha_y)
     hx = wo[0] + wi[0]
     hy = wo[1] + wi[1]
     hz = wo[2] + wi[2]
@@ -57,8 +52,7 @@ def value(alpha_x, alpha_y, wo, wi):
 @njit(cache=True)
 def eval(rho_g, alpha_x, alpha_y, wo, wi):
     """RGB value of the Ward lobe (without the cosine)."""
-    v = value(alpha_x, alpha_y, wo, wi)
-    return (rho_g[0] * v, rho_g[1] * v, rho_g[2] * v)
+    return rgb(rho_g, value(alpha_x, alpha_y, wo, wi))
 
 
 @njit(cache=True)
@@ -66,7 +60,7 @@ def pdf(alpha_x, alpha_y, wo, wi):
     """Solid-angle density of ``sample`` at wi: p_h(H) / (4 wo.H)."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
         return 0.0
-    ax, ay = _clamp_alpha(alpha_x, alpha_y)
+    ax, ay = clamp_alpha(alpha_x, alpha_y)
     hx = wo[0] + wi[0]
     hy = wo[1] + wi[1]
     hz = wo[2] + wi[2]
@@ -85,10 +79,9 @@ def pdf(alpha_x, alpha_y, wo, wi):
 @njit(cache=True)
 def sample(alpha_x, alpha_y, wo, u1, u2):
     """``(wi, weight, pdf)`` with weight = f cos(wi) / pdf / rho_g = wi.z / ((wo.H) H.z)."""
-    fail = (0.0, 0.0, 1.0)
     if wo[2] <= 0.0:
-        return fail, 0.0, 0.0
-    ax, ay = _clamp_alpha(alpha_x, alpha_y)
+        return FAILED
+    ax, ay = clamp_alpha(alpha_x, alpha_y)
     angle = TWO_PI * u2
     phi = math.atan2(ay * math.sin(angle), ax * math.cos(angle))
     c = math.cos(phi)
@@ -96,14 +89,10 @@ def sample(alpha_x, alpha_y, wo, u1, u2):
     tan2 = -math.log1p(-u1) / (c * c / (ax * ax) + s * s / (ay * ay))
     cos_h = 1.0 / math.sqrt(1.0 + tan2)
     sin_h = math.sqrt(tan2) * cos_h
-    h = (sin_h * c, sin_h * s, cos_h)
-    o_dot_h = wo[0] * h[0] + wo[1] * h[1] + wo[2] * h[2]
-    if o_dot_h <= 0.0:
-        return fail, 0.0, 0.0
-    wi = (2.0 * o_dot_h * h[0] - wo[0], 2.0 * o_dot_h * h[1] - wo[1], 2.0 * o_dot_h * h[2] - wo[2])
-    if wi[2] <= 0.0:
-        return fail, 0.0, 0.0
+    wi, o_dot_h = reflect(wo, (sin_h * c, sin_h * s, cos_h))
+    if o_dot_h <= 0.0 or wi[2] <= 0.0:
+        return FAILED
     density = pdf(alpha_x, alpha_y, wo, wi)
     if density <= 0.0:
-        return fail, 0.0, 0.0
+        return FAILED
     return wi, wi[2] / (o_dot_h * cos_h), density
