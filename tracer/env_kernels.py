@@ -20,6 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .texture_kernels import bilinear
 from .warp import sample_discrete
 
 ENV_NONE = 0
@@ -81,37 +82,13 @@ def map_direction(params, u, v):
     return c * lx + s * lz, ly, -s * lx + c * lz, st
 
 
-@njit(cache=True, inline="always")
-def _texel(texels, w, h, i, j):
-    i = i % w
-    j = min(h - 1, max(0, j))
-    t = j * w + i
-    return texels[t, 0], texels[t, 1], texels[t, 2]
-
-
 @njit(cache=True, _nrt=False)
 def map_lookup(params, texels, u, v):
-    """Bilinear radiance at (u, v): texel centres at ((i + 0.5) / w, (j + 0.5) / h), j from the top."""
+    """Bilinear radiance at (u, v): texel centres at ((i + 0.5) / w, (j + 0.5) / h), j from the
+    top; u wraps round the sphere, v clamps at the poles."""
     w = int(params[ENV_WIDTH])
     h = int(params[ENV_HEIGHT])
-    x = u * w - 0.5
-    y = v * h - 0.5
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = x - x0
-    fy = y - y0
-    i0 = int(x0)
-    j0 = int(y0)
-    r00, g00, b00 = _texel(texels, w, h, i0, j0)
-    r10, g10, b10 = _texel(texels, w, h, i0 + 1, j0)
-    r01, g01, b01 = _texel(texels, w, h, i0, j0 + 1)
-    r11, g11, b11 = _texel(texels, w, h, i0 + 1, j0 + 1)
-    w00 = (1.0 - fx) * (1.0 - fy)
-    w10 = fx * (1.0 - fy)
-    w01 = (1.0 - fx) * fy
-    w11 = fx * fy
-    return (w00 * r00 + w10 * r10 + w01 * r01 + w11 * r11, w00 * g00 + w10 * g10 + w01 * g01 + w11 * g11,
-            w00 * b00 + w10 * b10 + w01 * b01 + w11 * b11)
+    return bilinear(texels, 0, w, h, u * w - 0.5, v * h - 0.5, False)
 
 
 @njit(cache=True, _nrt=False)

@@ -12,15 +12,36 @@ from numba import njit
 
 
 @njit(cache=True, _nrt=False)
-def _texel(data, offset, width, height, k, i, j):
-    """Texel at column i, row j from the bottom, with wrap (repeat) addressing."""
-    w = width[k]
-    h = height[k]
+def _texel(data, base, w, h, i, j, wrap_rows):
+    """RGB of texel (column i, row j) of a w x h image stored row-major from ``data[base]``;
+    columns wrap, rows wrap or clamp."""
     i = i % w  # Python-style modulo: non-negative for negative i
-    j = j % h
-    row_from_top = h - 1 - j  # storage keeps row 0 at the top of the image
-    t = offset[k] + row_from_top * w + i
+    j = j % h if wrap_rows else min(h - 1, max(0, j))
+    t = base + j * w + i
     return data[t, 0], data[t, 1], data[t, 2]
+
+
+@njit(cache=True, _nrt=False)
+def bilinear(data, base, w, h, x, y, wrap_rows):
+    """Bilinear RGB of a w x h image stored row-major from ``data[base]`` at continuous texel
+    coordinates (x along a row, y down the rows, integer points at texel centres): the one
+    bilinear lookup of textures (:func:`sample_texture`) and environment maps."""
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = x - x0
+    fy = y - y0
+    i0 = int(x0)
+    j0 = int(y0)
+    r00, g00, b00 = _texel(data, base, w, h, i0, j0, wrap_rows)
+    r10, g10, b10 = _texel(data, base, w, h, i0 + 1, j0, wrap_rows)
+    r01, g01, b01 = _texel(data, base, w, h, i0, j0 + 1, wrap_rows)
+    r11, g11, b11 = _texel(data, base, w, h, i0 + 1, j0 + 1, wrap_rows)
+    w00 = (1.0 - fx) * (1.0 - fy)
+    w10 = fx * (1.0 - fy)
+    w01 = (1.0 - fx) * fy
+    w11 = fx * fy
+    return (w00 * r00 + w10 * r10 + w01 * r01 + w11 * r11, w00 * g00 + w10 * g10 + w01 * g01 + w11 * g11,
+            w00 * b00 + w10 * b10 + w01 * b01 + w11 * b11)
 
 
 @njit(cache=True, _nrt=False)
@@ -39,27 +60,8 @@ def sample_texture(data, offset, width, height, k, u, v):
     v = v - np.floor(v)
     w = width[k]
     h = height[k]
-    # Continuous texel coordinates whose integer points are texel centres.
-    x = u * w - 0.5
-    y = v * h - 0.5
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = x - x0
-    fy = y - y0
-    i0 = int(x0)
-    j0 = int(y0)
-    r00, g00, b00 = _texel(data, offset, width, height, k, i0, j0)
-    r10, g10, b10 = _texel(data, offset, width, height, k, i0 + 1, j0)
-    r01, g01, b01 = _texel(data, offset, width, height, k, i0, j0 + 1)
-    r11, g11, b11 = _texel(data, offset, width, height, k, i0 + 1, j0 + 1)
-    w00 = (1.0 - fx) * (1.0 - fy)
-    w10 = fx * (1.0 - fy)
-    w01 = (1.0 - fx) * fy
-    w11 = fx * fy
-    r = w00 * r00 + w10 * r10 + w01 * r01 + w11 * r11
-    g = w00 * g00 + w10 * g10 + w01 * g01 + w11 * g11
-    b = w00 * b00 + w10 * b10 + w01 * b01 + w11 * b11
-    return r, g, b
+    # Storage keeps row 0 at the top of the image (v = 1): y counts rows down from there.
+    return bilinear(data, offset[k], w, h, u * w - 0.5, (1.0 - v) * h - 0.5, True)
 
 
 @njit(cache=True, inline="always")
