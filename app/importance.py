@@ -113,7 +113,7 @@ class ImportanceModel:
         flags = [] if res is None else list(res.flags)
         if res is not None and has_h and params.has_h:
             # A set fitted with an H row (pic calibrate --pool) says how much H matters itself.
-            from metric.pooled import evaluate_h
+            from metric.hybrid import evaluate_h
 
             h = evaluate_h(indicators, params)
             w["H"] = float(h.importance)

@@ -37,7 +37,9 @@ from .model import (
     quality,
 )
 from .params import MetricParams, load_params
-from .pooled import HResult, evaluate_h, pooled_calibration, read_pool_dir
+from .hybrid import HResult, evaluate_h
+from .pool import read_pool_dir
+from .pooled import pooled_calibration
 from .stability import IndicatorSmoother
 from .validation import validate
 

@@ -39,20 +39,10 @@ from .calibration import is_gold, parse_composite
 from .errors import MetricInputError
 from .model import COMPONENTS, evaluate
 from .params import MetricParams, load_params
-from .pooled import (
-    COMPONENTS_H,
-    DEFAULT_LAMBDAS,
-    PoolData,
-    _check_design,
-    _json_safe,
-    build_design,
-    choose_lambda,
-    fit_fold,
-    fold_params,
-    importances,
-    max_gradient,
-    subset,
-)
+from .hybrid import importances, max_gradient
+from .pool import COMPONENTS_H, PoolData
+from .pooled import check_design, fold_params, json_safe
+from .ridge import DEFAULT_LAMBDAS, build_design, choose_lambda, fit_fold, subset
 
 SHARE_THRESHOLD = 0.10  # a component with at least this luminance share should not get importance 0
 TARGET_MEDIAN_RHO = 0.8
@@ -171,7 +161,7 @@ def validate(data: PoolData, *, ridge_lambda: float | str = "auto", lambdas=DEFA
     if not data.sets:
         raise MetricInputError(f"{where}: no image sets")
     d = build_design(data)
-    _check_design(d, where)
+    check_design(d, where)
     scenes = list(dict.fromkeys(d.scenes))
     lam_all = None
     if ridge_lambda == "auto":
@@ -243,7 +233,7 @@ def validate(data: PoolData, *, ridge_lambda: float | str = "auto", lambdas=DEFA
         "overall": overall,
         "goals": goals,
     }
-    return _json_safe(result)
+    return json_safe(result)
 
 
 # ------------------------------------------------------------------ markdown

@@ -9,7 +9,7 @@ from app.cli import UsageError
 from app.importance import ImportanceModel, check_model
 from metric import Indicators, evaluate, load_params
 from metric.params import params_to_toml
-from metric.pooled import evaluate_h
+from metric.hybrid import evaluate_h
 
 COMPONENTS = ("D", "ID", "IG", "IS", "H")
 

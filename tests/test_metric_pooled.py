@@ -13,15 +13,9 @@ from metric import params as params_module
 from metric.calibration import calibrate, fit_view
 from metric.model import COMPOSITES, estimate_r2, importance_eq12
 from metric.params import MetricParams, save_params
-from metric.pooled import (
-    build_design,
-    fit_set,
-    loso,
-    pool_from_scales,
-    pooled_calibration,
-    predict,
-    ridge,
-)
+from metric.pool import fit_set, pool_from_scales
+from metric.pooled import pooled_calibration
+from metric.ridge import build_design, loso, predict, ridge
 from metric.scaling import counts_from_rank_matrix, scale
 from test_metric_scaling import thurstone_ranks
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from metric import load_params
-from metric.pooled import pooled_calibration, read_pool_dir
+from metric.pool import read_pool_dir
+from metric.pooled import pooled_calibration
 from metric.validation import validate
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ from scipy import stats
 from app.cli import main
 from metric import Indicators, validate
 from metric.params import MetricParams, save_params
-from metric.pooled import pool_from_scales
+from metric.pool import pool_from_scales
 from metric.validation import predicted_q, rank_correlation, validation_markdown
 from test_metric_pooled import NAMES, TRUE_W, experiment, quiet, synthetic_truth, observe, write_pool_dir
 

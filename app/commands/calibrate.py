@@ -2,7 +2,7 @@
 
 ``--ranks``/``--scale`` with ``--indicators``/``--scene``: one experiment, least squares
 (``metric.calibration``).  ``--pool DIR`` (a ``pic observe`` directory): every set of every
-scene at once, ridge with leave-one-scene-out, an H row (``metric.pooled``); with
+scene at once, ridge with leave-one-scene-out, an H row (``metric.pooled``, ``metric.ridge``); with
 ``--validate``, the held-out-scene rank correlations (``metric.validation``).
 """
 from __future__ import annotations
@@ -186,7 +186,8 @@ def _validation_summary(result: dict) -> str:
 
 def run_pool(args) -> int:
     from metric.params import params_to_toml
-    from metric.pooled import pooled_calibration, read_pool_dir
+    from metric.pool import read_pool_dir
+    from metric.pooled import pooled_calibration
     from metric.validation import validate, validation_markdown
 
     from ..outputs import check_output_file, signature_line, write_output_file
