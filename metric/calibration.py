@@ -340,12 +340,12 @@ def read_indicators_csv(path) -> dict[str, Indicators]:
     """Per-view indicators from CSV columns ``view,x_d,x_hg,x_lg`` (optional ``x_s``)."""
     from pathlib import Path
 
-    from .scaling import _read_csv_rows
+    from .files import read_csv_rows
 
     path = Path(path)
     # Blank rows and comment rows (a first cell starting with '#', such as the signature
     # line pic writes first) are skipped; row numbers stay those of the file.
-    rows = [(k, r) for k, r in enumerate(_read_csv_rows(path), start=1)
+    rows = [(k, r) for k, r in enumerate(read_csv_rows(path), start=1)
             if any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
     if not rows:
         raise MetricInputError(f"{path}: row 1: empty file (expected header view,x_d,x_hg,x_lg[,x_s])")
@@ -373,21 +373,13 @@ def read_indicators_csv(path) -> dict[str, Indicators]:
 
 def read_scale_json(path) -> dict[str, dict[str, float]]:
     """Per-set scale values from the JSON ``pic scale`` writes."""
-    import json
     import math
     from pathlib import Path
 
+    from .files import read_json
+
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MetricInputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise MetricInputError(f"{path}: is a directory, not a JSON file") from None
-    except OSError as exc:
-        raise MetricInputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MetricInputError(f"{path}: not valid JSON: {exc}") from None
+    data = read_json(path)
     sets = data.get("sets") if isinstance(data, dict) else None
     if not isinstance(sets, dict) or not sets:
         raise MetricInputError(f"{path}: sets: missing (expected the output of pic scale)")

@@ -23,13 +23,13 @@ from __future__ import annotations
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import MetricInputError
+from .files import read_toml
 from .indicators import INDICATOR_NAMES, METHODS
 
 PARAMS_DIR = Path(__file__).resolve().parents[1] / "assets" / "metric"
@@ -171,12 +171,7 @@ def load_params(name_or_path) -> MetricParams:
         raise MetricInputError(f"{candidate}: is a directory, not a parameter file")
     if not candidate.is_file():
         raise MetricInputError(f"{candidate}: no such parameter file")
-    try:
-        data = tomllib.loads(candidate.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise MetricInputError(f"{candidate}: cannot read ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise MetricInputError(f"{candidate}: not valid TOML: {str(exc).splitlines()[0]}") from None
+    data = read_toml(candidate)
     return params_from_dict(data, where=_where(candidate), path=candidate)
 
 

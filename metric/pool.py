@@ -16,7 +16,6 @@ image, some indirect component, and a luminance share of H that is not recorded 
 """
 from __future__ import annotations
 
-import json
 import math
 import re
 import warnings
@@ -27,6 +26,7 @@ import numpy as np
 
 from .calibration import fit_view, is_gold, read_indicators_csv
 from .errors import MetricInputError, MetricWarning
+from .files import read_json
 from .indicators import Indicators
 from .model import COMPONENTS
 
@@ -154,12 +154,7 @@ def read_pool_dir(path, *, method: str = "torgerson") -> PoolData:
         if not (path / name).is_file():
             raise MetricInputError(f"{path}: missing {name} (pic observe writes {', '.join(POOL_FILES)})")
     obs_path = path / "observations.json"
-    try:
-        doc = json.loads(obs_path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise MetricInputError(f"{obs_path}: cannot read ({exc.strerror or exc})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MetricInputError(f"{obs_path}: not valid JSON: {exc}") from None
+    doc = read_json(obs_path)
     if not isinstance(doc, dict) or not isinstance(doc.get("sets"), dict):
         raise MetricInputError(f"{obs_path}: sets: missing (expected the output of pic observe)")
     provenance = doc.get("provenance", {})

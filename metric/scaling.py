@@ -29,7 +29,6 @@ are not independent (a ranking is transitive), so its p-value is indicative.
 """
 from __future__ import annotations
 
-import csv
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ import numpy as np
 from scipy import optimize, special, stats
 
 from .errors import MetricInputError, MetricWarning
+from .files import read_csv_rows
 
 METHODS = ("torgerson", "ml")
 PRIOR_SD = 10.0  # in scale units; typical image sets span 0-3, so the prior barely pulls
@@ -129,7 +129,7 @@ def read_ranks_csv(path) -> dict[str, PairCounts]:
     rankings: dict[str, dict[str, dict[str, float]]] = {}
     first_row: dict[str, dict[str, int]] = {}
     seen: dict[tuple, int] = {}
-    rows = _read_csv_rows(path)
+    rows = read_csv_rows(path)
     if not rows:
         raise MetricInputError(f"{path}: row 1: empty file (expected header {','.join(RANK_COLUMNS)})")
     header = [h.strip().lower() for h in rows[0]]
@@ -182,7 +182,7 @@ def read_matrix_csv(path, *, judgements: int | None = None, name: str | None = N
     cannot be made finite and are refused.
     """
     path = Path(path)
-    rows = [r for r in _read_csv_rows(path) if any(c.strip() for c in r)]
+    rows = [r for r in read_csv_rows(path) if any(c.strip() for c in r)]
     if not rows:
         raise MetricInputError(f"{path}: row 1: empty file")
     header = [h.strip() for h in rows[0]]
@@ -238,21 +238,6 @@ def read_matrix_csv(path, *, judgements: int | None = None, name: str | None = N
     wins = p * n
     return PairCounts(name or path.stem, list(items), wins, n, str(path), {i: 1 for i in items},
                       judgements is not None)
-
-
-def _read_csv_rows(path: Path) -> list[list[str]]:
-    path = Path(path)
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            return list(csv.reader(f))
-    except FileNotFoundError:
-        raise MetricInputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise MetricInputError(f"{path}: is a directory, not a CSV file") from None
-    except OSError as exc:
-        raise MetricInputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except (csv.Error, UnicodeDecodeError) as exc:
-        raise MetricInputError(f"{path}: malformed CSV: {exc}") from None
 
 
 def _is_number(text: str) -> bool:

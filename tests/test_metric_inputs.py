@@ -214,3 +214,23 @@ def test_masks_and_weights_must_match_the_image_shape_exactly(fn):
             fn(rho, rho, rho, rho, mask=bad)
         with pytest.raises(MetricInputError, match=r"weights: shape .* does not match the G-buffer \(4, 6\)"):
             fn(rho, rho, rho, rho, weights=bad.astype(float))
+
+
+@pytest.mark.parametrize("reader,good,bad", [("read_json", '{"a": 1}', '{"a": '),
+                                             ("read_toml", 'a = 1', 'a = '),
+                                             ("read_csv_rows", 'a,b\n1,2\n', '"a\n')])
+def test_every_input_file_fails_in_one_line_naming_it(tmp_path, reader, good, bad):
+    """metric.files: the one reader of the metric's JSON, TOML and CSV inputs."""
+    from metric import files
+
+    read = getattr(files, reader)
+    (tmp_path / "good").write_text(good)
+    assert read(tmp_path / "good")
+    (tmp_path / "bad").write_text(bad)
+    (tmp_path / "latin").write_bytes(b"\xff\xfe\x00")
+    for path, needle in ((tmp_path / "missing", "no such file"), (tmp_path, "is a directory"),
+                         (tmp_path / "latin", "not valid"), (tmp_path / "bad", "not valid")):
+        with pytest.raises(MetricInputError) as info:
+            read(path)
+        message = str(info.value)
+        assert len(message.splitlines()) == 1 and str(path) in message and needle in message, message
