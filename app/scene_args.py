@@ -58,6 +58,13 @@ def parse_resolution(text: str | None):
 
 def load_from_args(args):
     """(scene, view) from --scene, --view and the camera flags (validated before any work)."""
+    scene, view, _ = load_with_inputs(args)
+    return scene, view
+
+
+def load_with_inputs(args):
+    """(scene, view, inputs): :func:`load_from_args` and the files the scene was read from, as
+    (flag, path) pairs (``app.outputs.OutputDir`` refuses an output folder that holds one)."""
     from tracer.camera import camera_basis
     from tracer.scene import View
     from tracer.scene_file import load_scene, parse_vec3
@@ -70,7 +77,12 @@ def load_from_args(args):
     fov = args.fov
     if fov is not None and not 0.0 < fov < 180.0:
         raise UsageError(f"--fov must lie in (0, 180) degrees, got {fov}")
-    scene = load_scene(args.scene, resolution=res, **env_overrides(args))
+    from .outputs import recording_reads, scene_inputs
+
+    overrides = env_overrides(args)
+    with recording_reads() as opened:
+        scene = load_scene(args.scene, resolution=res, **overrides)
+    inputs = scene_inputs(scene, "--scene", opened, overrides.get("env_map"))
     fresh = view_name is None and (eye is not None or look_at is not None)
     if fresh:
         if eye is None or look_at is None:
@@ -87,7 +99,7 @@ def load_from_args(args):
                     base.width, base.height)
     camera_basis(view)  # validates the camera before anything is written
     print_notices(args, scene, view)
-    return scene, view
+    return scene, view, inputs
 
 
 def env_overrides(args) -> dict:

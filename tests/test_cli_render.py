@@ -143,11 +143,11 @@ def test_malformed_scene_file_names_the_file(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_an_earlier_pic_output_is_replaced_whole(tmp_path):
+def test_an_earlier_pic_output_is_updated_and_a_users_file_kept(tmp_path):
     out = tmp_path / "o"
     args = ["render", "--scene", "cornell", "--spp", "1", "--res", "8x8", "--out", str(out), "--quiet"]
     assert main(args) == 0
-    (out / "stale.txt").write_text("from the first run")
+    (out / "notes.txt").write_text("the user's")
     assert main(args) == 0
-    assert not (out / "stale.txt").exists() and (out / "gold.exr").exists()
+    assert (out / "notes.txt").read_text() == "the user's" and (out / "gold.exr").exists()
     assert not [p for p in tmp_path.iterdir() if p.name != "o"]  # no staging or .old leftovers

@@ -80,9 +80,9 @@ def test_stimuli_replaces_its_own_output_and_force_replaces_a_foreign_one(capsys
         "pic stimuli"
     assert (out / "indicators.csv").read_text().startswith(f"# {SIGNATURE} stimuli")
     assert read_indicators_csv(out / "indicators.csv")  # the comment line is skipped
-    (out / "stale.txt").write_text("from the first run")
-    assert main(stimuli(out)) == 0  # rerunning the same command works
-    assert not (out / "stale.txt").exists()
+    (out / "notes.txt").write_text("the user's")
+    assert main(stimuli(out)) == 0  # rerunning the same command works, and keeps the user's file
+    assert (out / "notes.txt").read_text() == "the user's"
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("x")

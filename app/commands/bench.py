@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ..cli import UsageError
-from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
+from ..scene_args import add_scene_arguments, load_with_inputs, parse_resolution
 from ..tracer_args import add_path_arguments, check_path_arguments
 
 ALL_SCENES = ("office", "kitchen")
@@ -45,8 +45,9 @@ def register(sub) -> None:
     add_path_arguments(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
-    p.add_argument("--out", type=Path, required=True, help="output directory (replaced only if pic wrote it)")
-    p.add_argument("--force", action="store_true", help="replace --out even if pic did not write it")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output directory (in one pic wrote, pic's files are replaced, others kept)")
+    p.add_argument("--force", action="store_true", help="replace --out as a whole even if pic did not write it")
     p.add_argument("--json", action="store_true", help="also print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -111,9 +112,13 @@ def run(args) -> int:
         raise UsageError("--all runs office and kitchen; leave out --scene")
     if not args.all and not args.scene:
         raise UsageError("give --scene S (and --view V), or --all")
-    views = _views(args, resolutions[0])
+    views, inputs = _views(args, resolutions[0])
+    if args.cache is not None:
+        inputs.append(("--cache", args.cache))
+    if args.importance.endswith(".toml"):
+        inputs.append(("--importance", Path(args.importance)))
 
-    with OutputDir(args.out, "bench", force=args.force) as out:
+    with OutputDir(args.out, "bench", force=args.force, inputs=inputs) as out:
         if fps_targets is not None:
             code = _frame_rates(args, views, fps_targets, resolutions, out)
         else:
@@ -123,22 +128,27 @@ def run(args) -> int:
 
 
 def _views(args, res):
-    """[(scene, view)] for --scene/--view or --all (validated before any work)."""
+    """([(scene, view)], inputs) for --scene/--view or --all (validated before any work); inputs
+    are the (flag, path) files the scenes were read from."""
     from tracer.scene_file import load_scene
+
+    from ..outputs import recording_reads, scene_inputs
 
     if not args.all:
         import argparse
 
         one = argparse.Namespace(**vars(args))
         one.res = f"{res[0]}x{res[1]}"
-        scene, view = load_from_args(one)
-        return [(scene, view.with_resolution(*res))]
-    out = []
+        scene, view, inputs = load_with_inputs(one)
+        return [(scene, view.with_resolution(*res))], inputs
+    out, inputs = [], []
     for name in ALL_SCENES:
-        scene = load_scene(name)
+        with recording_reads() as opened:
+            scene = load_scene(name)
+        inputs += scene_inputs(scene, "--all", opened)
         for v in scene.views.values():
             out.append((scene, v.with_resolution(*res)))
-    return out
+    return out, inputs
 
 
 def _bar(total: float, quiet: bool, desc: str):

@@ -92,6 +92,15 @@ def _summary(report: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
+def _file_inputs(args) -> list:
+    """(flag, path) of the files pic calibrate reads (an output file is never one of them)."""
+    pool = [("--pool", Path(args.pool) / name) for name in ("ranks.csv", "indicators.csv", "observations.json")] \
+        if args.pool is not None else []
+    given = [("--ranks", args.ranks), ("--scale", args.scale), ("--indicators", args.indicators),
+             ("--scene", args.scene), ("--c", args.c_source if args.c_source != "fit" else None)]
+    return pool + [(flag, Path(v)) for flag, v in given if v is not None]
+
+
 def _check_flags(args) -> None:
     """One-line usage errors for flags that belong to the other mode."""
     if args.pool is not None:
@@ -202,7 +211,7 @@ def run_pool(args) -> int:
         for other_flag, other in outputs[:i]:
             if path.resolve() == other.resolve():
                 raise UsageError(f"{flag} {path}: is the same file as {other_flag}")
-        check_output_file(path, flag=flag, force=args.force)
+        check_output_file(path, flag=flag, force=args.force, inputs=_file_inputs(args))
     command = _command_line(args)
     with relay_metric_warnings("calibrate") as messages:
         data = read_pool_dir(args.pool, method=args.method)
@@ -254,7 +263,7 @@ def run_pool(args) -> int:
         # The signature line (a markdown heading) lets a later run replace the file.
         texts["--out-md"] = signature_line("calibrate") + "\n\n" + validation_markdown(validation)
     for flag, path in outputs:
-        write_output_file(path, texts[flag], flag=flag, force=args.force)
+        write_output_file(path, texts[flag], flag=flag, force=args.force, inputs=_file_inputs(args))
     if args.json:
         print(report_text, end="")
     else:
@@ -284,11 +293,11 @@ def run(args) -> int:
     # Outputs first: nothing is read, scaled or rendered for a run that cannot write its result.
     if args.out.suffix != ".toml":
         raise UsageError(f"--out {args.out}: should end in .toml")
-    check_output_file(args.out, flag="--out", force=args.force)
+    check_output_file(args.out, flag="--out", force=args.force, inputs=_file_inputs(args))
     if args.report is not None:
         if args.report.resolve() == args.out.resolve():
             raise UsageError(f"--report {args.report}: is the same file as --out")
-        check_output_file(args.report, flag="--report", force=args.force)
+        check_output_file(args.report, flag="--report", force=args.force, inputs=_file_inputs(args))
     with relay_metric_warnings("calibrate") as messages:
         if args.ranks is not None:
             results = scale_all(read_ranks_csv(args.ranks), method=args.method)
@@ -320,9 +329,9 @@ def run(args) -> int:
         "fitted_region: the box of the training views' indicators and the unclamped-r2 band.",
     ])
     report_text = json.dumps(report, indent=2, allow_nan=False) + "\n"
-    write_output_file(args.out, toml, flag="--out", force=args.force)
+    write_output_file(args.out, toml, flag="--out", force=args.force, inputs=_file_inputs(args))
     if args.report is not None:
-        write_output_file(args.report, report_text, flag="--report", force=args.force)
+        write_output_file(args.report, report_text, flag="--report", force=args.force, inputs=_file_inputs(args))
     if args.json:
         print(report_text, end="")
     else:

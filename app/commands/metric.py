@@ -173,6 +173,11 @@ def check_finite_flags(args, flags=FLOAT_FLAGS) -> None:
             raise UsageError(f"{flag}: must be a finite number, got {value!r}")
 
 
+def _file_inputs(args) -> list:
+    """(flag, path) of the files pic metric reads (an output file is never one of them)."""
+    return [(flag, Path(v)) for flag, v in (("--scene", args.scene), ("--params", args.params)) if v]
+
+
 def run(args) -> int:
     from metric import Indicators, evaluate, load_params
     from metric.bench import bench_metric
@@ -181,7 +186,8 @@ def run(args) -> int:
 
     check_finite_flags(args)
     if args.indicators_csv is not None:  # before any work
-        check_output_file(args.indicators_csv, flag="--indicators-csv", force=args.force)
+        check_output_file(args.indicators_csv, flag="--indicators-csv", force=args.force,
+                          inputs=_file_inputs(args))
 
     if args.bench:
         if args.size < 1 or args.repeats < 1:
@@ -221,7 +227,7 @@ def run(args) -> int:
     h_results = {v: evaluate_h(x, params) for v, x in indicators.items()}  # None without an H row
     if args.indicators_csv is not None:
         write_output_file(args.indicators_csv, indicators_csv_text(indicators, "metric"),
-                          flag="--indicators-csv", force=args.force)
+                          flag="--indicators-csv", force=args.force, inputs=_file_inputs(args))
     if args.json:
         doc = {"written_by": "pic metric", "scene": scene_name, "params": params.name,
                "params_file": str(params.path) if params.path else None,

@@ -38,7 +38,8 @@ def register(sub) -> None:
     p.add_argument("--subjects", type=int, required=True, metavar="K",
                    help="subjects (independent renders and judgement noise) per set; at least 2")
     p.add_argument("--out", type=Path, required=True,
-                   help="output directory: a new one, or one an earlier pic run wrote (replaced atomically)")
+                   help="output directory: a new one, or one an earlier pic run wrote (its files replaced, "
+                   "others kept)")
     p.add_argument("--res", default=DEFAULT_RES, help="resolution WxH of every render")
     p.add_argument("--reference-spp", dest="reference_spp", type=int, default=None, metavar="R",
                    help=f"samples per pixel per component of the reference render (default {REFERENCE_FACTOR} x --spp)")
@@ -114,15 +115,20 @@ def scene_source(arg: str, scene) -> str:
     return str(p.resolve())
 
 
-def load_scenes(args) -> list[tuple[str, object, list[str]]]:
-    """[(source, Scene, views)] for --scenes and --views (unknown names fail here)."""
+def load_scenes(args, inputs: list | None = None) -> list[tuple[str, object, list[str]]]:
+    """[(source, Scene, views)] for --scenes and --views (unknown names fail here); the files
+    the scenes were read from are appended to ``inputs`` as (flag, path)."""
     from tracer import load_scene
 
+    from ..outputs import recording_reads, scene_inputs
     from ..scene_args import print_notices
 
     loaded = []
     for arg in dict.fromkeys(args.scenes):
-        scene = load_scene(arg)  # a SceneError names the shipped scenes
+        with recording_reads() as opened:
+            scene = load_scene(arg)  # a SceneError names the shipped scenes
+        if inputs is not None:
+            inputs += scene_inputs(scene, "--scenes", opened)
         if any(scene.name == other.name for _, other in loaded):
             raise UsageError(f"--scenes: two scenes are named {scene.name!r}; give each scene once")
         if not scene.views:
@@ -178,10 +184,11 @@ def run(args) -> int:
         cache_root = args.cache if args.cache is not None else default_cache_dir()
         if cache_root.exists() and not cache_root.is_dir():
             raise UsageError(f"--cache {cache_root}: exists and is not a directory")
-    scenes = load_scenes(args)
+    inputs = [("--cache", cache_root)] if cache_root is not None else []
+    scenes = load_scenes(args, inputs)
     plans = plan_sets(scenes, opt)
     scene_views = {scene.name: views for _, scene, views in scenes}
-    with OutputDir(args.out, "observe", force=args.force) as out_dir:
+    with OutputDir(args.out, "observe", force=args.force, inputs=inputs) as out_dir:
         if args.workers is None and args.scheduler is None:
             from ..observe.jobs import SerialExecutor
 

@@ -11,7 +11,8 @@ import numpy as np
 
 from ..cli import UsageError
 from ..imageio import auto_exposure, write_exr, write_png
-from ..scene_args import add_scene_arguments, load_from_args, parse_resolution  # noqa: F401 (re-exported)
+from ..scene_args import load_from_args, parse_resolution  # noqa: F401 (re-exported)
+from ..scene_args import add_scene_arguments, load_with_inputs
 from ..tracer_args import add_path_arguments, check_path_arguments
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
@@ -27,9 +28,10 @@ def register(sub) -> None:
                    help="samples per pixel: N for every component, or items such as 'ID=64,IG=32' or "
                    "'8,IS=128' (a bare N is the default for the rest; repeatable) [default: 16]")
     p.add_argument("--out", type=Path, required=True,
-                   help="output directory; replaced only if an earlier pic run wrote it")
+                   help="output directory; in one an earlier pic run wrote, pic's files are replaced "
+                   "and any other file is kept")
     p.add_argument("--force", action="store_true",
-                   help="replace --out even if it is a folder pic did not write")
+                   help="replace --out as a whole even if it is a folder pic did not write")
     p.add_argument("--component", action="append", default=None, metavar="C",
                    help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H) [default: all "
                    "the scene has]")
@@ -115,7 +117,7 @@ def run(args) -> int:
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
     requested = parse_components(args.component)
-    scene, view = load_from_args(args)
+    scene, view, inputs = load_with_inputs(args)
     have = scene_components(scene.lobes_present(), args.classification)
     comps = have if requested is None else tuple(c for c in requested if c in have)
     missing = [c for c in (requested or ()) if c not in have]
@@ -127,7 +129,7 @@ def run(args) -> int:
             print(f"pic render: note: {scene.name} has no {why}; rendering {', '.join(comps)}",
                   file=sys.stderr)
     check_memory(view, comps)
-    with OutputDir(args.out, "render", force=args.force) as out:
+    with OutputDir(args.out, "render", force=args.force, inputs=inputs) as out:
         if not args.quiet and kernels_cached() is False:
             print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
                   file=sys.stderr)

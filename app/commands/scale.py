@@ -36,8 +36,9 @@ def run(args) -> int:
 
     if args.judgements is not None and args.matrix is None:
         raise UsageError("--judgements goes with --matrix")
+    inputs = [("--ranks", args.ranks), ("--matrix", args.matrix)]
     if args.out is not None:  # before any work
-        check_output_file(args.out, flag="--out", force=args.force)
+        check_output_file(args.out, flag="--out", force=args.force, inputs=inputs)
     with relay_metric_warnings("scale"):
         if args.ranks is not None:
             sets = read_ranks_csv(args.ranks)
@@ -50,7 +51,7 @@ def run(args) -> int:
     if args.out is None:
         sys.stdout.write(text)
         return 0
-    write_output_file(args.out, text, flag="--out", force=args.force)
+    write_output_file(args.out, text, flag="--out", force=args.force, inputs=inputs)
     for name, entry in report["sets"].items():
         values = ", ".join(f"{k} {v:.3f}" for k, v in sorted(entry["scale"].items(), key=lambda kv: kv[1]))
         print(f"set {name}: {values}  (rms proportion error {entry['fit']['rms_proportion_error']:.4f})")

@@ -17,7 +17,8 @@ def register(sub) -> None:
     p.add_argument("--views", nargs="+", default=None, metavar="V", help="views (default: all)")
     p.add_argument("--spp", type=int, required=True, help="samples per pixel per component")
     p.add_argument("--out", type=Path, required=True,
-                   help="output directory: a new one, or one an earlier pic run wrote (replaced atomically)")
+                   help="output directory: a new one, or one an earlier pic run wrote (its files replaced, "
+                   "others kept)")
     p.add_argument("--force", action="store_true",
                    help="replace an existing --out directory even if pic did not write it")
     p.add_argument("--res", default=None, help="resolution WxH (default: the views'; the paper used 512x512)")
@@ -47,7 +48,11 @@ def run(args) -> int:
         from tracer import load_scene
         from tracer.render import render
 
-        scene = load_scene(args.scene)
+        from ..outputs import recording_reads, scene_inputs
+
+        with recording_reads() as opened:
+            scene = load_scene(args.scene)
+        out_dir.add_inputs(scene_inputs(scene, "--scene", opened))
         names = args.views or list(scene.views)
         if not names:
             raise UsageError(f"--scene {args.scene}: the scene has no views")

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from ..cli import UsageError
-from ..scene_args import add_scene_arguments, load_from_args, parse_resolution
+from ..scene_args import add_scene_arguments, load_with_inputs, parse_resolution
 from ..tracer_args import add_path_arguments, check_path_arguments
 
 DEFAULT_SCENE, DEFAULT_VIEW = "office", "3"
@@ -107,7 +107,11 @@ def run(args) -> int:
         if args.view is None and args.eye is None:
             args.view = DEFAULT_VIEW
     settings, window_size, recorder = check_args(args)
-    scene, view = load_from_args(args)
+    scene, view, inputs = load_with_inputs(args)
+    if args.exr is not None:
+        from ..outputs import check_inputs_outside
+
+        check_inputs_outside(args.exr, inputs, flag="--exr")
     render_size = parse_resolution(args.res)
 
     from ..viewer.window import Viewer
