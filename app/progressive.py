@@ -34,6 +34,7 @@ from tracer.film import Film, film_moments_at, film_stats
 from tracer.gbuffer import render_gbuffer_with
 from tracer.integrator import ClassCounts, Integrator
 from tracer.path_kernels import CLASS_NAMES
+from tracer.rng import check_seed, derived_seed
 
 CHUNK = 1 << 15  # paths per trace call at most
 MIN_CHUNK = 2048  # ... and at least (the per-bounce overheads of a call are fixed)
@@ -82,7 +83,7 @@ class ViewFilms:
         self.scene = scene
         self.view = view
         self.integrator = integrator
-        self.seed = int(seed)
+        self.seed = check_seed(seed)
         self.camera = camera_basis(view)
         self.width, self.height = view.width, view.height
         self.n_pix = view.width * view.height
@@ -307,8 +308,8 @@ class ViewFilms:
             i = np.arange(self.cursor[key], self.cursor[key] + m, dtype=np.int64)
             pix, smp = pix_set[i % pix_set.size], i // pix_set.size
             by = np.argsort(pix, kind="stable")
-            st = self.integrator.trace(est, self.camera, pix[by], smp[by], self.full, seed=self.seed + 1,
-                                       class_weight=weight)
+            st = self.integrator.trace(est, self.camera, pix[by], smp[by], self.full,
+                                       seed=derived_seed(self.seed, 1), class_weight=weight)
             self.cursor[key] += m
             done += m
             ft.paths += st.paths

@@ -143,10 +143,11 @@ class Session:
                  classification: str = "pure", integrator=None, reference: dict | None = None,
                  sampler: str = "sobol"):
         from tracer.integrator import Integrator
+        from tracer.rng import check_seed
 
         self.scene = scene
         self.settings = (settings or Settings()).validate()
-        self.seed = int(seed)
+        self.seed = check_seed(seed)
         self.classification = classification
         self.integrator = integrator or Integrator(scene, max_bounces=max_bounces, classification=classification,
                                                    sampler=sampler)

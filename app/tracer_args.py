@@ -1,10 +1,12 @@
 """Command-line options of the path tracer shared by the rendering commands (`pic render`,
-`view`, `bench`; `pic speed` takes the sampler)."""
+`view`, `bench`; `pic speed` takes the sampler and --max-bounces; `render`, `view`, `stimuli`
+and `observe` take --seed).  One flag, one definition, one check."""
 from __future__ import annotations
 
 # tracer.integrator.SAMPLERS, repeated so that building the parser does not import the tracer.
 SAMPLER_CHOICES = ("sobol", "independent")
 CLASSIFICATION_CHOICES = ("pure", "first-lobe")
+DEFAULT_MAX_BOUNCES = 4
 
 
 def add_sampler_argument(p) -> None:
@@ -14,18 +16,44 @@ def add_sampler_argument(p) -> None:
                    "independent random numbers everywhere (both unbiased) [default: sobol]")
 
 
+def add_max_bounces_argument(p, prefix: str = "") -> None:
+    p.add_argument("--max-bounces", dest="max_bounces", type=int, default=DEFAULT_MAX_BOUNCES,
+                   help=f"{prefix}indirect bounces, 0 to 4096 (Cycles' convention; Mitsuba max_depth = this + 2) "
+                   f"[default: {DEFAULT_MAX_BOUNCES}]")
+
+
+def add_seed_argument(p, help: str = "RNG seed (renders are reproducible)") -> None:
+    p.add_argument("--seed", type=int, default=0, help=f"{help}; 0 to 2^63 - 1 [default: 0]")
+
+
 def add_path_arguments(p) -> None:
     """--max-bounces, --classification and --sampler; check them with :func:`check_path_arguments`."""
-    p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4,
-                   help="indirect bounces (Cycles' convention; Mitsuba max_depth = this + 2) [default: 4]")
+    add_max_bounces_argument(p)
     p.add_argument("--classification", choices=CLASSIFICATION_CHOICES, default="pure",
                    help="pure: the paper's classes with hybrid H; first-lobe: Cycles-style passes, H empty")
     add_sampler_argument(p)
 
 
-def check_path_arguments(args) -> None:
-    """UsageError (one line, exit 2) for values argparse lets through."""
+def check_max_bounces(args) -> None:
+    """UsageError (one line, exit 2) for a --max-bounces outside what the tracer takes."""
+    from tracer.integrator import MAX_BOUNCES
+
     from .cli import UsageError
 
-    if args.max_bounces < 0:
-        raise UsageError("--max-bounces must be >= 0")
+    if not 0 <= args.max_bounces <= MAX_BOUNCES:
+        raise UsageError(f"--max-bounces must lie in [0, {MAX_BOUNCES}], got {args.max_bounces}")
+
+
+def check_seed(args) -> None:
+    """UsageError (one line, exit 2) for a --seed outside the range the RNG takes."""
+    from tracer.rng import MAX_SEED
+
+    from .cli import UsageError
+
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed must lie in [0, 2^63 - 1 = {MAX_SEED}], got {args.seed}")
+
+
+def check_path_arguments(args) -> None:
+    """UsageError (one line, exit 2) for values argparse lets through."""
+    check_max_bounces(args)

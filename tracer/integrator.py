@@ -5,6 +5,7 @@ session can call :meth:`Integrator.trace` every frame without allocating.
 """
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -20,7 +21,7 @@ from .film import Film
 from .path_kernels import (CLASS_NAMES, COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, N_CLASSES,
                            SLOT_STRIDE, compact_rays, compact_shadows, flush_paths, flush_paths_weighted, flush_replica,
                            resolve_shadows, shade, trace_paths)
-from .rng import path_keys, replicate_samples
+from .rng import check_seed, path_keys, replicate_samples
 from .scene import Scene
 
 DEFAULT_BATCH = 1 << 17
@@ -34,6 +35,9 @@ SAMPLERS = ("sobol", "independent")
 # (2.39, 0.832); time per path +5 / 6 / 12 % on cornell, +6 / 9 / 13 % on cornell-glossy
 # (one thread, medians of 11): 1 is as efficient as 2 and cheaper.
 SOBOL_VERTICES = 1
+# Indirect bounces a path may take.  The kernels count vertices in int32; beyond a few thousand
+# bounces Russian roulette has ended all but a vanishing share of paths in any scene.
+MAX_BOUNCES = 4096
 STAGES = ("camera", "intersect", "shade", "compact_shadows", "occluded", "resolve", "compact_rays", "flush")
 _MEGAKERNEL_CHUNKS = 256  # work items of the megakernel's parallel loop (contiguous ranges of paths)
 MEGAKERNEL_STAGES = ("paths", "flush")
@@ -163,8 +167,9 @@ class Integrator:
     def __init__(self, scene: Scene, *, max_bounces: int = 4, classification: str = "pure",
                  batch_size: int = DEFAULT_BATCH, rr_start: int = 4, loop: str | None = None,
                  spatial_lights: bool = True, sampler: str = "sobol"):
-        if max_bounces < 0:
-            raise ValueError("max_bounces must be >= 0")
+        if isinstance(max_bounces, bool) or not isinstance(max_bounces, numbers.Integral) \
+                or not 0 <= int(max_bounces) <= MAX_BOUNCES:
+            raise ValueError(f"max_bounces must be an integer in [0, {MAX_BOUNCES}], got {max_bounces!r}")
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
         self.sampler = sampler
@@ -346,6 +351,7 @@ class Integrator:
           default all 1); it must not depend on the samples of this call.
         ``progress`` is called with the number of paths finished after each batch.
         """
+        seed = check_seed(seed)
         pixel = np.ascontiguousarray(pixel, np.int64)
         sample = np.ascontiguousarray(sample, np.int64)
         if weight is not None:
@@ -426,6 +432,7 @@ class Integrator:
 
         Returns one TraceStats per estimator; the camera rays are counted once, in the first.
         """
+        seed = check_seed(seed)
         pixel = np.ascontiguousarray(pixel, np.int64)
         sample = np.ascontiguousarray(sample, np.int64)
         if len(films) != len(estimators) or not estimators:

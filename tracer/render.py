@@ -42,7 +42,7 @@ from .estimators import COMPONENTS, LOBE_OF_COMPONENT, make_estimator, scene_com
 from .film import Film
 from .gbuffer import GBuffer, render_gbuffer_with
 from .integrator import Integrator, TraceStats
-from .rng import uniform_array
+from .rng import check_seed, uniform_array
 from .scene import Scene, View
 
 
@@ -428,6 +428,7 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     Compilation of the kernels (first use in a process) is done before any timing starts and
     reported as ``RenderResult.warmup_seconds``.
     """
+    seed = check_seed(seed)
     v = _as_view(scene, view, resolution)
     cam = camera_basis(v)
     have = scene_components(scene.lobes_present(), classification)

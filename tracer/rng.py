@@ -22,8 +22,25 @@ low 24 bits hold sample mod 2^24 with its bits reversed (the digit order the
 scrambles work in), so the Sobol index is in the key and every block of 2^24
 samples of a pixel gets fresh scrambles.
 """
+import numbers
+
 import numpy as np
 from numba import njit
+
+# Seeds reach the kernels as int64 and the key hashes them as uint64: 0 .. 2^63 - 1.
+MAX_SEED = 2**63 - 1
+
+
+def check_seed(seed, where: str = "seed") -> int:
+    """``seed`` as an int, or a ValueError naming the range the RNG takes."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= int(seed) <= MAX_SEED:
+        raise ValueError(f"{where} must be an integer in [0, 2^63 - 1 = {MAX_SEED}], got {seed!r}")
+    return int(seed)
+
+
+def derived_seed(seed: int, offset: int) -> int:
+    """A second seed from ``seed`` (seed + offset, wrapped into the seed range)."""
+    return (int(seed) + int(offset)) % (MAX_SEED + 1)
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _C1 = np.uint64(0xD1B54A32D192ED03)

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 from ..cli import UsageError
+from ..tracer_args import add_seed_argument, check_seed
 
 DEFAULT_RES = "96x96"
 REFERENCE_FACTOR = 8
@@ -53,7 +54,7 @@ def register(sub) -> None:
                    help=f"display exposure of a subject's stimuli: {' or '.join(EXPOSURES)} (subject: its own "
                    "gold's 99th percentile, as pic stimuli; reference: the reference gold's, which removes the "
                    "exposure noise of a low-sample gold)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the variants, renders and judgement noise")
+    add_seed_argument(p, "seed of the variants, renders and judgement noise")
     p.add_argument("--cache", type=Path, default=None, metavar="DIR",
                    help="cache of finished jobs (default $PIC_CACHE_DIR/observe, else ~/.cache/pic/observe)")
     p.add_argument("--no-cache", dest="no_cache", action="store_true", help="neither read nor write the cache")
@@ -93,8 +94,7 @@ def check_options(args):
         raise UsageError(f"--ppd must be a positive number, got {args.ppd}")
     if not (math.isfinite(args.observer_noise) and args.observer_noise >= 0):
         raise UsageError(f"--observer-noise must be a finite number >= 0, got {args.observer_noise}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    check_seed(args)
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.no_cache and args.cache is not None:

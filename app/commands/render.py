@@ -13,7 +13,7 @@ from ..cli import UsageError
 from ..imageio import auto_exposure, write_exr, write_png
 from ..scene_args import load_from_args, parse_resolution  # noqa: F401 (re-exported)
 from ..scene_args import add_scene_arguments, load_with_inputs
-from ..tracer_args import add_path_arguments, check_path_arguments
+from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
 
@@ -35,7 +35,7 @@ def register(sub) -> None:
     p.add_argument("--component", action="append", default=None, metavar="C",
                    help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H) [default: all "
                    "the scene has]")
-    p.add_argument("--seed", type=int, default=0, help="RNG seed (renders are reproducible)")
+    add_seed_argument(p)
     add_path_arguments(p)
     p.add_argument("--exposure", type=float, default=None,
                    help="PNG exposure in stops [default: automatic, from the rendered sum]")
@@ -114,8 +114,7 @@ def run(args) -> int:
     check_path_arguments(args)
     if args.exposure is not None and not math.isfinite(args.exposure):
         raise UsageError(f"--exposure must be a finite number of stops, got {args.exposure}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    check_seed(args)
     requested = parse_components(args.component)
     scene, view, inputs = load_with_inputs(args)
     have = scene_components(scene.lobes_present(), args.classification)

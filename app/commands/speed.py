@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..cli import UsageError
-from ..tracer_args import add_sampler_argument
+from ..tracer_args import add_max_bounces_argument, add_sampler_argument, check_max_bounces
 
 MISSING_MITSUBA = "pic speed: --compare mitsuba needs the test extra (pip install -e .[test])"
 MITSUBA_VARIANTS = ("llvm_ad_rgb", "scalar_rgb")  # the first is the default
@@ -63,8 +63,7 @@ def register(sub) -> None:
                    "same structure as pic's megakernel) [default: llvm_ad_rgb]")
     p.add_argument("--reference-spp", dest="reference_spp", type=int, default=1024,
                    help="--compare: samples per pixel of the cached reference (two independent halves)")
-    p.add_argument("--max-bounces", dest="max_bounces", type=int, default=4,
-                   help="--compare: indirect bounces (Mitsuba max_depth = this + 2)")
+    add_max_bounces_argument(p, "--compare: ")
     p.add_argument("--cache", type=Path, default=None,
                    help="--compare: reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
     p.add_argument("--baseline", default=None, metavar="REV",
@@ -177,8 +176,9 @@ def run_compare(args) -> int:
 
     if args.spp is not None or args.estimators:
         raise UsageError("--spp and --estimators do not apply with --compare (it renders for --seconds)")
-    if args.repeats < 1 or args.reference_spp < 2 or args.max_bounces < 0:
-        raise UsageError("--repeats must be >= 1, --reference-spp >= 2 and --max-bounces >= 0")
+    if args.repeats < 1 or args.reference_spp < 2:
+        raise UsageError("--repeats must be >= 1 and --reference-spp >= 2")
+    check_max_bounces(args)
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         raise UsageError(f"--seconds must be a positive number of seconds, got {args.seconds:g}")
     pic = tuple(p for p in args.pic.split(",") if p)

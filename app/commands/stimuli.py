@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from ..cli import UsageError
+from ..tracer_args import add_seed_argument, check_seed
 
 
 def register(sub) -> None:
@@ -22,7 +23,7 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace an existing --out directory even if pic did not write it")
     p.add_argument("--res", default=None, help="resolution WxH (default: the views'; the paper used 512x512)")
-    p.add_argument("--seed", type=int, default=0, help="RNG seed")
+    add_seed_argument(p)
     p.add_argument("--no-equalise", dest="equalise", action="store_false", help="skip contrast equalisation")
     p.add_argument("--no-hue-shift", dest="hue_shift", action="store_false", help="skip the albedo hue shift")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -41,6 +42,7 @@ def run(args) -> int:
 
     if args.spp < 1:
         raise UsageError("--spp must be at least 1")
+    check_seed(args)
     resolution = parse_resolution(args.res)
     # The output is checked (and its staging folder made) before the scene is even loaded;
     # leaving the block without commit() removes the staging folder.

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..cli import UsageError
 from ..scene_args import add_scene_arguments, load_with_inputs, parse_resolution
-from ..tracer_args import add_path_arguments, check_path_arguments
+from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
 
 DEFAULT_SCENE, DEFAULT_VIEW = "office", "3"
 VIEW_POLICIES = ("perceptual", "balanced", "uniform", "full")  # oracle needs a reference: pic bench
@@ -52,7 +52,7 @@ def register(sub) -> None:
     p.add_argument("--hidden", action="store_true", help="an invisible window (scripted runs)")
     p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=Path("screenshots"),
                    help="where the P key and the screenshot button write their folders")
-    p.add_argument("--seed", type=int, default=0, help="RNG seed of the session")
+    add_seed_argument(p, "RNG seed of the session")
     add_path_arguments(p)
     p.set_defaults(func=run)
 
@@ -83,8 +83,7 @@ def check_args(args):
     if args.frames is None and (args.screenshot or args.exr):
         raise UsageError("--screenshot and --exr belong to a scripted run: add --frames N")
     check_path_arguments(args)
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    check_seed(args)
     if not (args.ui_fps > 0 and args.ui_fps <= 1000):
         raise UsageError(f"--ui-fps must lie in (0, 1000], got {args.ui_fps}")
     if args.screenshot is not None:
