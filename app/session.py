@@ -136,6 +136,41 @@ class Snapshot:
         return np.zeros((h, w, 3), np.float32)
 
 
+def check_view(view):
+    """``view`` if a session can render it, else a SceneError (one line) saying why: a
+    ``tracer.scene.View`` with a valid camera (``tracer.camera.camera_basis``) and a
+    resolution of whole pixels within ``app.scene_args.MAX_PIXELS``."""
+    from tracer.camera import camera_basis
+    from tracer.errors import SceneError
+    from tracer.scene import View
+
+    from .scene_args import MAX_PIXELS
+
+    if not isinstance(view, View):
+        raise SceneError(f"view: expected a tracer.scene.View, got {type(view).__name__}")
+    w, h = view.width, view.height
+    if any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) for v in (w, h)):
+        raise SceneError(f"view {view.name}: resolution {w!r}x{h!r} is not whole pixels")
+    if w > 0 and h > 0 and int(w) * int(h) > MAX_PIXELS:
+        raise SceneError(f"view {view.name}: resolution {w}x{h} is above the limit of {MAX_PIXELS:,} pixels")
+    for name in ("eye", "look_at", "up"):
+        v = np.asarray(getattr(view, name), dtype=np.float64) if _numeric(getattr(view, name)) else None
+        if v is None or v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise SceneError(f"view {view.name}: {name} must be three finite numbers, got {getattr(view, name)!r}")
+    if not (isinstance(view.fov_deg, (int, float, np.number)) and math.isfinite(view.fov_deg)):
+        raise SceneError(f"view {view.name}: fov {view.fov_deg!r} is not a finite number of degrees")
+    camera_basis(view)  # look_at = eye, up parallel, empty resolution, fov outside (0, 180)
+    return view
+
+
+def _numeric(value) -> bool:
+    try:
+        np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 class Session:
     """Progressive rendering of one view with per-component allocation."""
 
@@ -158,6 +193,9 @@ class Session:
         self.noise_measure = "display"  # or "relative" (per-pixel noise over luminance, like relMSE)
         self.h_always = True  # H paths always continue; H's value is credited to the classes feeding it
         self._lock = threading.Condition()
+        # Held by start(), stop(), step() and frame() for their whole run: one tracer per
+        # session (the thread or a synchronous caller), never two.
+        self._control = threading.RLock()
         self._pending: dict = {}
         self._interrupt = threading.Event()
         self._stop = False
@@ -184,32 +222,49 @@ class Session:
         self._last_info = None
         self._last_frame_seconds = 0.0
         self._indicators = None  # (gbuffer id, Indicators): the G-buffer changes only with the view
-        self._reset(view)
+        self._reset(check_view(view))
 
     # ------------------------------------------------------------------ public control
     def start(self) -> "Session":
-        with self._lock:
-            if self._thread is not None and self._thread.is_alive():
-                return self
-            self._stop = False
-            self._error = None
-            self._thread = threading.Thread(target=self._run, name="pic-session", daemon=True)
-            self._thread.start()
+        """Start the tracer thread (no-op while it runs); waits for a stop() in progress."""
+        with self._control:
+            thread = self._thread
+            if thread is not None and thread.is_alive():
+                with self._lock:
+                    stopping = self._stop
+                if not stopping:
+                    return self
+                thread.join(30.0)  # asked to stop from its own thread: let it end first
+                if thread.is_alive():
+                    raise SessionError("the previous tracer thread did not stop")
+            with self._lock:
+                self._stop = False
+                self._error = None
+                self._thread = threading.Thread(target=self._run, name="pic-session", daemon=True)
+                self._thread.start()
         return self
 
     def stop(self, timeout: float = 30.0) -> None:
         """Stop the tracer thread (waits for the frame in progress); re-raises its error."""
-        with self._lock:
-            self._stop = True
-            self._interrupt.set()
-            self._lock.notify_all()
-            thread = self._thread
-        if thread is not None:
-            thread.join(timeout)
-            if thread.is_alive():
-                raise SessionError("the tracer thread did not stop")
-        with self._lock:
-            self._thread = None
+        if threading.current_thread() is self._thread:  # from the tracer thread: ask, cannot wait
+            with self._lock:
+                self._stop = True
+                self._interrupt.set()
+                self._lock.notify_all()
+            return
+        with self._control:
+            with self._lock:
+                self._stop = True
+                self._interrupt.set()
+                self._lock.notify_all()
+                thread = self._thread
+            if thread is not None:
+                thread.join(timeout)
+                if thread.is_alive():
+                    raise SessionError("the tracer thread did not stop")
+            with self._lock:
+                if self._thread is thread:
+                    self._thread = None
         self._raise_error()
 
     close = stop
@@ -242,11 +297,18 @@ class Session:
             return self._snapshot
 
     def set_view(self, view) -> None:
-        """Change the camera or view: refinement restarts."""
-        self._command("view", view)
+        """Change the camera or view: refinement restarts.  An invalid view raises here (a
+        SceneError naming what is wrong) and the session keeps its view and keeps running."""
+        self._command("view", check_view(view))
 
     def set_scene(self, scene, view) -> None:
-        self._command("scene", (scene, view))
+        """Change the scene and view (both checked now, as :meth:`set_view`)."""
+        from tracer.errors import SceneError
+        from tracer.scene import Scene
+
+        if not isinstance(scene, Scene):
+            raise SceneError(f"set_scene: expected a tracer Scene, got {type(scene).__name__}")
+        self._command("scene", (scene, check_view(view)))
 
     def update(self, **settings) -> None:
         """Change settings (policy, mode, fps, target, importance, exposure); validated now."""
@@ -261,29 +323,31 @@ class Session:
 
     def frame(self) -> Snapshot:
         """Run exactly one frame synchronously (after applying pending commands)."""
-        if self.running:
-            raise SessionError("frame() while the tracer thread runs")
-        self._apply_pending()
-        self._frame(limit=self._budget())
-        self._raise_error()
-        return self._snapshot
+        with self._control:
+            if self.running:
+                raise SessionError("frame() while the tracer thread runs")
+            self._apply_pending()
+            self._frame(limit=self._budget())
+            self._raise_error()
+            return self._snapshot
 
     def step(self, seconds: float) -> Snapshot:
         """Run frames synchronously (no thread) until ``seconds`` of session time have passed;
         the last frame is shortened to end on time.  Returns the latest snapshot."""
-        if self.running:
-            raise SessionError("step() while the tracer thread runs")
-        self._apply_pending()  # a change resets the clock: count the seconds from it
-        end = self._elapsed + max(0.0, float(seconds))
-        while True:
-            self._apply_pending()
-            left = end - self._elapsed
-            if left <= 1e-9 or (self._converged and not self._pending):
-                break
-            self._frame(limit=left)
-        self._publish_latest()
-        self._raise_error()
-        return self._snapshot
+        with self._control:
+            if self.running:
+                raise SessionError("step() while the tracer thread runs")
+            self._apply_pending()  # a change resets the clock: count the seconds from it
+            end = self._elapsed + max(0.0, float(seconds))
+            while True:
+                self._apply_pending()
+                left = end - self._elapsed
+                if left <= 1e-9 or (self._converged and not self._pending):
+                    break
+                self._frame(limit=left)
+            self._publish_latest()
+            self._raise_error()
+            return self._snapshot
 
     def _publish_latest(self) -> None:
         """Make sure the snapshot shows the last frame traced (step() may end on a frame that
@@ -312,26 +376,38 @@ class Session:
         with self._lock:
             self._raise_error_locked()
 
-    def _reset(self, view) -> None:
-        """New view (or scene or policy): fresh films, smoother and statistics."""
+    def _reset(self, view, *, scene=None, integrator=None, settings: Settings | None = None) -> None:
+        """New view (or scene or policy): fresh films, smoother and statistics.  Everything that
+        can fail is built first: on an error the session keeps its view, scene and settings."""
         from metric import IndicatorSmoother
 
+        scene = self.scene if scene is None else scene
+        integrator = self.integrator if integrator is None else integrator
+        settings = self.settings if settings is None else settings
+        films = ViewFilms(scene, view, integrator, seed=self.seed, classification=self.classification,
+                          separate=settings.policy == "uniform")
+        model = {"balanced": "equal", "oracle": "equal", "full": "equal", "uniform": "equal"}.get(
+            settings.policy, settings.importance)
+        importance = ImportanceModel(model, scene.metric_params, films.components)
+        noise_pixels = films.sample_pixels()
+        rates = films.lobe_rates()
+        new_scene = scene is not self.scene
+        # From here on nothing raises.
+        old = getattr(self, "films", None)
+        if old is not None and old.n_pix == films.n_pix:
+            films._throughput.update(old._throughput)  # similar views trace at similar rates
+        if new_scene:
+            self._rate = {}
+        self.scene, self.integrator, self.settings = scene, integrator, settings
         self._last_info = None
         self._small_frames = None  # their rays may be another mode's (the policy changed)
-        separate = self.settings.policy == "uniform"
         self.view = view
-        old = getattr(self, "films", None)
-        self.films = ViewFilms(self.scene, view, self.integrator, seed=self.seed,
-                               classification=self.classification, separate=separate)
-        if old is not None and old.n_pix == self.films.n_pix:
-            self.films._throughput.update(old._throughput)  # similar views trace at similar rates
-        self.components = self.films.components
+        self.films = films
+        self.components = films.components
         self.smoother = IndicatorSmoother()
-        model = {"balanced": "equal", "oracle": "equal", "full": "equal", "uniform": "equal"}.get(
-            self.settings.policy, self.settings.importance)
-        self.model = ImportanceModel(model, self.scene.metric_params, self.components)
-        self._noise_pixels = self.films.sample_pixels()
-        for c, r in self.films.lobe_rates().items():
+        self.model = importance
+        self._noise_pixels = noise_pixels
+        for c, r in rates.items():
             self._rate.setdefault(c, r)
         self._elapsed = 0.0
         self._first = True
@@ -350,18 +426,17 @@ class Session:
             from tracer.integrator import Integrator
 
             scene, view = pending["scene"]
-            self.scene = scene
-            self.integrator = Integrator(scene, max_bounces=self.integrator.max_vertex - 1,
-                                         classification=self.classification, sampler=self.integrator.sampler)
-            self._rate = {}
-            self._reset(view)
+            integrator = Integrator(scene, max_bounces=self.integrator.max_vertex - 1,
+                                    classification=self.classification, sampler=self.integrator.sampler)
+            self._reset(view, scene=scene, integrator=integrator)
         if "settings" in pending:
-            old = self.settings
-            self.settings = pending["settings"]
-            if (old.policy, old.importance) != (self.settings.policy, self.settings.importance):
-                self._reset(self.view)
-            elif (old.mode, old.target) != (self.settings.mode, self.settings.target):
-                self._converged = False
+            old, new = self.settings, pending["settings"]
+            if (old.policy, old.importance) != (new.policy, new.importance):
+                self._reset(self.view, settings=new)
+            else:
+                self.settings = new
+                if (old.mode, old.target) != (new.mode, new.target):
+                    self._converged = False
         if "view" in pending:
             self._reset(pending["view"])
 
