@@ -38,6 +38,20 @@ def auto_exposure(image: np.ndarray, percentile: float = 97.0, target: float = 0
     return target / ref if ref > 0.0 else 1.0
 
 
+def preview_exposure(image: np.ndarray, percentile: float = 97.0, target: float = 0.85) -> float | None:
+    """Scale that shows ``image`` on its own: the ``percentile`` luminance of its lit pixels
+    (luminance > 0) maps to ``target``.  Taken over the lit pixels only, a component that
+    lights a few pixels (a small mirror, a caustic) is exposed for them, not left black by a
+    percentile that falls on the unlit rest; the percentile, not the maximum, keeps a few
+    fireflies from darkening the rest.  None when no pixel is lit (an all-zero image)."""
+    lum = np.nan_to_num(np.asarray(image, np.float64), nan=0.0, posinf=0.0, neginf=0.0) @ REC709
+    lit = lum[lum > 0.0]
+    if lit.size == 0:
+        return None
+    ref = float(np.percentile(lit, percentile))
+    return target / ref if ref > 0.0 and np.isfinite(target / ref) else None
+
+
 def tonemap(image: np.ndarray, scale: float) -> np.ndarray:
     """(H, W, 3) linear radiance -> (H, W, 3) uint8 sRGB after multiplying by ``scale``."""
     x = np.nan_to_num(np.asarray(image, np.float64) * scale, nan=0.0, posinf=1.0, neginf=0.0)

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import UsageError
-from ..imageio import auto_exposure, write_exr, write_png
+from ..imageio import auto_exposure, preview_exposure, write_exr, write_png
 from ..scene_args import load_from_args, parse_resolution  # noqa: F401 (re-exported)
 from ..scene_args import add_scene_arguments, load_with_inputs
 from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
+PREVIEW_DIR = "preview"  # each component's PNG exposed on its own (the top-level PNGs share one)
 
 
 def register(sub) -> None:
@@ -166,6 +167,7 @@ def write_outputs(out, scene, view, result, comps, args, seconds: float) -> list
     for name, img in images.items():
         write_exr(tmp / f"{name}.exr", img)
         write_png(tmp / f"{name}.png", img, scale)
+    previews = write_previews(out.mkdir(PREVIEW_DIR), {c: images[c] for c in comps})
     gb = result.gbuffer
     gdir = out.mkdir("gbuffer")
     for name in ("rho_d", "rho_hg", "rho_lg", "rho_s", "normal"):
@@ -176,8 +178,38 @@ def write_outputs(out, scene, view, result, comps, args, seconds: float) -> list
     write_png(gdir / "rho_d.png", gb.rho_d, 1.0)
     write_png(gdir / "normal.png", (0.5 * gb.normal + 0.5) ** 2.2, 1.0)
     summary = make_summary(scene, view, result, comps, list(images), args, seconds, scale)
+    summary["png"] = png_summary(list(images), scale, args.exposure, previews)
     (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return list(images)
+
+
+def write_previews(folder, images: dict) -> dict:
+    """Each component's PNG exposed on its own (``imageio.preview_exposure``) into ``folder``;
+    returns name -> scale (None for an all-zero image, written black)."""
+    scales = {}
+    for name, img in images.items():
+        s = preview_exposure(img)
+        write_png(folder / f"{name}.png", img, s if s is not None else 1.0)
+        scales[name] = s
+    return scales
+
+
+def png_summary(names: list[str], scale: float, exposure, previews: dict) -> dict:
+    """summary.json's ``png``: which PNGs share one exposure and which are exposed alone."""
+    return {
+        "shared": {"files": [f"{n}.png" for n in names], "scale": scale,
+                   "exposure_stops": round(math.log2(scale), 4) if 0.0 < scale < math.inf else None,
+                   "exposure": "--exposure" if exposure is not None else "automatic, from gold",
+                   "use": "one exposure for every image: compare components and composites"},
+        "preview": {"files": {n: f"{PREVIEW_DIR}/{n}.png" for n in previews},
+                    "scale": previews,
+                    "exposure_stops": {n: (round(math.log2(s), 4) if s is not None else None)
+                                       for n, s in previews.items()},
+                    "all_zero": [n for n, s in previews.items() if s is None],
+                    "exposure": "each component alone: the 97th percentile of its lit pixels' luminance "
+                                "maps to 0.85 (an all-zero component is black, scale null)",
+                    "use": "see what one component holds; not for comparing components"},
+    }
 
 
 def make_summary(scene, view, result, comps, images, args, seconds, scale) -> dict:
