@@ -123,12 +123,15 @@ def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classificat
         halves.append({c: film.mean(c).astype(np.float32) for c in comps})
     seconds = time.perf_counter() - t0
     ref = Reference(halves[0], halves[1], spp, path, seconds, False)
+    from .outputs import atomic_write
+
+    def save(tmp) -> None:
+        with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name
+            np.savez_compressed(f, components=np.array(comps), seconds=seconds,
+                                **{f"a_{c}": ref.a[c] for c in comps}, **{f"b_{c}": ref.b[c] for c in comps})
+
     try:
-        cache.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".partial.npz")
-        np.savez_compressed(tmp, components=np.array(comps), seconds=seconds,
-                            **{f"a_{c}": ref.a[c] for c in comps}, **{f"b_{c}": ref.b[c] for c in comps})
-        os.replace(tmp, path)
+        atomic_write(path, save)  # a per-process temporary, removed on an error or SIGTERM
     except OSError:
         ref.path = None  # cache not writable: the reference is used but not kept
     return ref

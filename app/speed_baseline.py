@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 import io
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -66,22 +67,25 @@ def extract_baseline(sha: str, cache: Path, root: Path | None = None) -> Path:
         raise UsageError(f"--baseline {sha[:12]}: git archive failed: {archive.stderr.decode().strip()}")
     staging = dest.with_name(dest.name + f".partial-{os.getpid()}")
     target = staging / BASELINE_PACKAGE
-    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
-        for member in tar.getmembers():
-            rel = Path(member.name).relative_to("tracer")
-            if member.isdir():
-                (target / rel).mkdir(parents=True, exist_ok=True)
-            elif member.isfile():
-                (target / rel).parent.mkdir(parents=True, exist_ok=True)
-                (target / rel).write_bytes(tar.extractfile(member).read())
-    if not (target / "__init__.py").is_file():
-        raise UsageError(f"--baseline {sha[:12]}: that commit has no tracer package")
-    dest.parent.mkdir(parents=True, exist_ok=True)
     try:
-        staging.rename(dest)
-    except OSError:  # another process extracted it first
-        if not (pkg / "__init__.py").is_file():
-            raise
+        with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+            for member in tar.getmembers():
+                rel = Path(member.name).relative_to("tracer")
+                if member.isdir():
+                    (target / rel).mkdir(parents=True, exist_ok=True)
+                elif member.isfile():
+                    (target / rel).parent.mkdir(parents=True, exist_ok=True)
+                    (target / rel).write_bytes(tar.extractfile(member).read())
+        if not (target / "__init__.py").is_file():
+            raise UsageError(f"--baseline {sha[:12]}: that commit has no tracer package")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            staging.rename(dest)
+        except OSError:  # another process extracted it first
+            if not (pkg / "__init__.py").is_file():
+                raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)  # gone after the rename; left by an error otherwise
     return dest
 
 

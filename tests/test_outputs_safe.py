@@ -255,3 +255,41 @@ def test_a_file_output_that_is_one_of_the_inputs_is_refused(tmp_path, capsys):
     err = one_line_error(capsys)
     assert "--indicators-csv" in err and "--params" in err
     assert params.read_bytes() == before
+
+
+# ------------------------------------------------------------------ caches written on the way
+def test_a_baseline_extraction_that_fails_leaves_no_staging(tmp_path):
+    from app.cli import UsageError
+    from app.speed_baseline import extract_baseline
+
+    repo = tmp_path / "repo"
+    (repo / "tracer").mkdir(parents=True)
+    (repo / "tracer" / "kernels.py").write_text("x = 1\n")  # a tracer folder without __init__.py
+    git = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "."], check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], check=True)
+    sha = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    cache = tmp_path / "cache"
+    with pytest.raises(UsageError, match="no tracer package"):
+        extract_baseline(sha, cache, root=repo)
+    assert not list((cache / "baselines").glob("*.partial-*"))
+
+
+def test_a_reference_cache_write_that_fails_leaves_no_partial_file(tmp_path, monkeypatch):
+    import numpy as np
+
+    from app import bench
+    from tracer import load_scene
+
+    scene = load_scene("cornell")
+    view = scene.view(None).with_resolution(4, 4)
+
+    def broken(f, **arrays):
+        (f.write if hasattr(f, "write") else Path(f).write_bytes)(b"half a file")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez_compressed", broken)
+    ref = bench.render_reference(scene, view, spp=2, cache=tmp_path)
+    assert ref.path is None  # used, not cached
+    assert list(tmp_path.iterdir()) == []
