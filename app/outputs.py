@@ -175,6 +175,7 @@ def _same_file(a: Path, b: Path) -> bool:
 _reads: dict[int, set[str]] = {}  # thread id -> files opened for reading while recording
 _hook_lock = threading.Lock()
 _hook_installed = False
+_CODE_SUFFIXES = (".py", ".pyc", ".so", ".pth")
 
 
 def _audit(event: str, args) -> None:
@@ -192,7 +193,9 @@ def _audit(event: str, args) -> None:
                 return
         elif any(c in str(mode) for c in "wax+"):
             return
-        log.add(os.fsdecode(os.fspath(path)))
+        name = os.fsdecode(os.fspath(path))
+        if not name.endswith(_CODE_SUFFIXES):  # modules imported or inspected on the way
+            log.add(name)
     except Exception:  # noqa: BLE001 - an audit hook must never raise into the code it watches
         return
 
