@@ -2,7 +2,6 @@
 leave-one-out with c fitted on the held-out view, non-finite flags, indicators off the
 simplex, transposed masks)."""
 import json
-import warnings
 
 import numpy as np
 import pytest

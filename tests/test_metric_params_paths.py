@@ -1,7 +1,6 @@
 """Issue 6 item 9: a --params path resolves against the working directory; a path written in
 a scene file against the scene file's folder."""
 import json
-import shutil
 from pathlib import Path
 
 from app.cli import main

@@ -1,7 +1,6 @@
 """`pic speed --baseline REV`: the revision's tracer extracted as a second package, the
 paired summary, and the errors a user can run into."""
 import subprocess
-from pathlib import Path
 
 import pytest
 

@@ -13,8 +13,8 @@ from . import lobes as L
 from .bsdf import bsdf_eval_rho, bsdf_sample_rho
 from .env_kernels import ENV_KIND, ENV_MAP, ENV_NONE, ENV_SELECT, ENV_SKY, env_radiance, map_pdf, map_sample
 from .frame import to_local, to_world
-from .path_classes import CLASS_D, CLASS_H, lobe_class, next_label, reachable, recorded
-from .rng import (DIM_CLASS_KEEP, DIM_DIR_U, DIM_DIR_V, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_LIGHT_V, DIM_ROULETTE,
+from .path_classes import CLASS_H, next_label, reachable, recorded
+from .rng import (DIM_CLASS_KEEP, DIM_DIR_U, DIM_LIGHT_PICK, DIM_LIGHT_U, DIM_ROULETTE,
                   draw_2d, uniform, vertex_dim)
 from .surface import interpolate2, interpolate3, shading_frame
 from .texture_kernels import texture_factor

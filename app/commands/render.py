@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import UsageError
-from ..imageio import auto_exposure, write_exr, write_png
-from ..scene_args import add_scene_arguments, load_from_args, parse_resolution  # noqa: F401 (re-exported)
-from ..scene_args import resolution_origin
-from ..tracer_args import add_path_arguments, check_path_arguments
+from ..imageio import auto_exposure, preview_exposure, write_exr, write_png
+from ..scene_args import load_from_args, parse_resolution  # noqa: F401 (re-exported)
+from ..scene_args import add_scene_arguments, load_with_inputs, resolution_origin
+from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
 
 COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
+PREVIEW_DIR = "preview"  # each component's PNG exposed on its own (the top-level PNGs share one)
 
 
 def register(sub) -> None:
@@ -28,13 +29,14 @@ def register(sub) -> None:
                    help="samples per pixel: N for every component, or items such as 'ID=64,IG=32' or "
                    "'8,IS=128' (a bare N is the default for the rest; repeatable) [default: 16]")
     p.add_argument("--out", type=Path, required=True,
-                   help="output directory; replaced only if an earlier pic run wrote it")
+                   help="output directory; in one an earlier pic run wrote, pic's files are replaced "
+                   "and any other file is kept")
     p.add_argument("--force", action="store_true",
-                   help="replace --out even if it is a folder pic did not write")
+                   help="replace --out as a whole even if it is a folder pic did not write")
     p.add_argument("--component", action="append", default=None, metavar="C",
                    help="restrict to components (repeat or comma-separate: D,ID,IG,IS,H) [default: all "
                    "the scene has]")
-    p.add_argument("--seed", type=int, default=0, help="RNG seed (renders are reproducible)")
+    add_seed_argument(p)
     add_path_arguments(p)
     p.add_argument("--exposure", type=float, default=None,
                    help="PNG exposure in stops [default: automatic, from the rendered sum]")
@@ -114,10 +116,9 @@ def run(args) -> int:
     check_path_arguments(args)
     if args.exposure is not None and not math.isfinite(args.exposure):
         raise UsageError(f"--exposure must be a finite number of stops, got {args.exposure}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    check_seed(args)
     requested = parse_components(args.component)
-    scene, view = load_from_args(args)
+    scene, view, inputs = load_with_inputs(args)
     have = scene_components(scene.lobes_present(), args.classification)
     comps = have if requested is None else tuple(c for c in requested if c in have)
     missing = [c for c in (requested or ()) if c not in have]
@@ -129,7 +130,7 @@ def run(args) -> int:
             print(f"pic render: note: {scene.name} has no {why}; rendering {', '.join(comps)}",
                   file=sys.stderr)
     check_memory(view, comps, resolution_origin(args, scene, view))
-    with OutputDir(args.out, "render", force=args.force) as out:
+    with OutputDir(args.out, "render", force=args.force, inputs=inputs) as out:
         if not args.quiet and kernels_cached() is False:
             print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
                   file=sys.stderr)
@@ -167,6 +168,7 @@ def write_outputs(out, scene, view, result, comps, args, seconds: float) -> list
     for name, img in images.items():
         write_exr(tmp / f"{name}.exr", img)
         write_png(tmp / f"{name}.png", img, scale)
+    previews = write_previews(out.mkdir(PREVIEW_DIR), {c: images[c] for c in comps})
     gb = result.gbuffer
     gdir = out.mkdir("gbuffer")
     for name in ("rho_d", "rho_hg", "rho_lg", "rho_s", "normal"):
@@ -177,8 +179,38 @@ def write_outputs(out, scene, view, result, comps, args, seconds: float) -> list
     write_png(gdir / "rho_d.png", gb.rho_d, 1.0)
     write_png(gdir / "normal.png", (0.5 * gb.normal + 0.5) ** 2.2, 1.0)
     summary = make_summary(scene, view, result, comps, list(images), args, seconds, scale)
+    summary["png"] = png_summary(list(images), scale, args.exposure, previews)
     (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return list(images)
+
+
+def write_previews(folder, images: dict) -> dict:
+    """Each component's PNG exposed on its own (``imageio.preview_exposure``) into ``folder``;
+    returns name -> scale (None for an all-zero image, written black)."""
+    scales = {}
+    for name, img in images.items():
+        s = preview_exposure(img)
+        write_png(folder / f"{name}.png", img, s if s is not None else 1.0)
+        scales[name] = s
+    return scales
+
+
+def png_summary(names: list[str], scale: float, exposure, previews: dict) -> dict:
+    """summary.json's ``png``: which PNGs share one exposure and which are exposed alone."""
+    return {
+        "shared": {"files": [f"{n}.png" for n in names], "scale": scale,
+                   "exposure_stops": round(math.log2(scale), 4) if 0.0 < scale < math.inf else None,
+                   "exposure": "--exposure" if exposure is not None else "automatic, from gold",
+                   "use": "one exposure for every image: compare components and composites"},
+        "preview": {"files": {n: f"{PREVIEW_DIR}/{n}.png" for n in previews},
+                    "scale": previews,
+                    "exposure_stops": {n: (round(math.log2(s), 4) if s is not None else None)
+                                       for n, s in previews.items()},
+                    "all_zero": [n for n, s in previews.items() if s is None],
+                    "exposure": "each component alone: the 97th percentile of its lit pixels' luminance "
+                                "maps to 0.85 (an all-zero component is black, scale null)",
+                    "use": "see what one component holds; not for comparing components"},
+    }
 
 
 def make_summary(scene, view, result, comps, images, args, seconds, scale) -> dict:

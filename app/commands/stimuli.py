@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from ..cli import UsageError
+from ..tracer_args import add_seed_argument, check_seed
 
 
 def register(sub) -> None:
@@ -17,11 +18,12 @@ def register(sub) -> None:
     p.add_argument("--views", nargs="+", default=None, metavar="V", help="views (default: all)")
     p.add_argument("--spp", type=int, required=True, help="samples per pixel per component")
     p.add_argument("--out", type=Path, required=True,
-                   help="output directory: a new one, or one an earlier pic run wrote (replaced atomically)")
+                   help="output directory: a new one, or one an earlier pic run wrote (its files replaced, "
+                   "others kept)")
     p.add_argument("--force", action="store_true",
                    help="replace an existing --out directory even if pic did not write it")
     p.add_argument("--res", default=None, help="resolution WxH (default: the views'; the paper used 512x512)")
-    p.add_argument("--seed", type=int, default=0, help="RNG seed")
+    add_seed_argument(p)
     p.add_argument("--no-equalise", dest="equalise", action="store_false", help="skip contrast equalisation")
     p.add_argument("--no-hue-shift", dest="hue_shift", action="store_false", help="skip the albedo hue shift")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -40,6 +42,7 @@ def run(args) -> int:
 
     if args.spp < 1:
         raise UsageError("--spp must be at least 1")
+    check_seed(args)
     resolution = parse_resolution(args.res)
     # The output is checked (and its staging folder made) before the scene is even loaded;
     # leaving the block without commit() removes the staging folder.
@@ -47,7 +50,11 @@ def run(args) -> int:
         from tracer import load_scene
         from tracer.render import render
 
-        scene = load_scene(args.scene)
+        from ..outputs import recording_reads, scene_inputs
+
+        with recording_reads() as opened:
+            scene = load_scene(args.scene)
+        out_dir.add_inputs(scene_inputs(scene, "--scene", opened))
         names = args.views or list(scene.views)
         if not names:
             raise UsageError(f"--scene {args.scene}: the scene has no views")
