@@ -139,12 +139,12 @@ class Snapshot:
 def check_view(view):
     """``view`` if a session can render it, else a SceneError (one line) saying why: a
     ``tracer.scene.View`` with a valid camera (``tracer.camera.camera_basis``) and a
-    resolution of whole pixels within ``app.scene_args.MAX_PIXELS``."""
+    resolution of whole pixels within ``tracer.scene.MAX_PIXELS``."""
     from tracer.camera import camera_basis
     from tracer.errors import SceneError
     from tracer.scene import View
 
-    from .scene_args import MAX_PIXELS
+    from tracer.scene import MAX_PIXELS
 
     if not isinstance(view, View):
         raise SceneError(f"view: expected a tracer.scene.View, got {type(view).__name__}")
