@@ -8,6 +8,8 @@ import OpenEXR
 from PIL import Image
 
 REC709 = np.array([0.2126, 0.7152, 0.0722])
+# Display exposures in stops: 2^64 (1.8e19) is far beyond any scene's range, and 2^x stays finite.
+MAX_EXPOSURE_STOPS = 64.0
 
 
 def write_exr(path: Path, image: np.ndarray) -> None:

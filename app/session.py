@@ -36,6 +36,7 @@ from .allocation import Allocation, ComponentModel, allocate
 from .importance import NAMED as NAMED_MODELS
 from .importance import ImportanceModel, Weights, predicted_quality
 from .noise import convergence, display_slope, relative_noise, true_relative_error
+from .imageio import MAX_EXPOSURE_STOPS
 from .progressive import FrameTrace, ViewFilms
 
 POLICIES = ("perceptual", "balanced", "uniform", "full", "oracle")
@@ -81,8 +82,9 @@ class Settings:
             raise UsageError(f"--fps must lie in [{MIN_FPS:g}, {MAX_FPS:g}], got {self.fps:g}")
         if not (isinstance(self.target, (int, float)) and math.isfinite(self.target) and 0 < self.target <= 1):
             raise UsageError(f"--target must lie in (0, 1], got {self.target}")
-        if self.exposure is not None and not math.isfinite(self.exposure):
-            raise UsageError(f"--exposure must be finite, got {self.exposure}")
+        if self.exposure is not None and not abs(self.exposure) <= MAX_EXPOSURE_STOPS:
+            raise UsageError(f"--exposure must lie in [-{MAX_EXPOSURE_STOPS:g}, {MAX_EXPOSURE_STOPS:g}] stops, "
+                             f"got {self.exposure}")
         return self
 
 

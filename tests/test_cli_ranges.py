@@ -119,3 +119,20 @@ def test_session_takes_the_same_seed_range(cornell):
     assert np.all(np.isfinite(snap.image("gold")))
     ft = session.films.trace_dedicated("ID", 1.0)  # traced with a second seed derived from it
     assert ft.paths > 0
+
+
+@pytest.mark.parametrize("value", ["1e6", "-1e6", "inf", "nan"])
+def test_exposure_out_of_range_is_one_line(tmp_path, capsys, value):
+    """2^1e6 overflowed into a traceback; an exposure is a number of stops within +-64, for
+    pic render and for the viewer's session settings alike."""
+    from app.session import Settings
+
+    out = tmp_path / "o"
+    assert main(["render", "--scene", "cornell", "--res", "8x8", f"--exposure={value}", "--spp", "1",
+                 "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--exposure must lie in [-64, 64] stops" in err, err
+    assert not out.exists()
+    with pytest.raises(UsageError, match=r"--exposure must lie in \[-64, 64\] stops"):
+        Settings(exposure=float(value)).validate()
+    assert Settings(exposure=-64.0).validate().exposure == -64.0

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import UsageError
-from ..imageio import auto_exposure, preview_exposure, write_exr, write_png
+from ..imageio import MAX_EXPOSURE_STOPS, auto_exposure, preview_exposure, write_exr, write_png
 from ..scene_args import load_from_args, parse_resolution  # noqa: F401 (re-exported)
 from ..scene_args import add_scene_arguments, load_with_inputs, resolution_origin
 from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
@@ -114,9 +114,10 @@ def run(args) -> int:
 
     spp = parse_spp(args.spp)
     check_path_arguments(args)
-    if args.exposure is not None and not math.isfinite(args.exposure):
-        raise UsageError(f"--exposure must be a finite number of stops, got {args.exposure}")
     check_seed(args)
+    if args.exposure is not None and not abs(args.exposure) <= MAX_EXPOSURE_STOPS:
+        raise UsageError(f"--exposure must lie in [-{MAX_EXPOSURE_STOPS:g}, {MAX_EXPOSURE_STOPS:g}] stops, "
+                         f"got {args.exposure}")
     requested = parse_components(args.component)
     scene, view, inputs = load_with_inputs(args)
     have = scene_components(scene.lobes_present(), args.classification)
