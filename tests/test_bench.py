@@ -1,6 +1,7 @@
 """`pic bench`: a smoke run on a tiny budget writes every output; bad input writes nothing."""
 import csv
 import json
+import re
 
 import pytest
 
@@ -106,3 +107,44 @@ def test_extrapolating_a_nearly_flat_run_is_out_of_reach_not_an_overflow():
     assert time_to_reach(rows, 0.45, extrapolate=True) == float("inf")
     rows = [{"seconds": 0.1, "flip": 0.5}, {"seconds": 0.2, "flip": 0.4}]
     assert 0.2 < time_to_reach(rows, 0.3, extrapolate=True) < 1.0
+
+
+def _finished_bars(stderr: str) -> list[str]:
+    """The last state of every progress bar tqdm closed (each ends its line with a newline)."""
+    return [line.rsplit("\r", 1)[-1] for line in stderr.split("\n") if "|" in line]
+
+
+def test_bench_progress_is_one_wall_time_bar_per_stage_without_warnings(tmp_path, cache, capsys, monkeypatch):
+    # Issue 25: one bar counted budget seconds over the whole run (0 % while the reference
+    # rendered), and rounded increments ran past its total (TqdmWarning: clamping frac).
+    import warnings
+
+    from tqdm import TqdmWarning
+
+    import app.bench as bench
+
+    real = bench.run_policy
+
+    def overshooting(*a, **k):  # checkpoint seconds whose 3-decimal rounding overshoots the budget
+        rows = real(*a, **k)
+        tick = k.get("on_checkpoint")
+        if tick is not None:
+            for i in range(1, 40):
+                tick({**rows[-1], "seconds": 0.0115 * i})
+        return rows
+
+    monkeypatch.setattr(bench, "run_policy", overshooting)
+    out = tmp_path / "b"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TqdmWarning)
+        rc = main(["bench", "--scene", "cornell-glossy", "--budget", "0.2", "--repeats", "2", "--res", "16x16",
+                   "--reference-spp", "16", "--policies", "full,balanced", "--out", str(out)])
+    assert rc == 0
+    bars = _finished_bars(capsys.readouterr().err)
+    stages = [re.match(r"cornell-glossy:main (\w+).*?: +\d+%\|", b) for b in bars]
+    assert [m.group(1) if m else b for m, b in zip(stages, bars)] == ["reference", "full", "balanced"], bars
+    assert all("100%" in b for b in bars), bars
+    # the policy bars count wall seconds: at least the two repeats' budgets
+    for b in bars[1:]:
+        done = float(b.split("|")[2].split("/")[0])
+        assert done >= 2 * 0.2, b

@@ -141,31 +141,79 @@ def _views(args, res):
     return out
 
 
-def _bar(total: float, quiet: bool, desc: str):
-    if quiet:
-        return None
-    from tqdm import tqdm
+class StageBar:
+    """One progress bar per stage of a bench run, in wall-clock seconds or in paths.
 
-    return tqdm(total=round(total, 2), unit="s", desc=desc, mininterval=0.5,
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+    ``wall`` stages (a policy's repeats) count the seconds since the stage began against the
+    planned seconds; a stage that runs longer (scoring, start-up) raises its total instead of
+    passing it, and :meth:`close` completes the bar at the seconds it took. ``paths`` stages
+    (the reference) count the paths traced of a known total. Counts never exceed the total,
+    so tqdm never clamps."""
+
+    def __init__(self, desc: str, total: float, unit: str = "s", quiet: bool = False):
+        self.bar = None
+        self.t0 = time.perf_counter()
+        if quiet:
+            return
+        from tqdm import tqdm
+
+        count = "{n:.1f}/{total:.1f} s" if unit == "s" else "{n_fmt}/{total_fmt} " + unit
+        self.bar = tqdm(total=max(float(total), 1e-9), unit=unit, desc=desc, mininterval=0.5, leave=True,
+                        unit_scale=unit != "s", bar_format="{l_bar}{bar}| " + count + " [{elapsed}<{remaining}]")
+
+    def _set(self, n: float) -> None:
+        bar = self.bar
+        if bar is None:
+            return
+        if n > bar.total:
+            bar.total = n
+        bar.n = n
+        bar.refresh()
+
+    def wall(self) -> None:
+        """Show the wall seconds since the stage began."""
+        self._set(time.perf_counter() - self.t0)
+
+    def add(self, count: float) -> None:
+        """Count ``count`` more (paths), at most up to the total."""
+        if self.bar is not None:
+            self._set(min(self.bar.n + count, self.bar.total))
+
+    def close(self, desc: str | None = None, *, complete: bool = True) -> None:
+        """End the bar: at 100 % of what the stage took (``complete``), else where it stood."""
+        bar = self.bar
+        if bar is None:
+            return
+        if desc is not None:
+            bar.set_description(desc, refresh=False)
+        if complete:
+            done = time.perf_counter() - self.t0 if bar.unit == "s" else bar.total
+            bar.total = max(done, 1e-9)
+            bar.n = bar.total
+        bar.close()
+        self.bar = None
 
 
 def _error_vs_time(args, views, policies, levels, out) -> int:
     from tracer.integrator import Integrator
+    from tracer.render import kernels_cached
 
     from .. import bench
 
     rows, references = [], {}
     interrupted = False
     t_start = time.perf_counter()
-    bar = _bar(len(views) * len(policies) * args.repeats * args.budget, args.quiet, "bench")
+    stage = None
     try:
         for scene, view in views:
             key = f"{scene.name}:{view.name}"
-            if bar is not None:
-                bar.set_description(f"{key} reference")
+            n_pix = view.width * view.height
+            stage = StageBar(f"{key} reference", 2 * (args.reference_spp // 2) * n_pix, unit="path",
+                             quiet=args.quiet)
             ref = bench.render_reference(scene, view, spp=args.reference_spp, max_bounces=args.max_bounces,
-                                         classification=args.classification, cache=args.cache)
+                                         classification=args.classification, cache=args.cache,
+                                         progress=stage.add)
+            stage.close(f"{key} reference (cached)" if ref.cached else None)
             scorer = bench.Scorer(ref)
             references[key] = {"path": str(ref.path) if ref.path else None, "spp": ref.spp,
                                "seconds": round(ref.seconds, 2), "cached": ref.cached,
@@ -173,27 +221,22 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
                                "gl_error": scorer.gl_error}
             integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification,
                                sampler=args.sampler)
+            if not args.quiet and kernels_cached() is False:
+                print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
+                      file=sys.stderr)
             bench.warm_kernels(scene, view, integ, max_bounces=args.max_bounces,
                                classification=args.classification)
             view_rows = []
             try:
                 for policy in policies:
+                    stage = StageBar(f"{key} {policy}", args.repeats * args.budget, quiet=args.quiet)
                     for rep in range(args.repeats):
-                        if bar is not None:
-                            bar.set_description(f"{key} {policy} {rep + 1}/{args.repeats}")
-                        last = [0.0]
-
-                        def tick(row, last=last):
-                            if bar is not None:
-                                now = min(row["seconds"], args.budget)
-                                bar.update(round(max(now - last[0], 0.0), 3))
-                                last[0] = now
-
                         r = bench.run_policy(scene, view, policy, rep, args.budget, scorer, fps=args.fps,
                                              importance=args.importance, max_bounces=args.max_bounces,
                                              classification=args.classification, reference=ref,
-                                             integrator=integ, on_checkpoint=tick)
+                                             integrator=integ, on_checkpoint=lambda row, bar=stage: bar.wall())
                         view_rows.extend(r)
+                    stage.close()
             finally:
                 rows.extend(view_rows)
                 scorer.close()
@@ -204,8 +247,8 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        if bar is not None:
-            bar.close()
+        if stage is not None:
+            stage.close(complete=False)  # an interrupted stage stays where it stood
     summary = bench.summarise(rows, policies, args.budget)
     table = bench.levels_table(rows, policies, levels)
     doc = {"written_by": "pic bench", "interrupted": interrupted,
@@ -283,7 +326,7 @@ def _frame_rates(args, views, fps_targets, resolutions, out) -> int:
     policy = parse_policies(args.policies)[0] if args.policies != DEFAULT_POLICIES else "perceptual"
     rows = []
     interrupted = False
-    bar = _bar(len(views) * len(resolutions) * len(fps_targets) * args.seconds, args.quiet, "frame rate")
+    stage = None
     try:
         for scene, view in views:
             integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification,
@@ -292,19 +335,18 @@ def _frame_rates(args, views, fps_targets, resolutions, out) -> int:
                                classification=args.classification)
             for res in resolutions:
                 for fps in fps_targets:
-                    if bar is not None:
-                        bar.set_description(f"{scene.name}:{view.name} {res[0]}x{res[1]} {fps:g} fps")
+                    stage = StageBar(f"{scene.name}:{view.name} {res[0]}x{res[1]} {fps:g} fps", args.seconds,
+                                     quiet=args.quiet)
                     rows.append(bench.frame_rate_run(scene, view.with_resolution(*res), fps=fps,
                                                      seconds=args.seconds, policy=policy,
                                                      importance=args.importance, max_bounces=args.max_bounces,
                                                      classification=args.classification, integrator=integ))
-                    if bar is not None:
-                        bar.update(args.seconds)
+                    stage.close()
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        if bar is not None:
-            bar.close()
+        if stage is not None:
+            stage.close(complete=False)
     bench.write_json(out.staging / "frame_rate.json", {"written_by": "pic bench --frame-rate",
                                                        "interrupted": interrupted, "policy": policy,
                                                        "rows": rows})
