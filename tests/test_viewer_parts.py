@@ -159,3 +159,42 @@ def test_worker_runs_the_newest_job_and_joins():
         time.sleep(0.01)
     assert isinstance(done[0].error, ZeroDivisionError)
     assert w.close(5) and not any(t.name == "pic-viewer-loader" for t in threading.enumerate())
+
+
+def _numbers_after(text: str, label: str) -> dict[str, float]:
+    """``{component: value}`` of a readout line 'label C v  C v ...'."""
+    line = next(t for t in text.splitlines() if t.startswith(label + " "))
+    words = line[len(label):].split()
+    return {words[i]: float(words[i + 1]) for i in range(0, len(words) - 1, 2) if words[i] in pie.COMPONENTS}
+
+
+def test_the_quality_readout_is_consistent_when_only_d_has_converged():
+    # Issue 25: "predicted Q 0 of 1.39 (quality fraction 0.260)" for seconds after a change. Both
+    # come from one convergence dict: the fraction weighs D..H by the display weights, eq 14's Q
+    # only ID, IG and IS, whose convergence stays 0 until most pixels hold two samples of them.
+    # The readout shows the convergence each number is made of, so each follows from the others.
+    from types import SimpleNamespace
+
+    from app.importance import Weights, predicted_quality
+
+    weights = Weights(weight={"D": 1.12, "ID": 1.12, "IG": 0.11, "IS": 0.16, "H": 0.48}, model="paper",
+                      importance={"ID": 1.12, "IG": 0.11, "IS": 0.16}, r2=0.9)
+    conv = {"D": 0.68, "ID": 0.0, "IG": 0.0, "IS": 0.0, "H": 0.0}
+    q, q_max = predicted_quality(weights, conv)
+    fraction = sum(weights.weight[c] * conv[c] for c in conv) / sum(weights.weight.values())
+    snap = SimpleNamespace(weights=weights, convergence=conv, components=tuple(pie.COMPONENTS),
+                           predicted_quality=q, converged_quality=q_max, quality=fraction, converged=False)
+    text = "\n".join(t for t, _ in ui.metric_lines(snap))
+    shown_c = _numbers_after(text, "convergence")
+    assert shown_c == pytest.approx(conv, abs=0.005)
+    shown_w = _numbers_after(text, "weights")
+    fraction_line = next(t for t, _ in ui.metric_lines(snap) if t.startswith("quality fraction"))
+    shown_fraction = float(fraction_line.split()[2].rstrip(":"))
+    recomputed = sum(shown_w[c] * shown_c[c] for c in shown_c) / sum(shown_w[c] for c in shown_c)
+    assert shown_fraction == pytest.approx(recomputed, abs=0.005) and shown_fraction > 0.2
+    q_line = next(t for t, _ in ui.metric_lines(snap) if t.startswith("predicted Q"))
+    assert "ID, IG, IS" in q_line and "(0%" in q_line  # what Q covers, and its own fraction
+    assert float(q_line.split()[2]) == pytest.approx(sum(weights.importance[c] * shown_c[c]
+                                                         for c in ("ID", "IG", "IS")), abs=0.005)
+    # the zeros are explained, not left to look like a contradiction
+    assert "not measured yet" in text

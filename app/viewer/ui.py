@@ -115,13 +115,38 @@ def metric_lines(snap) -> list[tuple[str, bool]]:
         lines.append(("importance " + "  ".join(f"{c} {_fmt(w.importance.get(c))}"
                                                 for c in ("ID", "IG", "IS")), False))
     lines.append(("weights " + "  ".join(f"{c} {_fmt(w.weight.get(c, 0.0))}" for c in pie.COMPONENTS), False))
-    lines.append((f"predicted Q {_fmt(snap.predicted_quality)} of {_fmt(snap.converged_quality)}"
-                  f"  (quality fraction {snap.quality:.3f})", False))
+    lines += quality_lines(snap)
     if snap.converged:
         lines.append((f"target {snap.settings.target:g} reached: refinement stopped", False))
     for flag in w.flags:
         text = explain_flag(flag)
         lines.append((f"{flag} - {text}" if text else flag, not flag.startswith("absent:")))
+    return lines
+
+
+def quality_lines(snap) -> list[tuple[str, bool]]:
+    """The two quality numbers and the convergence c_j both are made of (one dict, one frame).
+
+    The quality fraction (what a quality target stops at) weighs every component the view has,
+    D and H included, by its display weight; eq 14's predicted Q sums the metric's importances
+    of ID, IG and IS only. Right after a change D converges first while the indirect
+    components still read 0 (their noise is unknown until most pixels hold two samples), so
+    the fraction rises while Q stays 0: the readout says so instead of showing two numbers
+    that look contradictory."""
+    conv = snap.convergence or {}
+    weight = snap.weights.weight
+    shown = [c for c in pie.COMPONENTS if c in snap.components]
+    present = [c for c in shown if weight.get(c, 0.0) > 0.0] or ["D"]
+    lines = [("convergence " + "  ".join(f"{c} {conv.get(c, 0.0):.2f}" for c in shown), False)]
+    lines.append((f"quality fraction {snap.quality:.3f}: weights x convergence over {', '.join(present)}", False))
+    q_max = snap.converged_quality
+    share = f"{100.0 * snap.predicted_quality / q_max:.0f}%" if q_max and q_max > 0 else "-"
+    lines.append((f"predicted Q {snap.predicted_quality:.3f} of {_fmt(q_max)} ({share}; eq 14 over ID, IG, IS "
+                  "only: importances x convergence)", False))
+    unmeasured = [c for c in present if conv.get(c, 0.0) <= 0.0]
+    if unmeasured and len(unmeasured) < len(present):
+        lines.append((f"{', '.join(unmeasured)} at 0: not measured yet (most pixels need two samples of "
+                      f"{'it' if len(unmeasured) == 1 else 'them'}) or noisier than their signal", False))
     return lines
 
 
