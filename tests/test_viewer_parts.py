@@ -198,3 +198,32 @@ def test_the_quality_readout_is_consistent_when_only_d_has_converged():
                                                          for c in ("ID", "IG", "IS")), abs=0.005)
     # the zeros are explained, not left to look like a contradiction
     assert "not measured yet" in text
+
+
+def test_screenshots_go_to_the_users_pictures_or_data_folder_not_the_working_directory(tmp_path, monkeypatch):
+    # Issue 25: P wrote screenshots/ into the working directory (inside a clone, not ignored).
+    import argparse
+
+    from app.commands import view as view_command
+
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    for key in ("XDG_PICTURES_DIR", "XDG_CONFIG_HOME", "XDG_DATA_HOME"):
+        monkeypatch.delenv(key, raising=False)
+    monkeypatch.chdir(tmp_path)
+    assert screenshot.default_screenshot_dir() == home / ".local" / "share" / "pic" / "screenshots"
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    assert screenshot.default_screenshot_dir() == tmp_path / "data" / "pic" / "screenshots"
+    (home / "Pictures").mkdir()
+    assert screenshot.default_screenshot_dir() == home / "Pictures" / "pic"
+    # xdg-user-dirs names a localised pictures folder
+    (home / ".config").mkdir()
+    (home / "Bilder").mkdir()
+    (home / ".config" / "user-dirs.dirs").write_text('# written by xdg-user-dirs-update\n'
+                                                     'XDG_PICTURES_DIR="$HOME/Bilder"\n')
+    assert screenshot.default_screenshot_dir() == home / "Bilder" / "pic"
+    # the command leaves the default to the viewer (that folder), not ./screenshots
+    parser = argparse.ArgumentParser()
+    view_command.register(parser.add_subparsers())
+    assert parser.parse_args(["view"]).screenshot_dir is None

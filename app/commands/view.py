@@ -50,8 +50,9 @@ def register(sub) -> None:
     p.add_argument("--ui-fps", dest="ui_fps", type=float, default=30.0,
                    help="cap of the window's redraw rate (the tracer shares the CPU)")
     p.add_argument("--hidden", action="store_true", help="an invisible window (scripted runs)")
-    p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=Path("screenshots"),
-                   help="where the P key and the screenshot button write their folders")
+    p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=None,
+                   help="where the P key and the screenshot button write their folders [default: pic in the "
+                   "user's pictures folder (XDG_PICTURES_DIR, ~/Pictures), else $XDG_DATA_HOME/pic/screenshots]")
     p.add_argument("--seed", type=int, default=0, help="RNG seed of the session")
     add_path_arguments(p)
     p.set_defaults(func=run)

@@ -7,7 +7,9 @@ pic writes carries a ``written_by`` text chunk, and a screenshot folder is an
 from __future__ import annotations
 
 import json
+import os
 import re
+import shlex
 import time
 from pathlib import Path
 
@@ -99,6 +101,36 @@ def write_component_folder(target: Path, snap, window_rgb: np.ndarray | None = N
         (out.staging / "snapshot.json").write_text(json.dumps(snapshot_info(snap, extra), indent=2) + "\n",
                                                     encoding="utf-8")
         return out.commit()
+
+
+def _pictures_dir(home: Path) -> Path | None:
+    """The user's pictures folder: ``$XDG_PICTURES_DIR``, else the one xdg-user-dirs names in
+    ``$XDG_CONFIG_HOME/user-dirs.dirs``, else ``~/Pictures``; None unless it exists."""
+    named = os.environ.get("XDG_PICTURES_DIR")
+    if not named:
+        config = Path(os.environ.get("XDG_CONFIG_HOME") or home / ".config") / "user-dirs.dirs"
+        try:
+            for line in config.read_text(encoding="utf-8").splitlines():
+                key, _, value = line.partition("=")
+                if key.strip() == "XDG_PICTURES_DIR" and value.strip():
+                    named = " ".join(shlex.split(value.strip())).replace("$HOME", str(home))
+        except (OSError, ValueError):
+            pass
+    for candidate in ([Path(named).expanduser()] if named else []) + [home / "Pictures"]:
+        if candidate.is_dir() and candidate.resolve() != home.resolve():
+            return candidate
+    return None
+
+
+def default_screenshot_dir() -> Path:
+    """Where P, F12 and the screenshot button write without ``--screenshot-dir``: ``pic`` in
+    the user's pictures folder (:func:`_pictures_dir`), else ``$XDG_DATA_HOME/pic/screenshots``
+    (``~/.local/share/pic/screenshots``); never the working directory, which may be a clone."""
+    home = Path.home()
+    pictures = _pictures_dir(home)
+    if pictures is not None:
+        return pictures / "pic"
+    return Path(os.environ.get("XDG_DATA_HOME") or home / ".local" / "share") / "pic" / "screenshots"
 
 
 def _slug(text: str) -> str:

@@ -154,7 +154,7 @@ class Viewer:
     def __init__(self, scene, view, settings=None, *, scene_label: str | None = None,
                  render_size: tuple[int, int] | None = None, window_size: tuple[int, int] = (1280, 800),
                  visible: bool = True, ui_fps: float = 30.0, seed: int = 0, max_bounces: int = 4,
-                 classification: str = "pure", screenshot_dir: Path | str = "screenshots", recorder=None,
+                 classification: str = "pure", screenshot_dir: Path | str | None = None, recorder=None,
                  scenes: list[str] | None = None, sampler: str = "sobol"):
         import glfw
         import moderngl
@@ -170,7 +170,11 @@ class Viewer:
         self.seed, self.max_bounces, self.classification = seed, max_bounces, classification
         self.sampler = sampler
         self.ui_fps = float(ui_fps) if ui_fps and math.isfinite(ui_fps) and ui_fps > 0 else 30.0
-        self.screenshot_dir = Path(screenshot_dir)
+        if screenshot_dir is None:
+            from .screenshot import default_screenshot_dir
+
+            screenshot_dir = default_screenshot_dir()
+        self.screenshot_dir = Path(screenshot_dir).expanduser().absolute()
         self.recorder = recorder
         self._closed = False
         self.ctx = None
