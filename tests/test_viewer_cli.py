@@ -88,3 +88,44 @@ def test_quality_mode_ends_a_scripted_run_when_converged(gl_display, tmp_path):
             env={"DISPLAY": gl_display}, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "converged" in r.stdout and shot.is_file()
+
+
+def test_a_window_destroyed_from_outside_writes_the_record_and_exits_cleanly(gl_display, tmp_path):
+    # Issue 25: `xdotool windowclose` ended the viewer with an X error (BadWindow/BadDrawable),
+    # exit status 1, and the --record CSV was lost.
+    import shutil
+    import time
+
+    from app.viewer import record
+
+    if shutil.which("xdotool") is None:
+        pytest.skip("xdotool is not installed (apt-get install xdotool)")
+    csv = tmp_path / "run.csv"
+    env = {k: v for k, v in os.environ.items() if k != "WAYLAND_DISPLAY"}
+    env["DISPLAY"] = gl_display
+    scene = tmp_path / f"cornell-{tmp_path.name}.toml"  # a window title no other test's window has
+    scene.write_text((ROOT / "assets" / "scenes" / "cornell.toml").read_text())
+    title = f"pic view - {scene}"
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from app.cli import main; sys.exit(main())", "view",
+                             "--scene", str(scene), "--res", "32x32", "--window", "320x240", "--ui-fps", "20",
+                             "--record", str(csv)], cwd=tmp_path, env={**env, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        window = ""
+        deadline = time.monotonic() + 60
+        while not window and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+            window = subprocess.run(["xdotool", "search", "--name", f"^{title}$"], env=env, capture_output=True,
+                                    text=True).stdout.split()
+        assert window, f"no window titled {title!r}: {proc.poll()} {proc.stderr.read() if proc.poll() else ''}"
+        time.sleep(10)  # some frames shown (and recorded)
+        subprocess.run(["xdotool", "windowclose", window[0]], env=env, check=True, timeout=10)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "X Error" not in err and "Bad" not in err, err
+    rows = record.read(csv)
+    assert rows and all(int(r["session_frame"]) >= 1 for r in rows)

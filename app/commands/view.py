@@ -125,9 +125,11 @@ def run(args) -> int:
     try:
         shown = viewer.run(frames=args.frames)
     finally:
-        error = viewer.close()  # stops the tracer thread (also on Ctrl-C)
-    if recorder is not None and recorder.rows:
-        recorder.write()
+        try:
+            error = viewer.close()  # stops the tracer thread (also on Ctrl-C)
+        finally:
+            if recorder is not None:  # what was recorded, also when the window was destroyed from outside
+                recorder.write()
     if error:
         print(f"pic view: error: the tracer failed: {error}", file=sys.stderr)
         return 1

@@ -79,6 +79,72 @@ def release_current_egl_context() -> bool:
     return bool(egl.eglMakeCurrent(egl.eglGetCurrentDisplay(), None, None, None))
 
 
+class _XErrorEvent(ctypes.Structure):
+    _fields_ = [("type", ctypes.c_int), ("display", ctypes.c_void_p), ("resourceid", ctypes.c_ulong),
+                ("serial", ctypes.c_ulong), ("error_code", ctypes.c_ubyte), ("request_code", ctypes.c_ubyte),
+                ("minor_code", ctypes.c_ubyte)]
+
+
+_X_ERROR_HANDLER = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_XErrorEvent))
+
+
+class XErrors:
+    """Xlib's default error handler prints the error and ends the process with status 1. A
+    window destroyed from outside (``xdotool windowclose``, a window manager's force close)
+    then ends the viewer inside the next glfw or GL call on it (BadWindow, BadDrawable), and
+    the ``--record`` CSV is never written. This handler counts X errors instead; a viewer that
+    sees the count change asks the X server whether its window still exists
+    (:func:`x_window_exists`) and, when it is gone, closes like a user's close. Installed once
+    per process (glfw and Mesa restore the previous handler after their own)."""
+
+    count = 0
+    last: tuple[int, int, int] | None = None  # (error code, request code, resource id)
+    _handler = None
+    _xlib = None
+
+    @classmethod
+    def install(cls) -> bool:
+        if cls._handler is not None:
+            return True
+        try:
+            xlib = ctypes.CDLL("libX11.so.6")
+        except OSError:
+            return False
+        xlib.XSetErrorHandler.argtypes = [_X_ERROR_HANDLER]
+        xlib.XSetErrorHandler.restype = ctypes.c_void_p
+        xlib.XGetWindowAttributes.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p]
+        xlib.XGetWindowAttributes.restype = ctypes.c_int
+
+        def on_error(display, event) -> int:
+            e = event.contents
+            cls.count += 1
+            cls.last = (int(e.error_code), int(e.request_code), int(e.resourceid))
+            return 0
+
+        cls._handler = _X_ERROR_HANDLER(on_error)  # kept: Xlib holds only the pointer
+        cls._xlib = xlib
+        xlib.XSetErrorHandler(cls._handler)
+        return True
+
+
+def x_window_exists(glfw, window) -> bool:
+    """Whether the X window behind a glfw window still exists (True where glfw is not on X11
+    or the trap is not installed: nothing to ask)."""
+    xlib = XErrors._xlib
+    if xlib is None or not hasattr(glfw, "get_x11_window"):
+        return True
+    try:
+        display, xid = glfw.get_x11_display(), glfw.get_x11_window(window)
+    except Exception:  # noqa: BLE001 - not an X11 window
+        return True
+    if not display or not xid:
+        return True
+    attributes = ctypes.create_string_buffer(512)  # XWindowAttributes is 136 bytes on LP64
+    before = XErrors.count
+    status = xlib.XGetWindowAttributes(ctypes.c_void_p(display), int(xid), attributes)
+    return bool(status) and XErrors.count == before
+
+
 def open_window(width: int, height: int, title: str, *, visible: bool = True):
     """A glfw window with a current OpenGL 3.3 core, forward-compatible context.
     Raises NoDisplay with a one-line reason."""
@@ -98,6 +164,8 @@ def open_window(width: int, height: int, title: str, *, visible: bool = True):
     if not glfw.init():
         reason = _glfw_errors[-1] if _glfw_errors else "glfw.init() failed"
         raise NoDisplay(f"cannot open the display ({reason})")
+    if os.environ.get("DISPLAY"):
+        XErrors.install()
     glfw.default_window_hints()
     release_current_egl_context()
     glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
@@ -177,6 +245,8 @@ class Viewer:
         self.screenshot_dir = Path(screenshot_dir).expanduser().absolute()
         self.recorder = recorder
         self._closed = False
+        self.window_lost = False  # destroyed from outside (XErrors)
+        self._x_errors_seen = XErrors.count
         self.ctx = None
         self.session = None
         self.worker = None
@@ -609,6 +679,14 @@ class Viewer:
             return (0, 0, 0, 0)
         return letterbox(size[0], size[1], *self.framebuffer_size())
 
+    def _window_gone(self) -> bool:
+        """True once the window was destroyed from outside (:class:`XErrors`): the frame loop
+        then ends as if the user had closed it, and nothing more is drawn into it."""
+        if not self.window_lost and XErrors.count != self._x_errors_seen:
+            self._x_errors_seen = XErrors.count
+            self.window_lost = not x_window_exists(self._glfw, self.window)
+        return self.window_lost
+
     def step(self, capture=False) -> bool:
         """One window frame; False once the window should close. ``capture`` (a bool or a
         callable asked after the snapshot is taken) reads the frame back into ``last_rgb``."""
@@ -616,7 +694,7 @@ class Viewer:
         self._activate()
         t0 = glfw.get_time()
         glfw.poll_events()
-        if glfw.window_should_close(self.window):
+        if self._window_gone() or glfw.window_should_close(self.window):
             return False
         dt, self._t_last = t0 - self._t_last, t0
         self.window_frame += 1
@@ -630,6 +708,8 @@ class Viewer:
         snap = self._latest_snapshot()
         self._update_camera(dt)
         fb_w, fb_h = self.framebuffer_size()
+        if self._window_gone():  # the size glfw just read is garbage then
+            return False
         if fb_w <= 0 or fb_h <= 0:  # minimised: draw nothing, upload nothing
             self._pace(t0, MINIMISED_PERIOD)
             return True
@@ -649,6 +729,8 @@ class Viewer:
         self.state.ui_frame_ms = self._ui_ms
         if snap is not None and self.recorder is not None:
             self.recorder.add(snap, window_frame=self.window_frame, wall_s=t0 - self._t_open, ui_ms=self._ui_ms)
+        if self._window_gone():
+            return False
         idle = self.shown is not None and (self.shown.converged or self.state.paused)
         self._pace(t0, CONVERGED_PERIOD if idle else 1.0 / self.ui_fps)
         return True
