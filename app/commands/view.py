@@ -6,6 +6,7 @@ line that points at the headless commands and exits with status 2. See docs/view
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -118,7 +119,8 @@ def run(args) -> int:
         viewer = Viewer(scene, view, settings, scene_label=label, render_size=render_size,
                         window_size=window_size, visible=not args.hidden, ui_fps=args.ui_fps, seed=args.seed,
                         max_bounces=args.max_bounces, classification=args.classification,
-                        screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler)
+                        screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler,
+                        on_window_lost=lambda v: _end_with_a_lost_window(v, recorder, args))
     except NoDisplay as exc:
         print(f"pic view: {exc}; {HEADLESS_HINT}", file=sys.stderr)
         return 2
@@ -134,6 +136,32 @@ def run(args) -> int:
         print(f"pic view: error: the tracer failed: {error}", file=sys.stderr)
         return 1
     return _write_outputs(args, viewer, shown) if args.frames is not None else 0
+
+
+def _end_with_a_lost_window(viewer, recorder, args) -> None:
+    """The window was destroyed from outside (``xdotool windowclose``): called from inside the
+    X error handler, where returning would hand Mesa a failed request's unset drawable size
+    (app.viewer.window.XErrors). Stops the tracer, writes what was recorded and ends the
+    process: status 0, or 1 for a scripted run that had not shown its frames yet."""
+    try:
+        if viewer.session is not None:
+            viewer.session.stop(timeout=10.0)
+    except Exception:  # noqa: BLE001 - ending anyway; the recording matters more
+        pass
+    status = 0
+    try:
+        if recorder is not None:
+            recorder.write()
+        if args.frames is not None:
+            print(f"pic view: the window was closed after {viewer.shown_count} of {args.frames} frames; "
+                  "no screenshot written", file=sys.stderr)
+            status = 1
+    except Exception as exc:  # noqa: BLE001
+        print(f"pic view: error: {exc}", file=sys.stderr)
+        status = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def _write_outputs(args, viewer, shown: int) -> int:

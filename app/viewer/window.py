@@ -86,21 +86,31 @@ class _XErrorEvent(ctypes.Structure):
 
 
 _X_ERROR_HANDLER = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(_XErrorEvent))
+_X_BAD_WINDOW, _X_BAD_DRAWABLE, _X_FIRST_EXTENSION_ERROR = 3, 9, 128
 
 
 class XErrors:
     """Xlib's default error handler prints the error and ends the process with status 1. A
     window destroyed from outside (``xdotool windowclose``, a window manager's force close)
     then ends the viewer inside the next glfw or GL call on it (BadWindow, BadDrawable), and
-    the ``--record`` CSV is never written. This handler counts X errors instead; a viewer that
-    sees the count change asks the X server whether its window still exists
-    (:func:`x_window_exists`) and, when it is gone, closes like a user's close. Installed once
+    the ``--record`` CSV is never written. This handler counts X errors instead; on a window
+    or drawable error it asks the X server, over a connection of its own (an error handler
+    may not use the display that failed), whether each watched window still exists, and
+    calls the callback of one that is gone.
+
+    The call that failed still returns into its caller: Mesa's software rasteriser, whose
+    geometry request on a destroyed drawable leaves its sizes unset, then corrupts the heap
+    (seen as a later abort in free()). A program that must survive that (``pic view``) ends
+    the process from the callback; a viewer without one only stops drawing. Installed once
     per process (glfw and Mesa restore the previous handler after their own)."""
 
     count = 0
     last: tuple[int, int, int] | None = None  # (error code, request code, resource id)
+    watched: dict = {}  # X window id -> callback()
     _handler = None
     _xlib = None
+    _probe = None  # a second Display*
+    _probing = False
 
     @classmethod
     def install(cls) -> bool:
@@ -112,37 +122,58 @@ class XErrors:
             return False
         xlib.XSetErrorHandler.argtypes = [_X_ERROR_HANDLER]
         xlib.XSetErrorHandler.restype = ctypes.c_void_p
+        xlib.XOpenDisplay.argtypes = [ctypes.c_char_p]
+        xlib.XOpenDisplay.restype = ctypes.c_void_p
         xlib.XGetWindowAttributes.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p]
         xlib.XGetWindowAttributes.restype = ctypes.c_int
-
-        def on_error(display, event) -> int:
-            e = event.contents
-            cls.count += 1
-            cls.last = (int(e.error_code), int(e.request_code), int(e.resourceid))
-            return 0
-
-        cls._handler = _X_ERROR_HANDLER(on_error)  # kept: Xlib holds only the pointer
         cls._xlib = xlib
+        cls._handler = _X_ERROR_HANDLER(cls._on_error)  # kept: Xlib holds only the pointer
         xlib.XSetErrorHandler(cls._handler)
+        cls._probe = xlib.XOpenDisplay(None)
         return True
 
+    @classmethod
+    def _on_error(cls, display, event) -> int:
+        e = event.contents
+        if cls._probing:  # the probe's own BadWindow: the answer, not news
+            return 0
+        cls.count += 1
+        cls.last = (int(e.error_code), int(e.request_code), int(e.resourceid))
+        if e.error_code in (_X_BAD_WINDOW, _X_BAD_DRAWABLE) or e.error_code >= _X_FIRST_EXTENSION_ERROR:
+            for xid, callback in list(cls.watched.items()):
+                if not cls.exists(xid):
+                    cls.watched.pop(xid, None)
+                    try:
+                        callback()
+                    except Exception:  # noqa: BLE001 - nothing may unwind through Xlib
+                        pass
+        return 0
 
-def x_window_exists(glfw, window) -> bool:
-    """Whether the X window behind a glfw window still exists (True where glfw is not on X11
-    or the trap is not installed: nothing to ask)."""
-    xlib = XErrors._xlib
-    if xlib is None or not hasattr(glfw, "get_x11_window"):
-        return True
-    try:
-        display, xid = glfw.get_x11_display(), glfw.get_x11_window(window)
-    except Exception:  # noqa: BLE001 - not an X11 window
-        return True
-    if not display or not xid:
-        return True
-    attributes = ctypes.create_string_buffer(512)  # XWindowAttributes is 136 bytes on LP64
-    before = XErrors.count
-    status = xlib.XGetWindowAttributes(ctypes.c_void_p(display), int(xid), attributes)
-    return bool(status) and XErrors.count == before
+    @classmethod
+    def exists(cls, xid: int) -> bool:
+        """Whether X window ``xid`` exists (True when that cannot be asked)."""
+        if cls._probe is None or not xid:
+            return True
+        attributes = ctypes.create_string_buffer(512)  # XWindowAttributes is 136 bytes on LP64
+        cls._probing = True
+        try:
+            return bool(cls._xlib.XGetWindowAttributes(ctypes.c_void_p(cls._probe), int(xid), attributes))
+        finally:
+            cls._probing = False
+
+    @classmethod
+    def watch(cls, glfw, window, callback) -> int | None:
+        """Call ``callback()`` when the X window behind ``window`` is found destroyed; returns
+        its X id (None where glfw is not on X11 or the handler is not installed)."""
+        if cls._handler is None or not hasattr(glfw, "get_x11_window"):
+            return None
+        try:
+            xid = int(glfw.get_x11_window(window))
+        except Exception:  # noqa: BLE001 - not an X11 window
+            return None
+        if xid:
+            cls.watched[xid] = callback
+        return xid or None
 
 
 def open_window(width: int, height: int, title: str, *, visible: bool = True):
@@ -217,13 +248,16 @@ class Viewer:
     ui_fps : the cap of the redraw rate.
     visible : False opens a hidden window (tests); it renders and reads back the same.
     recorder : an app.viewer.record.Recorder, given a row per snapshot shown.
+    screenshot_dir : where screenshots go (default ``screenshot.default_screenshot_dir()``).
+    on_window_lost : called with the viewer when its window is destroyed from outside, possibly
+        from inside the X error handler (:class:`XErrors`); without it the frame loop ends.
     """
 
     def __init__(self, scene, view, settings=None, *, scene_label: str | None = None,
                  render_size: tuple[int, int] | None = None, window_size: tuple[int, int] = (1280, 800),
                  visible: bool = True, ui_fps: float = 30.0, seed: int = 0, max_bounces: int = 4,
                  classification: str = "pure", screenshot_dir: Path | str | None = None, recorder=None,
-                 scenes: list[str] | None = None, sampler: str = "sobol"):
+                 scenes: list[str] | None = None, sampler: str = "sobol", on_window_lost=None):
         import glfw
         import moderngl
         from imgui_bundle import imgui, implot
@@ -246,7 +280,9 @@ class Viewer:
         self.recorder = recorder
         self._closed = False
         self.window_lost = False  # destroyed from outside (XErrors)
+        self.on_window_lost = on_window_lost
         self._x_errors_seen = XErrors.count
+        self._xid = None
         self.ctx = None
         self.session = None
         self.worker = None
@@ -258,6 +294,7 @@ class Viewer:
             self.window = open_window(*window_size, f"pic view - {label}", visible=visible)
             Viewer._open_windows += 1
             self._addr = ctypes.cast(self.window, ctypes.c_void_p).value
+            self._xid = XErrors.watch(glfw, self.window, self._on_window_lost)
             glfw.swap_interval(1 if visible else 0)
             self.ctx = _gl_context(moderngl)
             self.ctx.gc_mode = "context_gc"
@@ -684,8 +721,17 @@ class Viewer:
         then ends as if the user had closed it, and nothing more is drawn into it."""
         if not self.window_lost and XErrors.count != self._x_errors_seen:
             self._x_errors_seen = XErrors.count
-            self.window_lost = not x_window_exists(self._glfw, self.window)
+            if not XErrors.exists(self._xid):
+                self._on_window_lost()
         return self.window_lost
+
+    def _on_window_lost(self) -> None:
+        """Called from the X error handler, or by :meth:`_window_gone`, once."""
+        if self.window_lost:
+            return
+        self.window_lost = True
+        if self.on_window_lost is not None:
+            self.on_window_lost(self)
 
     def step(self, capture=False) -> bool:
         """One window frame; False once the window should close. ``capture`` (a bool or a
@@ -854,6 +900,13 @@ class Viewer:
             for result in self.worker.poll():  # a session created meanwhile was never started
                 pass
         glfw = self._glfw
+        XErrors.watched.pop(self._xid, None)
+        if self.window is not None and self.window_lost:
+            # No GL, imgui-backend or glfw call on a destroyed window (each may ask Mesa for
+            # its drawable): its contexts are left to the process's end or glfw.terminate.
+            self._imgui_ready = False
+            self.window = None
+            Viewer._open_windows -= 1
         if self.window is not None:
             self._activate()
             if self.compositor is not None:
