@@ -386,8 +386,15 @@ class Compositor:
         ctx.viewport = tuple(int(v) for v in viewport)
         self.vao.render(self._mgl.TRIANGLES, vertices=3)
 
+    def _filter(self, filtering: str) -> None:
+        f = {"nearest": self._mgl.NEAREST, "linear": self._mgl.LINEAR}.get(filtering)
+        if f is None:
+            raise ValueError(f"unknown filtering {filtering!r}; expected nearest or linear")
+        for texture in self._textures.values():
+            texture.filter = (f, f)
+
     def draw(self, weights: dict[str, float], exposure_stops: float = 0.0, tonemap: str = "clip",
-             viewport: tuple[int, int, int, int] | None = None) -> None:
+             viewport: tuple[int, int, int, int] | None = None, *, filtering: str = "nearest") -> None:
         """Draw the display composite (tone-mapped sRGB) into the bound framebuffer.
 
         viewport : (x, y, w, h) in the framebuffer, e.g. from :func:`letterbox`;
@@ -395,9 +402,13 @@ class Compositor:
             Only the viewport is written; clearing the bars is the caller's. Leaves
             blending, depth test and face culling disabled. The framebuffer must not
             sRGB-encode again (GL_FRAMEBUFFER_SRGB off, as moderngl leaves it).
+        filtering : how a viewport of another size than the image samples the component
+            textures: ``nearest`` (texels as blocks) or ``linear`` (bilinear, on linear
+            radiance before the tone map, as a scaled-up preview should be).
         """
         if viewport is None:
             viewport = (0, 0, *(self._size or (0, 0)))
+        self._filter(filtering)
         self._set_uniforms(weights, exposure_stops, tonemap, "display")
         if viewport[2] > 0 and viewport[3] > 0:
             self._draw(viewport)
@@ -412,6 +423,7 @@ class Compositor:
         """
         if self._size is None:
             raise ValueError("Compositor.render: no component has been uploaded yet")
+        self._filter("nearest")  # texel for texel
         self._set_uniforms(weights, exposure_stops, tonemap, mode)
         dtype = "f1" if mode == "display" else "f4"
         if mode not in self._targets:

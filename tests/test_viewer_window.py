@@ -103,9 +103,24 @@ def capture(v):
 
 # ---------------------------------------------------------------- drawing
 
+def bilinear(image, u, t):
+    """GL's bilinear sample (clamped to the edge) of (H, W, 3) ``image`` at texture
+    coordinates u (from the left) and t (from the top) in [0, 1]."""
+    hgt, wid = image.shape[:2]
+    x = np.clip(u * wid - 0.5, 0.0, wid - 1.0)
+    y = np.clip(t * hgt - 0.5, 0.0, hgt - 1.0)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    x1, y1 = np.minimum(x0 + 1, wid - 1), np.minimum(y0 + 1, hgt - 1)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    a = np.asarray(image, np.float64)
+    top = a[y0, x0] * (1 - fx) + a[y0, x1] * fx
+    bottom = a[y1, x0] * (1 - fx) + a[y1, x1] * fx
+    return (top * (1 - fy) + bottom * fy).astype(np.float32)
+
+
 def test_the_window_shows_the_composite_and_the_allocation_pie(viewer):
-    from app.composite import preset_weights
-    from app.viewer import pie
+    from app.composite import composite_reference, preset_weights
+    from app.viewer import pie, ui
 
     v = viewer
     assert v.wait_for(lambda: v.shown.frame >= 4 and sum(v.shown.shares.values()) > 0, timeout=30)
@@ -113,25 +128,29 @@ def test_the_window_shows_the_composite_and_the_allocation_pie(viewer):
     fb_w, fb_h = v.framebuffer_size()
     assert rgb.shape == (fb_h, fb_w, 3) and (fb_w, fb_h) == WINDOW
 
-    # The image: letterboxed 600x600 at x = 100; each texel is a 9.375-pixel block. The pixel at
-    # a texel's centre is that texel of the same composite rendered offscreen.
+    # The image: letterboxed into the area right of the panel column and above the status
+    # bar, filtered: each pixel is the composite of the components sampled bilinearly at its
+    # centre (linear radiance, then exposure, tone map and sRGB), as the shader computes it.
+    area = ui.layout(*WINDOW, True, v.state.pie_height, v.state.status_height).image_area
     x0, y0, w, h = v.image_viewport()
-    assert (x0, y0, w, h) == (100, 0, 600, 600)
-    expected = v.compositor.render(preset_weights(v.state.preset), v.exposure_stops(), v.state.tonemap)
-    checked = 0
-    for j in range(RES[1]):
-        for i in range(RES[0]):
-            x = int(x0 + (i + 0.5) * w / RES[0])
-            y = int((fb_h - y0 - h) + (j + 0.5) * h / RES[1])  # window rows from the top
-            if uncovered(v, x, y):
-                assert tuple(rgb[y, x]) == tuple(expected[j, i]), (i, j)
-                checked += 1
-    assert checked > 500
+    side = min(area[2], area[3])
+    assert (w, h) == (round(side), round(side)) and x0 >= ui.MARGIN + ui.PANEL_WIDTH
+    top = fb_h - y0 - h  # window rows from the top
+    rng = np.random.default_rng(5)
+    xs = rng.integers(x0, x0 + w, 600)
+    ys = rng.integers(top, top + h, 600)
+    u, t = (xs + 0.5 - x0) / w, (ys + 0.5 - top) / h
+    sampled = {c: bilinear(snap.mean[c], u, t)[:, None, :] for c in snap.components}
+    expected = composite_reference(sampled, preset_weights(v.state.preset), v.exposure_stops(),
+                                   v.state.tonemap)[:, 0, :]
+    diff = np.abs(rgb[ys, xs].astype(int) - expected.astype(int)).max(axis=1)
+    assert np.percentile(diff, 99) <= 2 and diff.max() <= 6, np.bincount(diff)
     assert expected.std() > 5  # an image, not a flat colour
-    # letterbox bars: the background colour (where no panel covers them)
-    bar = [rgb[y, 99] for y in range(fb_h) if uncovered(v, 99, y)]
-    assert bar == [] or np.all(np.array(bar) == background_code())
-    bar = [rgb[y, 700] for y in range(fb_h) if uncovered(v, 700, y)]
+    # letterbox bars and the gap left of the image: the background colour
+    for x in (x0 - 2, x0 + w + 1):
+        bar = [rgb[y, x] for y in range(fb_h) if 0 <= x < fb_w and uncovered(v, x, y)]
+        assert all(list(b) == list(background_code()) for b in bar), x
+    bar = [rgb[y, x0 + w // 2] for y in (top - 2, top + h + 1) if uncovered(v, x0 + w // 2, y)]
     assert bar and np.all(np.array(bar) == background_code())
 
     # The pie: the arc of each component's colour around the centre is its share of the frame.
@@ -300,13 +319,16 @@ def test_screenshot_key_writes_the_window_png_and_component_exrs(viewer):
 def test_resize_letterboxes_and_a_minimised_window_draws_nothing(viewer, monkeypatch):
     import glfw
 
+    from app.viewer import ui
+
     v = viewer
     glfw.set_window_size(v.window, 1000, 400)
     assert v.wait_for(lambda: v.framebuffer_size() == (1000, 400), timeout=5)
     rgb, _ = capture(v)
     x0, y0, w, h = v.image_viewport()
-    assert (w, h) == (400, 400) and x0 == 300  # never stretched
-    column = [rgb[y, 705] for y in range(400) if uncovered(v, 705, y)]
+    ax, ay, aw, ah = ui.layout(1000, 400, True, v.state.pie_height, v.state.status_height).image_area
+    assert (w, h) == (round(ah), round(ah)) and x0 == round(ax + (aw - ah) // 2)  # never stretched
+    column = [rgb[y, x0 + w + 5] for y in range(400) if uncovered(v, x0 + w + 5, y)]
     assert column and np.all(np.array(column) == background_code())
     assert rgb[200, 500].tolist() != background_code().tolist() or rgb[150:250, 450:550].std() > 0
 
@@ -393,7 +415,8 @@ def test_closing_while_tracing_stops_every_thread(gl_display, office, tmp_path):
     v.step()
     session, worker = v.session, v.worker
     Input(v).b.glfw_key_callback(v._addr, glfw.KEY_ESCAPE, 0, glfw.PRESS, 0)
-    assert v.step() is False  # Esc: the window should close; the loop ends
+    v.step()  # the frame that reads the key asks the window to close ...
+    assert v.step() is False  # ... and the loop ends
     assert v.close() is None
     assert v.close() is None  # idempotent
     assert not session.running and not worker._thread.is_alive()
@@ -417,3 +440,130 @@ def test_a_current_headless_egl_context_does_not_break_the_window(gl_context, gl
             comp.upload("D", np.full((2, 2, 3), 0.5, np.float32))
             assert comp.render({"D": 1.0}).shape == (2, 2, 3)
         assert gl_context.error == "GL_NO_ERROR"
+
+
+# ---------------------------------------------------------------- issue 25: a new user's session
+
+def _runs(values) -> list[int]:
+    """Lengths of the runs of equal consecutive entries."""
+    runs, count = [], 1
+    for a, b in zip(values[:-1], values[1:]):
+        if np.array_equal(a, b):
+            count += 1
+        else:
+            runs.append(count)
+            count = 1
+    return runs + [count]
+
+
+def test_the_image_is_filtered_and_clear_of_the_panels_and_tab_gives_it_the_window(viewer):
+    import glfw
+
+    v, inp = viewer, Input(viewer)
+    assert v.wait_for(lambda: v.shown.frame >= 3, timeout=20)
+    rgb, _ = capture(v)
+    fb_w, fb_h = v.framebuffer_size()
+    x0, y0, w, h = v.image_viewport()
+    top = fb_h - y0 - h
+    assert w > 3 * RES[0]  # scaled up
+    # no imgui window covers any part of the image
+    for rx, ry, rw, rh in v.state.panel_rects:
+        assert rx + rw <= x0 or rx >= x0 + w or ry + rh <= top or ry >= top + h, ((rx, ry, rw, rh), (x0, top, w, h))
+    # filtered: along a row the colour changes nearly every pixel, not in blocks of w / RES pixels
+    row = rgb[top + h // 2, x0 + 1:x0 + w - 1]
+    assert np.median(_runs(list(row))) <= 2, _runs(list(row))
+    # Tab hides the panels and the image takes the whole window
+    inp.key(glfw.KEY_TAB)
+    assert not v.show_ui
+    v.step()
+    x1, y1, w1, h1 = v.image_viewport()
+    assert min(w1, h1) == min(fb_w, fb_h) and w1 > w
+    assert v.state.panel_rects == []
+    inp.key(glfw.KEY_TAB)
+    assert v.show_ui
+
+
+def test_a_status_message_or_error_never_moves_a_widget(viewer):
+    v = viewer
+    v.state.message = v.state.error = None
+    v.step()
+    v.step()
+    before = dict(v.state.item_rects)
+    assert {"path", "render size", "reset camera", "policy"} <= set(before)
+    v.state.message = "screenshot: /somewhere/quite/long/office-3-20250101-120000/"
+    v.state.error = "could not load /no/such/file.toml: /no/such/file.toml: file not found " * 3
+    v.step()
+    v.step()
+    assert v.state.item_rects == before
+    v.state.message = v.state.error = None
+    v.step()
+
+
+def _press(inp, key, char=None):
+    inp.b.glfw_key_callback(inp.addr, key, 0, inp.glfw.PRESS, 0)
+    if char:
+        inp.b.glfw_char_callback(inp.addr, ord(char))
+
+
+def _release(inp, key):
+    inp.b.glfw_key_callback(inp.addr, key, 0, inp.glfw.RELEASE, 0)
+
+
+def test_keys_typed_right_after_a_click_into_the_path_field_are_text_not_hotkeys(viewer):
+    # A user clicks the field and types at once: the click and the keys arrive within one
+    # window frame, before imgui has made the field active.
+    import glfw
+
+    from app.viewer import ui
+
+    v, inp = viewer, Input(viewer)
+    inp.drag(*FREE_SPOT, 30, 0)  # leave the named view, so that R would visibly reset
+    assert v.state.moved
+    shots = v.last_screenshot
+    x, y, w, h = v.state.item_rects["path"]
+    inp.b.glfw_cursor_pos_callback(inp.addr, x + 10, y + h / 2)
+    v.step()
+    inp.b.glfw_mouse_button_callback(inp.addr, glfw.MOUSE_BUTTON_LEFT, glfw.PRESS, 0)
+    inp.b.glfw_mouse_button_callback(inp.addr, glfw.MOUSE_BUTTON_LEFT, glfw.RELEASE, 0)
+    eye = v.camera.eye.copy()
+    for key, ch in ((glfw.KEY_R, "r"), (glfw.KEY_P, "p")):
+        _press(inp, key, ch)
+        _release(inp, key)
+    _press(inp, glfw.KEY_W, "w")  # held while the frames go by
+    for _ in range(6):
+        v.step()
+    _release(inp, glfw.KEY_W)
+    v.step()
+    np.testing.assert_array_equal(v.camera.eye, eye)
+    assert v.state.moved and v.last_screenshot == shots  # no reset, no screenshot
+    assert v.state.path == "rpw"
+    inp.click(*FREE_SPOT)
+    v.apply(ui.Action("path", ""))
+    v.apply(ui.Action("reset_camera"))
+
+
+def test_keys_do_not_act_while_a_popup_a_click_opened_is_open(viewer):
+    import glfw
+
+    from app.viewer import ui
+
+    v, inp = viewer, Input(viewer)
+    x, y, w, h = v.state.item_rects["render size"]
+    inp.click(x + w / 2, y + h / 2)  # opens the combo's popup
+    v.step()
+    eye = v.camera.eye.copy()
+    _press(inp, glfw.KEY_W)
+    for _ in range(4):
+        v.step()
+    _release(inp, glfw.KEY_W)
+    v.step()
+    np.testing.assert_array_equal(v.camera.eye, eye)
+    _press(inp, glfw.KEY_ESCAPE)  # closes the popup, not the viewer
+    v.step()
+    _release(inp, glfw.KEY_ESCAPE)
+    assert v.step()
+    # with nothing focused the keys are the camera's again
+    inp.move(*FREE_SPOT)
+    inp.key(glfw.KEY_W, frames=3)
+    assert not np.array_equal(v.camera.eye, eye)
+    v.apply(ui.Action("reset_camera"))

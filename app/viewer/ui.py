@@ -19,12 +19,15 @@ RENDER_SCALES = (0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
 PANEL_WIDTH = 380.0
 PIE_SIZE = 190.0
 MARGIN = 8.0
+PIE_HEIGHT_GUESS = 330.0  # the allocation window's height before it was first drawn
+STATUS_LINES = 2
+MIN_IMAGE_SIDE = 64.0  # a free area narrower than this: the image takes the window under the panels
 FPS_RANGE = (1.0, 60.0)
 TARGET_RANGE = (0.5, 1.0)
 EXPOSURE_RANGE = (-10.0, 10.0)
 
 CONTROLS = ("WASD, Q/E move; drag to look; scroll: speed; R reset the camera; Space pause; "
-            "P or F12 screenshot; Tab hide this panel; Esc quit")
+            "P or F12 screenshot; Tab hides the panels (the image takes the window); Esc quit")
 FLAG_TEXT = {  # the metric's flags in words (metric/model.py, app/importance.py)
     "empty_view": "nothing in view has a lobe: the metric has nothing to weigh",
     "r2_below_0": "predicted r2 below 0: clamped to 0 (extrapolation)",
@@ -81,6 +84,42 @@ class UIState:
     pie_geometry: pie.Geometry | None = None
     panel_rects: list = field(default_factory=list)  # (x, y, w, h) of the windows drawn, pixels
     item_rects: dict = field(default_factory=dict)  # widget name -> (x, y, w, h), pixels (tests)
+    pie_height: float = PIE_HEIGHT_GUESS  # the allocation window's height last frame
+    status_height: float = 0.0  # the status bar's height (set from the font on the first frame)
+    status: str = ""  # the status bar's first line, set by the window each frame
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where everything goes, in window pixels (x right, y down), each an (x, y, w, h).
+
+    The panels form a column on the left (the control panel, the allocation pie under it);
+    the status bar runs along the bottom of the rest; the image is letterboxed into what is
+    left (``image_area``), so no panel ever covers it. Without the panels (Tab) the image
+    area is the whole window."""
+
+    panel: tuple[float, float, float, float] | None
+    pie: tuple[float, float, float, float] | None
+    status: tuple[float, float, float, float] | None
+    image_area: tuple[float, float, float, float]
+
+
+def layout(window_w: float, window_h: float, show_ui: bool, pie_height: float = PIE_HEIGHT_GUESS,
+           status_height: float = 40.0) -> Layout:
+    """The :class:`Layout` of a window (pure)."""
+    w, h = float(window_w), float(window_h)
+    if not show_ui:
+        return Layout(None, None, None, (0.0, 0.0, w, h))
+    column = MARGIN + PANEL_WIDTH
+    pie_h = min(max(pie_height, 0.0), max(h - 2 * MARGIN, 0.0))
+    pie_rect = (MARGIN, h - MARGIN - pie_h, PANEL_WIDTH, pie_h)
+    panel_rect = (MARGIN, MARGIN, PANEL_WIDTH, max(h - 3 * MARGIN - pie_h, 0.0))
+    free_w = w - column - MARGIN
+    status_rect = (column + MARGIN, h - MARGIN - status_height, max(free_w - MARGIN, 0.0), status_height)
+    area = (column + MARGIN, 0.0, max(free_w, 0.0), max(h - status_height - 2 * MARGIN, 0.0))
+    if area[2] < MIN_IMAGE_SIDE or area[3] < MIN_IMAGE_SIDE:  # too small a window: under the panels
+        area = (0.0, 0.0, w, h)
+    return Layout(panel_rect, pie_rect, status_rect, area)
 
 
 # ---------------------------------------------------------------- pure text
@@ -201,20 +240,25 @@ def _yellow():
     return imgui.ImVec4(1.0, 0.85, 0.35, 1.0)
 
 
-def panel(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
-    """The control panel (left side): scene, controller, display, metric, stats."""
+def _pinned_flags():
+    from imgui_bundle import imgui
+
+    return (imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_resize | imgui.WindowFlags_.no_collapse
+            | imgui.WindowFlags_.no_saved_settings)
+
+
+def panel(state: UIState, snap, where: Layout) -> list[Action]:
+    """The control panel (left column, above the pie): scene, controller, display, metric, stats."""
     from imgui_bundle import imgui
 
     actions: list[Action] = []
-    width, height = window_size
-    imgui.set_next_window_pos(imgui.ImVec2(MARGIN, MARGIN), imgui.Cond_.first_use_ever)
-    imgui.set_next_window_size(imgui.ImVec2(PANEL_WIDTH, max(height - 2 * MARGIN, 100.0)),
-                               imgui.Cond_.first_use_ever)
+    x, y, w, h = where.panel
+    imgui.set_next_window_pos(imgui.ImVec2(x, y), imgui.Cond_.always)
+    imgui.set_next_window_size(imgui.ImVec2(w, max(h, 60.0)), imgui.Cond_.always)
     imgui.set_next_window_bg_alpha(0.85)
-    expanded, _ = imgui.begin("pic view")
+    expanded, _ = imgui.begin("pic view", None, _pinned_flags())
     if expanded:
-        _header(state, snap)
-        _errors(state, actions)
+        _header(state)
         if imgui.collapsing_header("Scene and camera", imgui.TreeNodeFlags_.default_open):
             _scene_section(state, actions)
         if imgui.collapsing_header("Controller", imgui.TreeNodeFlags_.default_open):
@@ -241,6 +285,55 @@ def panel(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
     return actions
 
 
+def status_height() -> float:
+    """The status bar's height: :data:`STATUS_LINES` lines of the current font and padding."""
+    from imgui_bundle import imgui
+
+    style = imgui.get_style()
+    return float(STATUS_LINES * imgui.get_frame_height_with_spacing() + 2 * style.window_padding.y)
+
+
+def status_bar(state: UIState, where: Layout) -> list[Action]:
+    """The status bar (bottom of the image area, fixed height): what the viewer is doing, and
+    the last message or error. Messages appear here only, so no widget ever moves when one
+    comes or goes; a long one is cut at the bar's edge and shown whole on hover."""
+    from imgui_bundle import imgui
+
+    actions: list[Action] = []
+    x, y, w, h = where.status
+    imgui.set_next_window_pos(imgui.ImVec2(x, y), imgui.Cond_.always)
+    imgui.set_next_window_size(imgui.ImVec2(max(w, 1.0), h), imgui.Cond_.always)
+    imgui.set_next_window_bg_alpha(0.85)
+    flags = (_pinned_flags() | imgui.WindowFlags_.no_title_bar | imgui.WindowFlags_.no_scrollbar
+             | imgui.WindowFlags_.no_scroll_with_mouse | imgui.WindowFlags_.no_focus_on_appearing)
+    imgui.begin("##status", None, flags)
+    imgui.align_text_to_frame_padding()
+    _line(state.status or " ", _yellow() if state.status.startswith(("starting", "loading", "paused")) else None)
+    if state.error:
+        if imgui.small_button("dismiss"):
+            actions.append(Action("dismiss_error"))
+        imgui.same_line()
+        _line(state.error, _red())
+    else:
+        imgui.align_text_to_frame_padding()
+        _line(state.message or " ", None)
+    state.panel_rects.append(_rect())
+    imgui.end()
+    return actions
+
+
+def _line(text: str, colour) -> None:
+    """One line of text, cut at the window's edge, whole in a tooltip when hovered."""
+    from imgui_bundle import imgui
+
+    if colour is None:
+        imgui.text(text)
+    else:
+        imgui.text_colored(colour, text)
+    if text.strip() and imgui.is_item_hovered():
+        imgui.set_tooltip(text)
+
+
 def _item_rect() -> tuple[float, float, float, float]:
     from imgui_bundle import imgui
 
@@ -255,33 +348,26 @@ def _rect() -> tuple[float, float, float, float]:
     return (float(p.x), float(p.y), float(s.x), float(s.y))
 
 
-def _header(state: UIState, snap) -> None:
+def _header(state: UIState) -> None:
     from imgui_bundle import imgui
 
     w, h = state.resolutions[state.resolution]
     view = state.view if state.view and not state.moved else "(moved)" if state.view else "(free)"
     imgui.text(f"{state.scene} / {view}   {w}x{h}")
+    imgui.text_disabled("Tab hides the panels")
+
+
+def status_text(state: UIState, snap) -> str:
+    """The status bar's first line: what the viewer is doing now."""
     if state.loading:
-        imgui.text_colored(_yellow(), f"loading {state.loading} ...")
-    elif snap is None:
-        imgui.text_colored(_yellow(), "starting the tracer (the first run compiles kernels) ...")
-    elif state.paused:
-        imgui.text_colored(_yellow(), "paused (Space resumes)")
-    elif snap.converged:
-        imgui.text("converged: the quality target is reached")
-
-
-def _errors(state: UIState, actions: list) -> None:
-    from imgui_bundle import imgui
-
-    if state.error:
-        imgui.push_text_wrap_pos(0.0)
-        imgui.text_colored(_red(), state.error)
-        imgui.pop_text_wrap_pos()
-        if imgui.small_button("dismiss"):
-            actions.append(Action("dismiss_error"))
-    if state.message:
-        imgui.text_wrapped(state.message)
+        return f"loading {state.loading} ..."
+    if snap is None:
+        return "starting the tracer (the first run compiles kernels) ..."
+    if state.paused:
+        return "paused (Space resumes)"
+    if snap.converged:
+        return "converged: the quality target is reached"
+    return f"rendering: frame {snap.frame}, {snap.elapsed:.1f} s since the last change"
 
 
 def _scene_section(state: UIState, actions: list) -> None:
@@ -308,12 +394,15 @@ def _scene_section(state: UIState, actions: list) -> None:
     imgui.same_line()
     if (imgui.button("load") or changed) and text.strip():
         actions.append(Action("scene", (text.strip(), None)))
+    state.item_rects["load"] = _item_rect()
     labels = [f"{w}x{h}" for w, h in state.resolutions]
     changed, new = imgui.combo("render size", state.resolution, labels)
+    state.item_rects["render size"] = _item_rect()
     if changed and new != state.resolution:
         actions.append(Action("resolution", new))
     if imgui.button("reset camera (R)"):
         actions.append(Action("reset_camera"))
+    state.item_rects["reset camera"] = _item_rect()
     imgui.same_line()
     imgui.text(f"speed {state.camera_speed:.3g}/s (scroll)")
 
@@ -322,6 +411,7 @@ def _controller_section(state: UIState, actions: list) -> None:
     from imgui_bundle import imgui
 
     _combo("policy", state.policy, POLICIES, actions, "policy")
+    state.item_rects["policy"] = _item_rect()
     if actions and actions[-1].kind == "policy":
         actions[-1] = Action("settings", {"policy": actions[-1].value})
     for mode, label in (("fps", "constant frame rate"), ("quality", "constant quality")):
@@ -383,19 +473,17 @@ def _display_section(state: UIState, snap, actions: list) -> None:
         actions.append(Action("screenshot"))
 
 
-def allocation_overlay(state: UIState, snap, window_size: tuple[int, int]) -> list[Action]:
-    """The pie chart overlay (bottom right): the measured share of the frame's tracing work
-    per component (:mod:`app.viewer.pie`); records where the pie was drawn in
-    ``state.pie_geometry``."""
+def allocation_overlay(state: UIState, snap, where: Layout) -> list[Action]:
+    """The pie chart (bottom of the left column): the measured share of the frame's tracing
+    work per component (:mod:`app.viewer.pie`); records where the pie was drawn in
+    ``state.pie_geometry`` and the window's height in ``state.pie_height``."""
     from imgui_bundle import imgui
 
-    width, height = window_size
-    imgui.set_next_window_pos(imgui.ImVec2(width - MARGIN, height - MARGIN), imgui.Cond_.always,
-                              imgui.ImVec2(1.0, 1.0))
+    x, y, w, h = where.pie
+    imgui.set_next_window_pos(imgui.ImVec2(x, y + h), imgui.Cond_.always, imgui.ImVec2(0.0, 1.0))
+    imgui.set_next_window_size_constraints(imgui.ImVec2(w, 0.0), imgui.ImVec2(w, 1e6))
     imgui.set_next_window_bg_alpha(0.8)
-    flags = (imgui.WindowFlags_.no_resize | imgui.WindowFlags_.always_auto_resize
-             | imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_collapse
-             | imgui.WindowFlags_.no_focus_on_appearing | imgui.WindowFlags_.no_saved_settings)
+    flags = (_pinned_flags() | imgui.WindowFlags_.always_auto_resize | imgui.WindowFlags_.no_focus_on_appearing)
     actions: list[Action] = []
     state.pie_geometry = None
     imgui.begin("allocation", None, flags)
@@ -408,7 +496,9 @@ def allocation_overlay(state: UIState, snap, window_size: tuple[int, int]) -> li
     empty = "no frame yet" if snap is None else "nothing traced in this frame" \
         if state.pie_source == "measured" else f"the {snap.settings.policy} policy plans no allocation"
     state.pie_geometry = pie.draw(state.pie_values, PIE_SIZE, empty)
-    state.panel_rects.append(_rect())
+    rect = _rect()
+    state.pie_height = rect[3]
+    state.panel_rects.append(rect)
     imgui.end()
     return actions
 

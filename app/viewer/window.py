@@ -34,8 +34,19 @@ BACKGROUND = (0.12, 0.12, 0.12)
 MINIMISED_PERIOD = 0.1
 CONVERGED_PERIOD = 0.1  # nothing changes once a quality target is reached: redraw at 10 Hz
 DEFAULT_RENDER_SIDE = 256  # the default render size: the largest offered with a side <= this
+
 HEADLESS_HINT = ("the viewer needs a window; headless, `pic render --scene S --out DIR` renders the "
                  "components to EXR/PNG and `pic bench --scene S --out DIR` compares the policies")
+
+
+def _key_tables(imgui) -> tuple[dict, dict]:
+    """(camera key name -> imgui key, imgui key -> hotkey request). imgui's glfw backend
+    names keys by the keyboard layout's letters."""
+    k = imgui.Key
+    camera = {"W": k.w, "A": k.a, "S": k.s, "D": k.d, "Q": k.q, "E": k.e}
+    hotkeys = {k.p: "screenshot", k.f12: "screenshot", k.r: "reset_camera", k.space: "pause",
+               k.tab: "toggle_ui", k.escape: "quit"}
+    return camera, hotkeys
 
 
 class NoDisplay(RuntimeError):
@@ -225,16 +236,6 @@ def _gl_context(moderngl):
             raise NoDisplay(f"no OpenGL 3.3 context in the window ({' '.join(str(exc2).split())})") from exc2
 
 
-KEY_NAMES = None  # glfw key code -> camera key name, filled on first use
-
-
-def _key_names(glfw) -> dict:
-    global KEY_NAMES
-    if KEY_NAMES is None:
-        KEY_NAMES = {getattr(glfw, f"KEY_{k}"): k for k in ("W", "A", "S", "D", "Q", "E")}
-    return KEY_NAMES
-
-
 class Viewer:
     """The window, its GL objects, the session and the UI state.
 
@@ -298,12 +299,8 @@ class Viewer:
             glfw.swap_interval(1 if visible else 0)
             self.ctx = _gl_context(moderngl)
             self.ctx.gc_mode = "context_gc"
-            # App callbacks first: imgui's glfw backend chains them (STACK-NOTES).
-            glfw.set_key_callback(self.window, self._on_key)
-            glfw.set_mouse_button_callback(self.window, self._on_mouse_button)
-            glfw.set_cursor_pos_callback(self.window, self._on_cursor)
-            glfw.set_scroll_callback(self.window, self._on_scroll)
-            glfw.set_window_focus_callback(self.window, self._on_focus)
+            # Input goes to imgui only (its glfw backend installs the callbacks); the camera and
+            # the hotkeys read imgui's state once per frame, after the panels (_input).
             self._imgui_context = imgui.create_context()
             self._implot_context = implot.create_context()
             self._activate()  # create_context makes the new one current only if none is
@@ -319,12 +316,10 @@ class Viewer:
 
         # input state
         self._held: set[str] = set()
-        self._dragging = False
-        self._cursor: tuple[float, float] | None = None
-        self._look = [0.0, 0.0]
-        self._scroll = 0.0
+        self._dragging: int | None = None  # the mouse button of a drag that began over the image
         self._requests: list[str] = []
         self.show_ui = True
+        self.layout: ui.Layout | None = None  # of the last frame drawn
         # frame state
         self.window_frame = 0
         self.shown_count = 0  # snapshots shown
@@ -598,69 +593,62 @@ class Viewer:
         if self.session is not None:
             self.session.set_view(view)
 
-    # ------------------------------------------------------------------ input callbacks
-    def _io(self):
-        return self._imgui.get_io() if self._imgui_ready else None
+    # ------------------------------------------------------------------ input
+    def keyboard_is_imguis(self) -> bool:
+        """Whether keys belong to imgui now: a text field or another widget is active, imgui
+        asks for the keyboard, or a popup (a combo's list) is open. Hotkeys and camera keys
+        never act then, also in the frame right after the click that opened the popup or
+        focused the field (imgui processes a click and the keys after it in separate frames)."""
+        imgui = self._imgui
+        io = imgui.get_io()
+        popup = imgui.is_popup_open("", imgui.PopupFlags_.any_popup_id | imgui.PopupFlags_.any_popup_level)
+        return bool(io.want_text_input or io.want_capture_keyboard or imgui.is_any_item_active() or popup)
 
-    def _on_key(self, window, key, scancode, action, mods) -> None:
-        glfw = self._glfw
-        names = _key_names(glfw)
-        if action == glfw.RELEASE:
-            self._held.discard(names.get(key))
-            return
-        if action != glfw.PRESS:
-            return
-        io = self._io()
-        if io is not None and io.want_capture_keyboard:
-            return  # typing in a field: not for the camera
-        if key in names:
-            self._held.add(names[key])
-        elif key in (glfw.KEY_P, glfw.KEY_F12):
+    def _input(self, dt: float) -> None:
+        """This frame's keys and mouse from imgui's state (called after the panels, before
+        imgui.render(), so that a click on a widget has made it active already)."""
+        imgui = self._imgui
+        io = imgui.get_io()
+        popup = imgui.is_popup_open("", imgui.PopupFlags_.any_popup_id | imgui.PopupFlags_.any_popup_level)
+        if popup and imgui.is_key_pressed(imgui.Key.escape, False):
+            imgui.internal.close_popups_except_modals()  # Esc closes a combo's list (imgui's nav is off)
+        keyboard = not (popup or self.keyboard_is_imguis())  # the popup as it was when the key came
+        camera_keys, hotkeys = _key_tables(imgui)
+        self._held = {name for name, key in camera_keys.items() if keyboard and imgui.is_key_down(key)}
+        if keyboard:
+            for key, request in hotkeys.items():
+                if imgui.is_key_pressed(key, False):
+                    self._hotkey(request)
+        look = (0.0, 0.0)
+        if self._dragging is not None and not imgui.is_mouse_down(self._dragging):
+            self._dragging = None
+        if self._dragging is None and not io.want_capture_mouse:
+            for button in (0, 1):
+                if imgui.is_mouse_clicked(button):
+                    self._dragging = button
+                    break
+        elif self._dragging is not None:
+            look = (float(io.mouse_delta.x), float(io.mouse_delta.y))
+        scroll = float(io.mouse_wheel) if not io.want_capture_mouse else 0.0
+        self._update_camera(dt, look, scroll)
+
+    def _hotkey(self, request: str) -> None:
+        if request == "screenshot":
             self._requests.append("screenshot")
-        elif key == glfw.KEY_R:
-            self._requests.append("reset_camera")
-        elif key == glfw.KEY_SPACE:
-            self._requests.append("pause")
-        elif key == glfw.KEY_TAB:
+        elif request == "toggle_ui":
             self.show_ui = not self.show_ui
-        elif key == glfw.KEY_ESCAPE:
-            glfw.set_window_should_close(window, True)
+        elif request == "quit":
+            self._glfw.set_window_should_close(self.window, True)
+        elif request == "pause":
+            self.apply(ui.Action("pause", not self.state.paused))
+        else:
+            self.apply(ui.Action(request))
 
-    def _on_mouse_button(self, window, button, action, mods) -> None:
-        glfw = self._glfw
-        if button not in (glfw.MOUSE_BUTTON_LEFT, glfw.MOUSE_BUTTON_RIGHT):
-            return
-        if action == glfw.RELEASE:
-            self._dragging = False
-            return
-        io = self._io()
-        if action == glfw.PRESS and not (io is not None and io.want_capture_mouse):
-            self._dragging = True
-
-    def _on_cursor(self, window, x, y) -> None:
-        if self._dragging and self._cursor is not None:
-            self._look[0] += x - self._cursor[0]
-            self._look[1] += y - self._cursor[1]
-        self._cursor = (x, y)
-
-    def _on_scroll(self, window, dx, dy) -> None:
-        io = self._io()
-        if not (io is not None and io.want_capture_mouse):
-            self._scroll += dy
-
-    def _on_focus(self, window, focused) -> None:
-        if not focused:
-            self._held.clear()
-            self._dragging = False
-
-    def _update_camera(self, dt: float) -> bool:
+    def _update_camera(self, dt: float, look: tuple[float, float] = (0.0, 0.0), scroll: float = 0.0) -> bool:
         moved = self.camera.move(self._held, dt)
-        dx, dy = self._look
-        self._look = [0.0, 0.0]
-        moved = self.camera.look(dx, dy) or moved
-        if self._scroll:
-            self.state.camera_speed = self.camera.scroll(self._scroll)
-            self._scroll = 0.0
+        moved = self.camera.look(*look) or moved
+        if scroll:
+            self.state.camera_speed = self.camera.scroll(scroll)
         if moved:
             self.state.moved = True
             self._send_view()
@@ -707,14 +695,23 @@ class Viewer:
             stops = self.state.exposure
         return max(-MAX_EXPOSURE_STOPS, min(MAX_EXPOSURE_STOPS, stops))
 
-    def image_viewport(self) -> tuple[int, int, int, int]:
-        """Where the image is drawn, GL's bottom-left origin (letterboxed, never stretched)."""
+    def image_viewport(self, framebuffer=None, window=None) -> tuple[int, int, int, int]:
+        """Where the image is drawn, in framebuffer pixels with GL's bottom-left origin: the
+        layout's image area (clear of the panels), letterboxed, never stretched."""
         from ..composite import letterbox
 
         size = self.compositor.size
         if size is None:
             return (0, 0, 0, 0)
-        return letterbox(size[0], size[1], *self.framebuffer_size())
+        fb_w, fb_h = framebuffer or self.framebuffer_size()
+        win_w, win_h = window or self._glfw.get_window_size(self.window)
+        where = ui.layout(win_w, win_h, self.show_ui, self.state.pie_height, self.state.status_height)
+        sx, sy = (fb_w / win_w, fb_h / win_h) if win_w > 0 and win_h > 0 else (1.0, 1.0)
+        ax, ay, aw, ah = where.image_area
+        x0, y_top = round(ax * sx), round(ay * sy)
+        w, h = round(aw * sx), round(ah * sy)
+        lx, ly, lw, lh = letterbox(size[0], size[1], w, h)
+        return (x0 + lx, fb_h - (y_top + h) + ly, lw, lh)
 
     def _window_gone(self) -> bool:
         """True once the window was destroyed from outside (:class:`XErrors`): the frame loop
@@ -745,16 +742,10 @@ class Viewer:
         dt, self._t_last = t0 - self._t_last, t0
         self.window_frame += 1
         self._poll_worker()
-        for request in self._requests[:]:
-            if request == "reset_camera":
-                self.apply(ui.Action("reset_camera"))
-            elif request == "pause":
-                self.apply(ui.Action("pause", not self.state.paused))
-        self._requests = [r for r in self._requests if r == "screenshot"]
         snap = self._latest_snapshot()
-        self._update_camera(dt)
         fb_w, fb_h = self.framebuffer_size()
-        if self._window_gone():  # the size glfw just read is garbage then
+        win_w, win_h = self._glfw.get_window_size(self.window)
+        if self._window_gone():  # the sizes glfw just read are garbage then
             return False
         if fb_w <= 0 or fb_h <= 0:  # minimised: draw nothing, upload nothing
             self._pace(t0, MINIMISED_PERIOD)
@@ -762,7 +753,7 @@ class Viewer:
         if snap is not None:
             self._show(snap)
         want = capture() if callable(capture) else bool(capture)
-        self._draw(fb_w, fb_h)
+        self._draw(fb_w, fb_h, win_w, win_h, dt)
         if want or "screenshot" in self._requests:
             rgb = self.read_pixels()
             self.last_rgb = rgb if want else self.last_rgb
@@ -781,19 +772,26 @@ class Viewer:
         self._pace(t0, CONVERGED_PERIOD if idle else 1.0 / self.ui_fps)
         return True
 
-    def _draw(self, fb_w: int, fb_h: int) -> None:
+    def _draw(self, fb_w: int, fb_h: int, win_w: int, win_h: int, dt: float) -> None:
         from ..composite import preset_weights
 
-        imgui, ctx = self._imgui, self.ctx
+        imgui, ctx, state = self._imgui, self.ctx, self.state
         imgui.backends.opengl3_new_frame()
         imgui.backends.glfw_new_frame()
         imgui.new_frame()
+        if not state.status_height:
+            state.status_height = ui.status_height()
         actions: list[ui.Action] = []
-        self.state.panel_rects = []
-        win_w, win_h = self._glfw.get_window_size(self.window)
+        state.panel_rects = []
+        state.status = ui.status_text(state, self.shown)
+        self.layout = ui.layout(win_w, win_h, self.show_ui, state.pie_height, state.status_height)
         if self.show_ui:
-            actions += ui.panel(self.state, self.shown, (win_w, win_h))
-        actions += ui.allocation_overlay(self.state, self.shown, (win_w, win_h))
+            actions += ui.panel(state, self.shown, self.layout)
+            actions += ui.allocation_overlay(state, self.shown, self.layout)
+            actions += ui.status_bar(state, self.layout)
+        else:
+            state.pie_geometry = None
+        self._input(dt)
         imgui.render()
         for action in actions:
             self.apply(action)
@@ -801,8 +799,8 @@ class Viewer:
         ctx.viewport = (0, 0, fb_w, fb_h)
         ctx.clear(*BACKGROUND)
         if self.compositor.size is not None:
-            self.compositor.draw(preset_weights(self.state.preset), self.exposure_stops(), self.state.tonemap,
-                                 self.image_viewport())
+            self.compositor.draw(preset_weights(state.preset), self.exposure_stops(), state.tonemap,
+                                 self.image_viewport((fb_w, fb_h), (win_w, win_h)), filtering="linear")
         imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())
 
     def _collect(self) -> None:
