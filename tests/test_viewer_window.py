@@ -567,3 +567,46 @@ def test_keys_do_not_act_while_a_popup_a_click_opened_is_open(viewer):
     inp.key(glfw.KEY_W, frames=3)
     assert not np.array_equal(v.camera.eye, eye)
     v.apply(ui.Action("reset_camera"))
+
+
+def test_the_start_shows_its_stages_and_seconds_while_the_window_keeps_drawing(gl_display, office, tmp_path,
+                                                                               monkeypatch):
+    # Issue 25: "starting the tracer (the first run compiles kernels)" with no progress for the
+    # whole compile. A slow kernel stage stands in for a first run's compile here.
+    import re
+
+    import tracer.render
+    from app.session import Session
+
+    real_step = Session.step
+
+    def slow_warm_up(self, *a, **k):
+        if self.view.width == 8:  # the throwaway frame that compiles or loads the kernels
+            time.sleep(2.0)
+        return real_step(self, *a, **k)
+
+    monkeypatch.setattr(tracer.render, "kernels_cached", lambda: False)
+    monkeypatch.setattr(Session, "step", slow_warm_up)
+    v = make_viewer(office, tmp_path, recorder=None)
+    try:
+        seen = []  # (monotonic time, status text)
+        while v.shown is None and (not seen or seen[-1][0] - seen[0][0] < 60):
+            assert v.step()
+            seen.append((time.monotonic(), v.state.status))
+        stages = [re.sub(r"\d+ s", "N s", text) for _, text in seen]
+        order = [name for name in ("building the BVH", "compiling kernels", "creating the session", "the first frame")
+                 if any(name in text for text in stages)]
+        assert order[0] == "building the BVH" or order[0] == "compiling kernels"
+        assert "compiling kernels" in order and order[-1] == "the first frame", stages
+        compiling = [(t, text) for t, text in seen if "compiling kernels" in text]
+        assert compiling[-1][0] - compiling[0][0] > 1.5
+        # the window kept drawing: at least 10 Hz while the kernels were "compiled" ...
+        gaps = np.diff([t for t, _ in compiling])
+        assert len(compiling) >= 12 and gaps.max() < 0.5, gaps
+        # ... and the status counted the seconds: total and in the stage, both rising
+        first = re.search(r"starting the tracer, (\d+) s: compiling kernels.*\((\d+) s\)", compiling[0][1])
+        last = re.search(r"starting the tracer, (\d+) s: compiling kernels.*\((\d+) s\)", compiling[-1][1])
+        assert first and last and int(last.group(2)) > int(first.group(2)) and int(last.group(1)) >= 1
+        assert v.state.status.startswith("rendering")
+    finally:
+        v.close()

@@ -87,6 +87,8 @@ class UIState:
     pie_height: float = PIE_HEIGHT_GUESS  # the allocation window's height last frame
     status_height: float = 0.0  # the status bar's height (set from the font on the first frame)
     status: str = ""  # the status bar's first line, set by the window each frame
+    startup: object = None  # worker.Progress of the tracer's start, until its first snapshot
+    loading_progress: object = None  # worker.Progress of the scene being loaded
 
 
 @dataclass(frozen=True)
@@ -360,9 +362,11 @@ def _header(state: UIState) -> None:
 def status_text(state: UIState, snap) -> str:
     """The status bar's first line: what the viewer is doing now."""
     if state.loading:
-        return f"loading {state.loading} ..."
+        return state.loading_progress.text() if state.loading_progress is not None else f"loading {state.loading} ..."
+    if state.startup is not None:
+        return state.startup.text()
     if snap is None:
-        return "starting the tracer (the first run compiles kernels) ..."
+        return "starting the tracer ..."
     if state.paused:
         return "paused (Space resumes)"
     if snap.converged:

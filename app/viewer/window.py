@@ -28,7 +28,7 @@ import numpy as np
 
 from . import pie, ui
 from .camera import FlyCamera, scene_size
-from .worker import Worker
+from .worker import Progress, Worker
 
 BACKGROUND = (0.12, 0.12, 0.12)
 MINIMISED_PERIOD = 0.1
@@ -393,12 +393,15 @@ class Viewer:
 
     # ------------------------------------------------------------------ session
     def _start_session(self, scene, view, note: str | None = None) -> None:
-        from ..session import Session
-
+        """Create the session in the loader thread, in stages the status bar shows (the BVH,
+        the kernels, the session); its first frame is the last stage, until a snapshot."""
+        progress = Progress("starting the tracer")
+        self.state.startup = progress
         settings, seed = self.settings, self.seed
-        mb, cl, sm = self.max_bounces, self.classification, self.sampler
-        self.worker.submit(("session", note), lambda: Session(scene, view, settings, seed=seed, max_bounces=mb,
-                                                                classification=cl, sampler=sm))
+        options = dict(max_bounces=self.max_bounces, classification=self.classification)
+        sampler = self.sampler
+        self.worker.submit(("session", note), lambda: start_session(scene, view, settings, progress, seed=seed,
+                                                                      sampler=sampler, **options))
 
     def _on_session_created(self, session, note) -> None:
         if self._closed:
@@ -406,6 +409,8 @@ class Viewer:
         self.session = session
         self.session.start()
         self.state.paused = False
+        if self.state.startup is not None:
+            self.state.startup.stage("the first frame")
         if note:
             self.state.error = note
 
@@ -446,17 +451,16 @@ class Viewer:
     def request_scene(self, source: str, view_name: str | None = None) -> None:
         """Load a scene (shipped name or file) in the background; the current one keeps
         running until it has loaded, and stays if loading fails."""
-        from tracer.scene_file import load_scene
-
         source = str(source)
         self.state.loading = source
-        self.worker.submit(("scene", source, view_name), lambda: load_scene(source))
+        progress = self.state.loading_progress = Progress(f"loading {source}")
+        self.worker.submit(("scene", source, view_name), lambda: load_scene_for_viewer(source, progress))
 
     def _on_scene_loaded(self, tag, scene, error) -> None:
         _, source, view_name = tag
         if self.worker is not None and any(t[0] == "scene" for t in self.worker.pending()):
             return  # a newer request is on its way: only the last one counts
-        self.state.loading = None
+        self.state.loading = self.state.loading_progress = None
         if error is None:
             try:
                 from tracer.camera import camera_basis
@@ -492,6 +496,7 @@ class Viewer:
             kind = result.tag[0]
             if kind == "session":
                 if result.error is not None:
+                    self.state.startup = None
                     self.state.error = f"could not start the tracer: {_one_line(result.error)}"
                 else:
                     self._on_session_created(result.value, result.tag[1])
@@ -673,6 +678,8 @@ class Viewer:
         """Upload a new snapshot's components (the only texture uploads)."""
         from tracer.estimators import COMPONENTS
 
+        self.state.startup = None
+
         for c in COMPONENTS:
             if c in snap.components and c in snap.mean:
                 self.compositor.upload(c, snap.mean[c])
@@ -768,7 +775,8 @@ class Viewer:
             self.recorder.add(snap, window_frame=self.window_frame, wall_s=t0 - self._t_open, ui_ms=self._ui_ms)
         if self._window_gone():
             return False
-        idle = self.shown is not None and (self.shown.converged or self.state.paused)
+        # Idle (10 Hz): nothing changes, or the tracer is starting (its compile needs the cores).
+        idle = self.shown is None or self.shown.converged or self.state.paused
         self._pace(t0, CONVERGED_PERIOD if idle else 1.0 / self.ui_fps)
         return True
 
@@ -933,6 +941,39 @@ class Viewer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def start_session(scene, view, settings, progress: Progress, *, seed: int, max_bounces: int, classification: str,
+                  sampler: str):
+    """A Session for the viewer, made in stages that ``progress`` names: the BVH, the
+    kernels (compiled on the first run of this source, else loaded from numba's cache, by a
+    throwaway frame at 8x8), the session itself. Runs in the loader thread."""
+    from tracer.integrator import Integrator
+    from tracer.render import kernels_cached
+
+    from ..session import Session, Settings
+
+    progress.stage("building the BVH")
+    integrator = Integrator(scene, max_bounces=max_bounces, classification=classification, sampler=sampler)
+    progress.stage("compiling kernels (the first run only: a minute or more on two busy cores)"
+                   if kernels_cached() is False else "loading kernels from the cache")
+    tiny = Settings(policy=settings.policy, mode="fps", fps=100.0, importance="equal")
+    options = dict(max_bounces=max_bounces, classification=classification, sampler=sampler, integrator=integrator)
+    Session(scene, view.with_resolution(8, 8), tiny, **options).step(0.05)
+    progress.stage("creating the session")
+    return Session(scene, view, settings, seed=seed, **options)
+
+
+def load_scene_for_viewer(source: str, progress: Progress):
+    """A scene loaded in stages for the status bar: the file, then its BVH (built here, in
+    the loader thread, so that the tracer's switch to it does not wait for it)."""
+    from tracer.scene_file import load_scene
+
+    progress.stage("reading the file")
+    scene = load_scene(source)
+    progress.stage("building the BVH")
+    _ = scene.bvh
+    return scene
 
 
 def _one_line(exc: BaseException) -> str:

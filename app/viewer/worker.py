@@ -8,6 +8,7 @@ it was submitted with. :meth:`Worker.close` joins the thread.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 
 
@@ -16,6 +17,31 @@ class Result:
     tag: object
     value: object = None
     error: BaseException | None = None
+
+
+class Progress:
+    """Which stage a slow job is in and since when, set by the job's thread and read by the
+    window's (the status bar shows the stage and the seconds spent)."""
+
+    def __init__(self, what: str):
+        self.what = what
+        self.started = time.monotonic()
+        self._lock = threading.Lock()
+        self._stage, self._since = "", self.started
+
+    def stage(self, name: str) -> None:
+        with self._lock:
+            self._stage, self._since = name, time.monotonic()
+
+    def current(self) -> tuple[str, float, float]:
+        """(stage, seconds in it, seconds since the job began)."""
+        now = time.monotonic()
+        with self._lock:
+            return self._stage, now - self._since, now - self.started
+
+    def text(self) -> str:
+        stage, in_stage, total = self.current()
+        return f"{self.what}, {total:.0f} s: {stage} ({in_stage:.0f} s)" if stage else f"{self.what}, {total:.0f} s"
 
 
 class Worker:
