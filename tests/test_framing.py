@@ -116,3 +116,76 @@ def test_render_metric_and_bench_use_auto(tmp_path, capsys):
     assert main(["render", "--scene", str(obj), "--eye", "0.5,0.5,3", "--look-at", "0.5,0.5,0", "--spp", "1",
                  "--res", "8x8", "--out", str(out2), "--quiet"]) == 0
     assert json.loads((out2 / "summary.json").read_text())["view"] == "cli"
+
+
+def box_obj_lines(lo, hi, first: int) -> list[str]:
+    """OBJ lines of an axis-aligned box (vertex numbers from ``first``)."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    corners = [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0), (x0, y0, z1), (x1, y0, z1), (x1, y1, z1),
+               (x0, y1, z1)]
+    faces = [(1, 4, 3, 2), (5, 6, 7, 8), (1, 2, 6, 5), (4, 8, 7, 3), (1, 5, 8, 4), (2, 3, 7, 6)]
+    return [f"v {x} {y} {z}" for x, y, z in corners] + \
+        ["f " + " ".join(str(first + i - 1) for i in face) for face in faces]
+
+
+def write_animal(path, head: str):
+    """A long body (4 x 1 x 1) on legs with a raised head at one end of its length: ``head`` is
+    '+x', '-x', '+z' or '-z'; the length runs along the head's axis."""
+    sign = 1.0 if head[0] == "+" else -1.0
+    along = "xz".index(head[1])
+
+    def place(a_lo, a_hi, y_lo, y_hi, c_lo, c_hi):  # (along the length, height, across)
+        lo, hi = [0.0, y_lo, 0.0], [0.0, y_hi, 0.0]
+        lo[2 * along], hi[2 * along] = sorted((sign * a_lo, sign * a_hi))
+        lo[2 - 2 * along], hi[2 - 2 * along] = c_lo, c_hi
+        return lo, hi
+
+    parts = [place(-2.0, 2.0, 1.0, 2.0, -0.5, 0.5),  # body
+             place(1.8, 2.8, 1.5, 3.0, -0.4, 0.4),  # head and neck, higher than the back
+             place(-1.9, -1.5, 0.0, 1.0, -0.4, 0.4), place(1.5, 1.9, 0.0, 1.0, -0.4, 0.4),  # legs
+             place(-2.4, -2.0, 1.6, 1.9, -0.1, 0.1)]  # tail
+    lines = []
+    for lo, hi in parts:
+        lines += box_obj_lines(lo, hi, 1 + 8 * (len(lines) // 14))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("head", ["+x", "-x", "+z", "-z"])
+def test_an_elongated_obj_is_framed_from_the_end_its_head_is_at(tmp_path, head):
+    # Issue 25: a loaded bare model (the cow) was framed from behind it.
+    from tracer.framing import front_direction
+
+    obj = tmp_path / "animal.obj"
+    write_animal(obj, head)
+    scene = load_scene(obj)
+    front, why = front_direction(scene)
+    expected = np.zeros(3)
+    expected["xyz".index(head[1])] = 1.0 if head[0] == "+" else -1.0
+    np.testing.assert_array_equal(front, expected)
+    assert head in why
+    view = scene.views[AUTO_VIEW]
+    towards_eye = (view.eye - view.look_at) / np.linalg.norm(view.eye - view.look_at)
+    # three-quarter front view: 30 degrees off the front, 25 above
+    horizontal = towards_eye - towards_eye[1] * np.array([0.0, 1.0, 0.0])
+    cos = float(horizontal @ expected) / np.linalg.norm(horizontal)
+    assert np.degrees(np.arccos(cos)) == pytest.approx(30.0, abs=1e-6)
+    assert np.degrees(np.arcsin(towards_eye[1])) == pytest.approx(25.0, abs=1e-6)
+
+
+def test_gltf_faces_plus_z_and_a_compact_obj_too(tmp_path):
+    from gltf_writer import write_gltf
+
+    from tracer.framing import front_direction
+
+    obj = tmp_path / "animal.obj"
+    write_animal(obj, "-x")
+    scene = load_scene(obj)
+    positions = scene.tri_vertices.reshape(-1, 3).astype(np.float32)
+    glb = write_gltf(tmp_path / "animal.gltf", {"pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0]}},
+                     [], positions, np.zeros((len(positions), 2), np.float32),
+                     np.arange(len(positions), dtype=np.uint32))
+    front, why = front_direction(load_scene(glb))
+    assert list(front) == [0.0, 0.0, 1.0] and "glTF" in why  # the specification's front, whatever the shape
+    cube = tmp_path / "cube.obj"
+    write_cube(cube, 1.0, np.zeros(3))
+    assert list(front_direction(load_scene(cube))[0]) == [0.0, 0.0, 1.0]
