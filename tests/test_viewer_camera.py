@@ -105,3 +105,74 @@ def test_framing_view_of_a_mesh_without_views():
     hi = scene.tri_vertices.reshape(-1, 3).max(axis=0)
     np.testing.assert_allclose(v.look_at, 0.5 * (lo + hi))
     assert scene_size(scene) == pytest.approx(float(np.linalg.norm(hi - lo)))
+
+
+# ---------------------------------------------------------------- the orbit camera (issue 25)
+
+MODEL_VIEW = View("auto", np.array([2.0, 1.5, 4.0]), np.array([0.2, 0.4, -0.3]), np.array([0.0, 1.0, 0.0]), 40.0,
+                  64, 48)
+
+
+def test_the_orbit_camera_reproduces_the_view_and_converts_to_fly_and_back():
+    from app.viewer.camera import OrbitCamera, camera_from_view
+
+    orbit = OrbitCamera.from_view(MODEL_VIEW, 5.0)
+    v = orbit.view(MODEL_VIEW)
+    np.testing.assert_allclose(v.eye, MODEL_VIEW.eye, atol=1e-12)
+    np.testing.assert_allclose(v.look_at, MODEL_VIEW.look_at, atol=1e-12)
+    orbit.orbit(40.0, -25.0)
+    fly = camera_from_view("fly", orbit.view(MODEL_VIEW), 5.0)
+    back = camera_from_view("orbit", fly.view(MODEL_VIEW), 5.0)
+    np.testing.assert_allclose(back.view(MODEL_VIEW).eye, orbit.eye(), atol=1e-9)
+    np.testing.assert_allclose(back.target, orbit.target, atol=1e-9)
+    with pytest.raises(ValueError, match="camera mode"):
+        camera_from_view("walk", MODEL_VIEW)
+
+
+def test_a_drag_orbits_around_the_target_at_a_constant_distance():
+    from app.viewer.camera import MAX_PITCH, OrbitCamera
+
+    cam = OrbitCamera.from_view(MODEL_VIEW, 5.0)
+    target, distance = cam.target.copy(), np.linalg.norm(MODEL_VIEW.eye - MODEL_VIEW.look_at)
+    right, eye = cam.right(), cam.eye()
+    assert cam.orbit(30.0, 0.0)  # a drag to the right: the eye goes left, the model turns right
+    assert (cam.eye() - eye) @ right < 0
+    np.testing.assert_array_equal(cam.target, target)
+    assert np.linalg.norm(cam.eye() - target) == pytest.approx(distance, rel=1e-12)
+    height = cam.eye()[1]
+    assert cam.orbit(0.0, 20.0)  # a drag down: the eye rises (looks down on the model)
+    assert cam.eye()[1] > height
+    assert cam.orbit(0.0, 1e6) and cam.pitch == pytest.approx(-MAX_PITCH)  # never over the pole
+    camera_basis(cam.view(MODEL_VIEW))
+    assert not cam.orbit(0.0, 0.0) and not cam.orbit(float("nan"), 1.0)
+    # the view always looks at the target
+    v = cam.view(MODEL_VIEW)
+    np.testing.assert_allclose(v.look_at, target)
+
+
+def test_the_wheel_dollies_towards_the_target_and_never_through_it():
+    from app.viewer.camera import DOLLY_FACTOR, MIN_DISTANCE_FRACTION, OrbitCamera
+
+    cam = OrbitCamera.from_view(MODEL_VIEW, 5.0)
+    d0, direction = cam.distance, cam.forward()
+    assert cam.dolly(2.0)
+    assert cam.distance == pytest.approx(d0 / DOLLY_FACTOR ** 2)
+    np.testing.assert_allclose(cam.forward(), direction, atol=1e-12)  # along the same line of sight
+    cam.dolly(1e4)
+    assert cam.distance == pytest.approx(MIN_DISTANCE_FRACTION * 5.0) and not cam.dolly(1.0)
+    assert not cam.dolly(float("nan")) and not cam.dolly(0.0)
+
+
+def test_pan_and_keys_carry_target_and_eye_together():
+    from app.viewer.camera import OrbitCamera
+
+    cam = OrbitCamera.from_view(MODEL_VIEW, 5.0)
+    eye, target = cam.eye(), cam.target.copy()
+    assert cam.pan(10.0, -5.0)
+    step = cam.target - target
+    np.testing.assert_allclose(cam.eye() - eye, step, atol=1e-12)
+    assert abs(step @ cam.forward()) < 1e-12 and np.linalg.norm(step) > 0  # in the image plane
+    eye, target = cam.eye(), cam.target.copy()
+    assert cam.move({"W"}, 0.2)
+    np.testing.assert_allclose(cam.eye() - eye, cam.target - target, atol=1e-12)
+    assert np.linalg.norm(cam.target - target) == pytest.approx(0.2 * cam.speed)

@@ -610,3 +610,59 @@ def test_the_start_shows_its_stages_and_seconds_while_the_window_keeps_drawing(g
         assert v.state.status.startswith("rendering")
     finally:
         v.close()
+
+
+def test_a_bare_model_stands_on_a_ground_plane_and_the_camera_orbits_it(gl_display, tmp_path):
+    # Issue 25: a loaded bare model floated with no ground, and only the fly camera existed.
+    import glfw
+
+    from app.viewer import record, ui
+    from app.viewer.ground import has_ground
+    from tracer import load_scene
+
+    obj = tmp_path / "model.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
+                   "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 4 8 7 3\nf 1 5 8 4\nf 2 3 7 6\n")
+    model = load_scene(obj, resolution=(32, 32))
+    v = make_viewer(model, tmp_path, view="auto")
+    inp = Input(v)
+    try:
+        assert v.wait_for(lambda: v.shown is not None and v.shown.frame >= 2, timeout=60), v.state.error
+        assert v.state.camera_mode == "orbit" and v.state.ground and has_ground(v.scene)
+        assert not has_ground(v.model) and len(v.scene.tri_vertices) == len(model.tri_vertices) + 2
+        target = v.camera.target.copy()
+        distance = np.linalg.norm(v.camera.eye() - target)
+        x, y, w, h = v.layout.image_area
+        centre = (x + w / 2, y + h / 2)
+        inp.drag(*centre, 60, 0)
+        inp.drag(*centre, 0, -30)
+        np.testing.assert_allclose(v.camera.target, target)
+        assert np.linalg.norm(v.camera.eye() - target) == pytest.approx(distance, rel=1e-9)
+        assert v.wait_for(lambda: np.allclose(v.shown.view.eye, v.camera.eye()), timeout=10)
+        # the wheel dollies in
+        inp.move(*centre)
+        inp.b.glfw_scroll_callback(v._addr, 0.0, 1.0)
+        v.step()
+        assert np.linalg.norm(v.camera.eye() - target) < distance
+        # O: fly from the same place; the view does not change
+        eye = v.camera.eye()
+        inp.key(glfw.KEY_O)
+        assert v.state.camera_mode == "fly"
+        np.testing.assert_allclose(v.camera.eye, eye, atol=1e-12)
+        inp.key(glfw.KEY_O)
+        assert v.state.camera_mode == "orbit"
+        # the ground plane toggles off and on again
+        v.apply(ui.Action("ground", False))
+        assert v.wait_for(lambda: v.state.loading is None and not has_ground(v.scene) and v._switch is None,
+                          timeout=30), v.state.error
+        assert v.wait_for(lambda: v.shown.view.eye is not None and v.shown.frame >= 2, timeout=20)
+        assert not v.state.ground
+    finally:
+        v.close()
+    v.recorder.write()
+    rows = record.read(v.recorder.path)
+    eyes = np.array([[float(r[f"eye_{a}"]) for a in "xyz"] for r in rows])
+    looks = np.array([[float(r[f"look_{a}"]) for a in "xyz"] for r in rows])
+    assert {r["camera"] for r in rows} <= {"orbit", "fly"} and "orbit" in {r["camera"] for r in rows}
+    assert len({tuple(e) for e in eyes}) >= 3  # the camera path is recorded
+    np.testing.assert_allclose(looks, np.repeat(looks[:1], len(looks), axis=0), atol=1e-5)  # around one target

@@ -54,6 +54,11 @@ def register(sub) -> None:
     p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=None,
                    help="where the P key and the screenshot button write their folders [default: pic in the "
                    "user's pictures folder (XDG_PICTURES_DIR, ~/Pictures), else $XDG_DATA_HOME/pic/screenshots]")
+    p.add_argument("--ground", choices=("auto", "on", "off"), default="auto",
+                   help="a ground plane under the model that catches its shadow (auto: under a bare .obj/.gltf/.glb "
+                   "mesh, not in a scene file; the panel toggles it)")
+    p.add_argument("--camera", choices=("auto", "orbit", "fly"), default="auto",
+                   help="orbit the model or fly (auto: orbit a bare mesh, fly through a scene file; O switches)")
     p.add_argument("--seed", type=int, default=0, help="RNG seed of the session")
     add_path_arguments(p)
     p.set_defaults(func=run)
@@ -120,7 +125,8 @@ def run(args) -> int:
                         window_size=window_size, visible=not args.hidden, ui_fps=args.ui_fps, seed=args.seed,
                         max_bounces=args.max_bounces, classification=args.classification,
                         screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler,
-                        on_window_lost=lambda v: _end_with_a_lost_window(v, recorder, args))
+                        on_window_lost=lambda v: _end_with_a_lost_window(v, recorder, args),
+                        ground=args.ground, camera_mode=args.camera)
     except NoDisplay as exc:
         print(f"pic view: {exc}; {HEADLESS_HINT}", file=sys.stderr)
         return 2

@@ -8,8 +8,9 @@ showed it), ``rays_per_second``, ``quality``, ``predicted_quality``, ``converged
 component C of D, ID, IG, IS, H: ``spp_C``, ``share_C`` (the measured share of the frame's
 rays: the pie chart's slice), ``planned_C`` (the allocation's planned share of the frame's
 seconds, empty when the policy does not allocate) and ``keep_C`` (the allocation's survival
-probability of C at the first vertex). The first line is pic's signature, so a later run
-may replace the file.
+probability of C at the first vertex), and the camera path: ``camera`` (orbit or fly), the
+snapshot's ``eye_x``, ``eye_y``, ``eye_z`` and ``look_x``, ``look_y``, ``look_z``. The first
+line is pic's signature, so a later run may replace the file.
 """
 from __future__ import annotations
 
@@ -22,7 +23,9 @@ from .pie import COMPONENTS
 
 BASE_COLUMNS = ("window_frame", "wall_s", "session_frame", "elapsed_s", "frame_ms", "trace_ms", "metric_ms",
                 "ui_ms", "rays_per_second", "quality", "predicted_quality", "converged")
-COLUMNS = BASE_COLUMNS + tuple(f"{kind}_{c}" for kind in ("spp", "share", "planned", "keep") for c in COMPONENTS)
+CAMERA_COLUMNS = ("camera", "eye_x", "eye_y", "eye_z", "look_x", "look_y", "look_z")
+COLUMNS = BASE_COLUMNS + tuple(f"{kind}_{c}" for kind in ("spp", "share", "planned", "keep") for c in COMPONENTS) \
+    + CAMERA_COLUMNS
 
 
 class Recorder:
@@ -34,7 +37,7 @@ class Recorder:
         check_output_file(self.path, flag="--record", force=force)
         self.rows: list[dict] = []
 
-    def add(self, snap, *, window_frame: int, wall_s: float, ui_ms: float) -> dict:
+    def add(self, snap, *, window_frame: int, wall_s: float, ui_ms: float, camera: str = "") -> dict:
         alloc = snap.allocation
         planned = alloc.shares() if alloc is not None else {}
         keep = alloc.keep if alloc is not None else {}
@@ -51,6 +54,9 @@ class Recorder:
             row[f"share_{c}"] = f"{float(snap.shares.get(c, 0.0)):.6f}"
             row[f"planned_{c}"] = f"{float(planned[c]):.6f}" if c in planned else ""
             row[f"keep_{c}"] = f"{float(keep[c]):.6f}" if c in keep else ""
+        row["camera"] = camera
+        for axis, e, t in zip("xyz", snap.view.eye, snap.view.look_at):
+            row[f"eye_{axis}"], row[f"look_{axis}"] = f"{float(e):.6g}", f"{float(t):.6g}"
         self.rows.append(row)
         return row
 

@@ -26,8 +26,9 @@ FPS_RANGE = (1.0, 60.0)
 TARGET_RANGE = (0.5, 1.0)
 EXPOSURE_RANGE = (-10.0, 10.0)
 
-CONTROLS = ("WASD, Q/E move; drag to look; scroll: speed; R reset the camera; Space pause; "
-            "P or F12 screenshot; Tab hides the panels (the image takes the window); Esc quit")
+CONTROLS = ("Orbit: drag to turn about the model, right-drag to pan, scroll to dolly. Fly: WASD, Q/E "
+            "move, drag to look, scroll sets the speed. O switches orbit/fly; R resets the camera; Space "
+            "pauses; P or F12 screenshot; Tab hides the panels (the image takes the window); Esc quits.")
 FLAG_TEXT = {  # the metric's flags in words (metric/model.py, app/importance.py)
     "empty_view": "nothing in view has a lobe: the metric has nothing to weigh",
     "r2_below_0": "predicted r2 below 0: clamped to 0 (extrapolation)",
@@ -45,6 +46,7 @@ class Action:
     scene (source: str, view name or None), view (name), resolution (index into
     state.resolutions), settings (dict for Session.update), importance (name or path), preset,
     tonemap, auto_exposure (bool), exposure (stops), pause (bool), reset_camera, screenshot,
+    camera_mode ('orbit' or 'fly'), ground (bool: the ground plane under the model),
     path (text of the scene path field), importance_path (text), pie_source ('measured' or
     'planned'), importance_choice (the combo: a named model or file), dismiss_error, quit."""
 
@@ -77,6 +79,8 @@ class UIState:
     error: str | None = None  # last error for the user (stays until dismissed)
     message: str | None = None  # last note (screenshot written...)
     camera_speed: float = 1.0
+    camera_mode: str = "fly"  # orbit | fly (app.viewer.camera)
+    ground: bool = False  # the model stands on the viewer's ground plane
     ui_frame_ms: float = 0.0
     moved: bool = False  # the camera left the named view
     pie_source: str = "measured"  # measured: the frame's rays per component; planned: the allocation's seconds
@@ -408,7 +412,21 @@ def _scene_section(state: UIState, actions: list) -> None:
         actions.append(Action("reset_camera"))
     state.item_rects["reset camera"] = _item_rect()
     imgui.same_line()
-    imgui.text(f"speed {state.camera_speed:.3g}/s (scroll)")
+    if state.camera_mode == "orbit":
+        imgui.text("scroll: dolly")
+    else:
+        imgui.text(f"speed {state.camera_speed:.3g}/s (scroll)")
+    imgui.text("camera (O)")
+    for mode in ("orbit", "fly"):
+        imgui.same_line()
+        if imgui.radio_button(mode, state.camera_mode == mode) and state.camera_mode != mode:
+            actions.append(Action("camera_mode", mode))
+        state.item_rects[f"camera {mode}"] = _item_rect()
+    imgui.same_line()
+    changed, on = imgui.checkbox("ground plane", state.ground)
+    state.item_rects["ground"] = _item_rect()
+    if changed:
+        actions.append(Action("ground", bool(on)))
 
 
 def _controller_section(state: UIState, actions: list) -> None:

@@ -27,13 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from . import pie, ui
-from .camera import FlyCamera, scene_size
+from .camera import CAMERA_MODES, camera_from_view, scene_size
 from .worker import Progress, Worker
 
 BACKGROUND = (0.12, 0.12, 0.12)
 MINIMISED_PERIOD = 0.1
 CONVERGED_PERIOD = 0.1  # nothing changes once a quality target is reached: redraw at 10 Hz
 DEFAULT_RENDER_SIDE = 256  # the default render size: the largest offered with a side <= this
+GROUND_SETTINGS = ("auto", "on", "off")
+MESH_SUFFIXES = (".obj", ".gltf", ".glb")
 
 HEADLESS_HINT = ("the viewer needs a window; headless, `pic render --scene S --out DIR` renders the "
                  "components to EXR/PNG and `pic bench --scene S --out DIR` compares the policies")
@@ -45,7 +47,7 @@ def _key_tables(imgui) -> tuple[dict, dict]:
     k = imgui.Key
     camera = {"W": k.w, "A": k.a, "S": k.s, "D": k.d, "Q": k.q, "E": k.e}
     hotkeys = {k.p: "screenshot", k.f12: "screenshot", k.r: "reset_camera", k.space: "pause",
-               k.tab: "toggle_ui", k.escape: "quit"}
+               k.tab: "toggle_ui", k.escape: "quit", k.o: "camera_mode"}
     return camera, hotkeys
 
 
@@ -252,13 +254,17 @@ class Viewer:
     screenshot_dir : where screenshots go (default ``screenshot.default_screenshot_dir()``).
     on_window_lost : called with the viewer when its window is destroyed from outside, possibly
         from inside the X error handler (:class:`XErrors`); without it the frame loop ends.
+    ground : "auto" (a ground plane under a bare mesh, none in a scene file), "on" or "off"
+        (app.viewer.ground); camera_mode : "auto" (orbit a bare mesh, fly through a scene
+        file), "orbit" or "fly" (app.viewer.camera). The panel toggles both.
     """
 
     def __init__(self, scene, view, settings=None, *, scene_label: str | None = None,
                  render_size: tuple[int, int] | None = None, window_size: tuple[int, int] = (1280, 800),
                  visible: bool = True, ui_fps: float = 30.0, seed: int = 0, max_bounces: int = 4,
                  classification: str = "pure", screenshot_dir: Path | str | None = None, recorder=None,
-                 scenes: list[str] | None = None, sampler: str = "sobol", on_window_lost=None):
+                 scenes: list[str] | None = None, sampler: str = "sobol", on_window_lost=None,
+                 ground: str = "auto", camera_mode: str = "auto"):
         import glfw
         import moderngl
         from imgui_bundle import imgui, implot
@@ -270,6 +276,10 @@ class Viewer:
         self._imgui = imgui
         self._implot = implot
         self.settings = (settings or Settings()).validate()
+        if ground not in GROUND_SETTINGS or camera_mode not in ("auto", *CAMERA_MODES):
+            raise ValueError(f"ground {ground!r} / camera {camera_mode!r}: expected {', '.join(GROUND_SETTINGS)} / "
+                             f"auto, {', '.join(CAMERA_MODES)}")
+        self.ground_setting, self.camera_setting = ground, camera_mode
         self.seed, self.max_bounces, self.classification = seed, max_bounces, classification
         self.sampler = sampler
         self.ui_fps = float(ui_fps) if ui_fps and math.isfinite(ui_fps) and ui_fps > 0 else 30.0
@@ -330,11 +340,13 @@ class Viewer:
         self._t_last = self._t_open
         self._ui_ms = 0.0
         self._restarts = 0
-        self._switch = None  # (scene, view, label) set on the session, not yet shown
-        # scene state
+        self._switch = None  # (scene, view, label, model, render view) set on the session, not yet shown
+        # scene state: ``model`` as loaded, ``scene`` the one rendered (the model on a ground or not)
+        self.model = scene
+        scene = self._grounded(scene, self._ground_wanted(scene))
         self.scene, self.base_view, self.label = scene, view, label
-        self.good = (scene, view, label)  # the last scene a snapshot was shown of
-        self.camera = FlyCamera.from_view(view, scene_size(scene))
+        self.good = (scene, view, label, self.model)  # the last scene a snapshot was shown of
+        self.camera = camera_from_view(self._mode_wanted(self.model), view, scene_size(self.model))
         resolutions = ui.resolutions_for(view.width, view.height)
         try:
             from tracer.scene_file import list_scenes
@@ -348,7 +360,8 @@ class Viewer:
                                 policy=self.settings.policy, mode=self.settings.mode, fps=self.settings.fps,
                                 target=self.settings.target, importance=self.settings.importance,
                                 auto_exposure=self.settings.exposure is None,
-                                exposure=self.settings.exposure or 0.0, camera_speed=self.camera.speed)
+                                exposure=self.settings.exposure or 0.0, camera_speed=self.camera.speed,
+                                ground=is_grounded(scene), camera_mode=self._camera_mode_name())
         if self.state.importance not in ui.IMPORTANCE_CHOICES:
             self.state.importance_path = self.state.importance
             self.state.importance_choice = "file"
@@ -424,13 +437,13 @@ class Viewer:
         except SessionError:
             pass
         self._switch = None
-        scene, view, label = self.good
+        scene, view, label, model = self.good
         self._restarts += 1
         if self._restarts > 3:
             self.state.error = f"the tracer failed repeatedly ({exc}); not restarted"
             return
-        self.scene, self.base_view, self.label = scene, view, label
-        self.camera = FlyCamera.from_view(view, scene_size(scene))
+        self.scene, self.base_view, self.label, self.model = scene, view, label, model
+        self.camera = camera_from_view(self._camera_mode_name(), view, scene_size(model))
         self._sync_scene_state(scene, view, label)
         self._start_session(scene, self.render_view(), note=f"{exc}; restarted on {label}")
 
@@ -445,7 +458,68 @@ class Viewer:
         s.resolution = s.resolutions.index(old_size) if old_size in s.resolutions \
             else self._size_index(s.resolutions, None)
         s.camera_speed = self.camera.speed
+        s.camera_mode = self._camera_mode_name()
+        s.ground = is_grounded(scene)
         self._glfw.set_window_title(self.window, f"pic view - {label}")
+
+    # ------------------------------------------------------------------ ground and camera mode
+    def _ground_wanted(self, model) -> bool:
+        return self.ground_setting == "on" or (self.ground_setting == "auto" and is_bare_mesh(model))
+
+    def _mode_wanted(self, model) -> str:
+        if self.camera_setting != "auto":
+            return self.camera_setting
+        return "orbit" if is_bare_mesh(model) else "fly"
+
+    def _camera_mode_name(self) -> str:
+        return "orbit" if hasattr(self.camera, "target") else "fly"
+
+    @staticmethod
+    def _grounded(model, on: bool):
+        from .ground import with_ground
+
+        return with_ground(model) if on else model
+
+    def set_camera_mode(self, mode: str) -> None:
+        """Orbit or fly from where the camera is now (the picture does not change)."""
+        if mode == self._camera_mode_name():
+            return
+        self.camera = camera_from_view(mode, self.render_view(), scene_size(self.model), self.camera.speed)
+        self.camera_setting = mode
+        self.state.camera_mode = mode
+
+    def set_ground(self, on: bool) -> None:
+        """Put the model on the ground plane or take it off (built in the loader thread; the
+        camera stays where it is)."""
+        self.ground_setting = "on" if on else "off"
+        self.state.ground = bool(on)
+        model, base, label = self.model, self.base_view, self.label
+        progress = self.state.loading_progress = Progress("ground plane on" if on else "ground plane off")
+        self.state.loading = label
+
+        def build():
+            progress.stage("building the BVH")
+            scene = self._grounded(model, on)
+            _ = scene.bvh
+            return scene
+
+        self.worker.submit(("ground", label), build)
+
+    def _on_ground_built(self, scene, error) -> None:
+        if self.worker is not None and any(t[0] in ("scene", "ground") for t in self.worker.pending()):
+            return
+        self.state.loading = self.state.loading_progress = None
+        if error is not None:
+            self.state.error = f"could not change the ground plane: {_one_line(error)}"
+            return
+        self.scene = scene
+        view = self.render_view()
+        if self.session is None:
+            self.good = (scene, self.base_view, self.label, self.model)
+            self._start_session(scene, view)
+            return
+        self._switch = (scene, self.base_view, self.label, self.model, view)
+        self.session.set_scene(scene, view)
 
     # ------------------------------------------------------------------ scenes
     def request_scene(self, source: str, view_name: str | None = None) -> None:
@@ -454,13 +528,15 @@ class Viewer:
         source = str(source)
         self.state.loading = source
         progress = self.state.loading_progress = Progress(f"loading {source}")
-        self.worker.submit(("scene", source, view_name), lambda: load_scene_for_viewer(source, progress))
+        ground = self.ground_setting
+        self.worker.submit(("scene", source, view_name), lambda: load_scene_for_viewer(source, progress, ground))
 
-    def _on_scene_loaded(self, tag, scene, error) -> None:
+    def _on_scene_loaded(self, tag, loaded, error) -> None:
         _, source, view_name = tag
-        if self.worker is not None and any(t[0] == "scene" for t in self.worker.pending()):
+        if self.worker is not None and any(t[0] in ("scene", "ground") for t in self.worker.pending()):
             return  # a newer request is on its way: only the last one counts
         self.state.loading = self.state.loading_progress = None
+        model, scene = loaded if error is None else (None, None)
         if error is None:
             try:
                 from tracer.camera import camera_basis
@@ -479,16 +555,16 @@ class Viewer:
             self.state.error = f"could not load {source}: {_one_line(error)}"
             return
         label = scene.name if source == scene.name else source
-        self.scene, self.base_view, self.label = scene, base, label
-        self.camera = FlyCamera.from_view(base, scene_size(scene))
+        self.scene, self.base_view, self.label, self.model = scene, base, label, model
+        self.camera = camera_from_view(self._mode_wanted(model), base, scene_size(model))
         self._sync_scene_state(scene, base, label)
         view = self.render_view()
         self.state.error = None
         if self.session is None:
-            self.good = (scene, base, label)
+            self.good = (scene, base, label, model)
             self._start_session(scene, view)
             return
-        self._switch = (scene, base, label, view)
+        self._switch = (scene, base, label, model, view)
         self.session.set_scene(scene, view)
 
     def _poll_worker(self) -> None:
@@ -502,6 +578,8 @@ class Viewer:
                     self._on_session_created(result.value, result.tag[1])
             elif kind == "scene":
                 self._on_scene_loaded(result.tag, result.value, result.error)
+            elif kind == "ground":
+                self._on_ground_built(result.value, result.error)
 
     # ------------------------------------------------------------------ actions
     def apply(self, action: ui.Action) -> None:
@@ -516,7 +594,7 @@ class Viewer:
             elif kind == "view":
                 if value in self.scene.views:
                     self.base_view = self.scene.views[value]
-                    self.camera = FlyCamera.from_view(self.base_view, scene_size(self.scene))
+                    self.camera = camera_from_view(self._camera_mode_name(), self.base_view, scene_size(self.model))
                     s.view, s.moved = value, False
                     self._send_view()
             elif kind == "resolution":
@@ -559,11 +637,15 @@ class Viewer:
                 if self.session is not None:
                     (self.session.pause if s.paused else self.session.resume)()
             elif kind == "reset_camera":
-                self.camera = FlyCamera.from_view(self.base_view, scene_size(self.scene))
+                self.camera = camera_from_view(self._camera_mode_name(), self.base_view, scene_size(self.model))
                 s.moved = False
                 self._send_view()
             elif kind == "screenshot":
                 self._requests.append("screenshot")
+            elif kind == "camera_mode":
+                self.set_camera_mode(value)
+            elif kind == "ground":
+                self.set_ground(bool(value))
             elif kind == "dismiss_error":
                 s.error = None
             elif kind == "quit":
@@ -594,7 +676,7 @@ class Viewer:
             self.state.error = _one_line(exc)
             return
         if self._switch is not None:  # a scene switch is committed by a snapshot of this view
-            self._switch = (*self._switch[:3], view)
+            self._switch = (*self._switch[:4], view)
         if self.session is not None:
             self.session.set_view(view)
 
@@ -624,7 +706,7 @@ class Viewer:
             for key, request in hotkeys.items():
                 if imgui.is_key_pressed(key, False):
                     self._hotkey(request)
-        look = (0.0, 0.0)
+        drag = (0.0, 0.0)
         if self._dragging is not None and not imgui.is_mouse_down(self._dragging):
             self._dragging = None
         if self._dragging is None and not io.want_capture_mouse:
@@ -633,9 +715,9 @@ class Viewer:
                     self._dragging = button
                     break
         elif self._dragging is not None:
-            look = (float(io.mouse_delta.x), float(io.mouse_delta.y))
+            drag = (float(io.mouse_delta.x), float(io.mouse_delta.y))
         scroll = float(io.mouse_wheel) if not io.want_capture_mouse else 0.0
-        self._update_camera(dt, look, scroll)
+        self._update_camera(dt, drag, scroll, pan=self._dragging == 1)
 
     def _hotkey(self, request: str) -> None:
         if request == "screenshot":
@@ -646,14 +728,24 @@ class Viewer:
             self._glfw.set_window_should_close(self.window, True)
         elif request == "pause":
             self.apply(ui.Action("pause", not self.state.paused))
+        elif request == "camera_mode":
+            self.set_camera_mode("fly" if self._camera_mode_name() == "orbit" else "orbit")
         else:
             self.apply(ui.Action(request))
 
-    def _update_camera(self, dt: float, look: tuple[float, float] = (0.0, 0.0), scroll: float = 0.0) -> bool:
-        moved = self.camera.move(self._held, dt)
-        moved = self.camera.look(*look) or moved
-        if scroll:
-            self.state.camera_speed = self.camera.scroll(scroll)
+    def _update_camera(self, dt: float, drag: tuple[float, float] = (0.0, 0.0), scroll: float = 0.0,
+                       pan: bool = False) -> bool:
+        """Fly: keys move, a drag of either button looks, the wheel sets the speed. Orbit: keys
+        carry the target, a left drag orbits, a right drag pans, the wheel dollies."""
+        cam = self.camera
+        moved = cam.move(self._held, dt)
+        if hasattr(cam, "target"):
+            moved = (cam.pan(*drag) if pan else cam.orbit(*drag)) or moved
+            moved = (scroll != 0.0 and cam.dolly(scroll)) or moved
+        else:
+            moved = cam.look(*drag) or moved
+            if scroll:
+                self.state.camera_speed = cam.scroll(scroll)
         if moved:
             self.state.moved = True
             self._send_view()
@@ -687,8 +779,8 @@ class Viewer:
                 self.compositor.clear(c)
         self.shown = snap
         self.shown_count += 1
-        if self._switch is not None and snap.view is self._switch[3]:
-            self.good = self._switch[:3]
+        if self._switch is not None and snap.view is self._switch[4]:
+            self.good = self._switch[:4]
             self._switch = None
         self._restarts = 0 if snap.frame > 1 else self._restarts
 
@@ -772,7 +864,8 @@ class Viewer:
         self._ui_ms = 1e3 * (glfw.get_time() - t0)
         self.state.ui_frame_ms = self._ui_ms
         if snap is not None and self.recorder is not None:
-            self.recorder.add(snap, window_frame=self.window_frame, wall_s=t0 - self._t_open, ui_ms=self._ui_ms)
+            self.recorder.add(snap, window_frame=self.window_frame, wall_s=t0 - self._t_open, ui_ms=self._ui_ms,
+                              camera=self._camera_mode_name())
         if self._window_gone():
             return False
         # Idle (10 Hz): nothing changes, or the tracer is starting (its compile needs the cores).
@@ -964,16 +1057,34 @@ def start_session(scene, view, settings, progress: Progress, *, seed: int, max_b
     return Session(scene, view, settings, seed=seed, **options)
 
 
-def load_scene_for_viewer(source: str, progress: Progress):
-    """A scene loaded in stages for the status bar: the file, then its BVH (built here, in
-    the loader thread, so that the tracer's switch to it does not wait for it)."""
+def is_bare_mesh(scene) -> bool:
+    """A model loaded from a mesh file (OBJ, glTF) rather than a scene file."""
+    return scene.path is not None and str(scene.path).lower().endswith(MESH_SUFFIXES)
+
+
+def is_grounded(scene) -> bool:
+    from .ground import has_ground
+
+    return has_ground(scene)
+
+
+def load_scene_for_viewer(source: str, progress: Progress, ground: str = "auto"):
+    """(model, scene to render) loaded in stages for the status bar: the file, the ground
+    plane where ``ground`` asks for one (auto: under a bare mesh), then the BVH (built here,
+    in the loader thread, so that the tracer's switch to it does not wait for it)."""
     from tracer.scene_file import load_scene
 
+    from .ground import with_ground
+
     progress.stage("reading the file")
-    scene = load_scene(source)
+    model = load_scene(source)
+    scene = model
+    if ground == "on" or (ground == "auto" and is_bare_mesh(model)):
+        progress.stage("adding the ground plane")
+        scene = with_ground(model)
     progress.stage("building the BVH")
     _ = scene.bvh
-    return scene
+    return model, scene
 
 
 def _one_line(exc: BaseException) -> str:
