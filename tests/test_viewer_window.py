@@ -569,24 +569,33 @@ def test_keys_do_not_act_while_a_popup_a_click_opened_is_open(viewer):
     v.apply(ui.Action("reset_camera"))
 
 
+def _slow_first_run(monkeypatch, seconds: float):
+    """A first run stand-in: the kernels read as not cached until the helper process (here a
+    sleep of ``seconds``) has run."""
+    import sys
+
+    from app.viewer import warm
+
+    state = {"helper": None}
+    real_command = warm.command
+
+    def helper(*args):
+        real_command(*args)  # the real one must build
+        state["helper"] = [sys.executable, "-c", f"import time; time.sleep({seconds})"]
+        return state["helper"]
+
+    monkeypatch.setattr(warm, "session_kernels_cached", lambda: state["helper"] is not None)
+    monkeypatch.setattr(warm, "command", helper)
+    return state
+
+
 def test_the_start_shows_its_stages_and_seconds_while_the_window_keeps_drawing(gl_display, office, tmp_path,
                                                                                monkeypatch):
     # Issue 25: "starting the tracer (the first run compiles kernels)" with no progress for the
-    # whole compile. A slow kernel stage stands in for a first run's compile here.
+    # whole compile. The compile runs in a helper process; a sleeping one stands in for it.
     import re
 
-    import tracer.render
-    from app.session import Session
-
-    real_step = Session.step
-
-    def slow_warm_up(self, *a, **k):
-        if self.view.width == 8:  # the throwaway frame that compiles or loads the kernels
-            time.sleep(2.0)
-        return real_step(self, *a, **k)
-
-    monkeypatch.setattr(tracer.render, "kernels_cached", lambda: False)
-    monkeypatch.setattr(Session, "step", slow_warm_up)
+    _slow_first_run(monkeypatch, 2.5)
     v = make_viewer(office, tmp_path, recorder=None)
     try:
         seen = []  # (monotonic time, status text)
@@ -594,22 +603,36 @@ def test_the_start_shows_its_stages_and_seconds_while_the_window_keeps_drawing(g
             assert v.step()
             seen.append((time.monotonic(), v.state.status))
         stages = [re.sub(r"\d+ s", "N s", text) for _, text in seen]
-        order = [name for name in ("building the BVH", "compiling kernels", "creating the session", "the first frame")
-                 if any(name in text for text in stages)]
-        assert order[0] == "building the BVH" or order[0] == "compiling kernels"
-        assert "compiling kernels" in order and order[-1] == "the first frame", stages
-        compiling = [(t, text) for t, text in seen if "compiling kernels" in text]
-        assert compiling[-1][0] - compiling[0][0] > 1.5
-        # the window kept drawing: at least 10 Hz while the kernels were "compiled" ...
+        names = ("building the BVH", "compiling kernels in a helper process", "loading kernels from the cache",
+                 "creating the session", "the first frame")
+        first_seen = [min([i for i, text in enumerate(stages) if name in text] or [len(stages)]) for name in names]
+        assert first_seen[1] < len(stages) and first_seen[2] < len(stages) and first_seen[4] < len(stages), stages
+        assert [i for i in first_seen if i < len(stages)] == sorted(i for i in first_seen if i < len(stages))
+        compiling = [(t, text) for t, text in seen if "helper process" in text]
+        assert compiling[-1][0] - compiling[0][0] > 2.0
+        # the window kept drawing: at least 10 Hz while the kernels "compiled" ...
         gaps = np.diff([t for t, _ in compiling])
-        assert len(compiling) >= 12 and gaps.max() < 0.5, gaps
+        assert len(compiling) >= 15 and gaps.max() < 0.5, gaps
         # ... and the status counted the seconds: total and in the stage, both rising
-        first = re.search(r"starting the tracer, (\d+) s: compiling kernels.*\((\d+) s\)", compiling[0][1])
-        last = re.search(r"starting the tracer, (\d+) s: compiling kernels.*\((\d+) s\)", compiling[-1][1])
-        assert first and last and int(last.group(2)) > int(first.group(2)) and int(last.group(1)) >= 1
+        pattern = r"starting the tracer, (\d+) s: compiling kernels.*\((\d+) s\)"
+        first, last = re.search(pattern, compiling[0][1]), re.search(pattern, compiling[-1][1])
+        assert first and last and int(last.group(2)) > int(first.group(2)) and int(last.group(1)) >= 2
         assert v.state.status.startswith("rendering")
     finally:
         v.close()
+
+
+def test_closing_while_the_kernels_compile_ends_the_helper_process(gl_display, office, tmp_path, monkeypatch):
+    state = _slow_first_run(monkeypatch, 60.0)
+    v = make_viewer(office, tmp_path, recorder=None)
+    try:
+        assert v.wait_for(lambda: v.state.startup is not None and v.state.startup.child is not None, timeout=30)
+        child = v.state.startup.child
+    finally:
+        t0 = time.monotonic()
+        v.close()
+    assert child.poll() is not None and time.monotonic() - t0 < 20  # terminated, not waited for
+    assert state["helper"] is not None and v.session is None
 
 
 def test_a_bare_model_stands_on_a_ground_plane_and_the_camera_orbits_it(gl_display, tmp_path):

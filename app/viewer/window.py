@@ -7,12 +7,14 @@ and creates sessions. The window never waits for the tracer: each frame it takes
 latest snapshot and uploads the component textures only when the snapshot changed.
 
 Per window frame (:meth:`Viewer.step`): poll events -> results of the loader -> latest
-snapshot (re-upload if new) -> fly camera (``session.set_view`` on any change) -> imgui
-panels (actions applied at once) -> composite (app.composite, the one shared shader)
-letterboxed into the framebuffer -> imgui draw data -> optional screenshot read-back ->
-swap -> sleep (in ``glfwWaitEventsTimeout``) until the next frame. The redraw rate is capped
-(``ui_fps``, 30 by default) because Mesa's llvmpipe draws on the same CPU cores the tracer
-uses. A 0x0 framebuffer (minimised) draws nothing and polls at 10 Hz.
+snapshot (re-upload if new) -> imgui panels laid out by ``ui.layout`` -> keys and mouse from
+imgui's state (hotkeys, the orbit or fly camera; ``session.set_view`` on any change) ->
+actions applied -> composite (app.composite, the one shared shader, filtered) letterboxed
+into the image area -> imgui draw data -> optional screenshot read-back -> swap -> sleep (in
+``glfwWaitEventsTimeout``) until the next frame. The redraw rate is capped (``ui_fps``, 30
+by default) because Mesa's llvmpipe draws on the same CPU cores the tracer uses; while the
+tracer starts, paused or converged it is 10 Hz. A 0x0 framebuffer (minimised) draws nothing
+and polls at 10 Hz. A window destroyed from outside ends the loop (:class:`XErrors`).
 """
 from __future__ import annotations
 
@@ -988,6 +990,10 @@ class Viewer:
         from ..session import SessionError
 
         error = None
+        state = getattr(self, "state", None)
+        startup = state.startup if state is not None else None
+        if startup is not None:
+            startup.cancel()  # a kernel-compiling helper process ends with the viewer
         if self.session is not None:
             try:
                 self.session.stop()
@@ -1041,15 +1047,33 @@ def start_session(scene, view, settings, progress: Progress, *, seed: int, max_b
     """A Session for the viewer, made in stages that ``progress`` names: the BVH, the
     kernels (compiled on the first run of this source, else loaded from numba's cache, by a
     throwaway frame at 8x8), the session itself. Runs in the loader thread."""
+    import subprocess
+
     from tracer.integrator import Integrator
-    from tracer.render import kernels_cached
 
     from ..session import Session, Settings
+    from . import warm
 
     progress.stage("building the BVH")
     integrator = Integrator(scene, max_bounces=max_bounces, classification=classification, sampler=sampler)
-    progress.stage("compiling kernels (the first run only: a minute or more on two busy cores)"
-                   if kernels_cached() is False else "loading kernels from the cache")
+    if warm.session_kernels_cached() is False:
+        # numba's compiler holds the GIL for seconds at a time: compile in a process of its own
+        # while this one keeps drawing, then load what it cached (app.viewer.warm).
+        progress.stage("compiling kernels in a helper process (the first run only: a minute or more on two "
+                       "busy cores)")
+        try:
+            child = subprocess.Popen(warm.command(settings.policy, max_bounces, classification, sampler),
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        except OSError:
+            child = None
+        if child is not None:
+            progress.child = child
+            child.wait()
+            progress.child = None
+        if progress.cancelled:
+            raise RuntimeError("the viewer closed while the kernels compiled")
+    progress.stage("loading kernels from the cache" if warm.session_kernels_cached() is not False
+                   else "compiling kernels (the first run only: a minute or more on two busy cores)")
     tiny = Settings(policy=settings.policy, mode="fps", fps=100.0, importance="equal")
     options = dict(max_bounces=max_bounces, classification=classification, sampler=sampler, integrator=integrator)
     Session(scene, view.with_resolution(8, 8), tiny, **options).step(0.05)

@@ -28,6 +28,15 @@ class Progress:
         self.started = time.monotonic()
         self._lock = threading.Lock()
         self._stage, self._since = "", self.started
+        self.child = None  # a helper process the job waits for (subprocess.Popen)
+        self.cancelled = False
+
+    def cancel(self) -> None:
+        """Ask the job to stop: its helper process is terminated, the job sees ``cancelled``."""
+        self.cancelled = True
+        child = self.child
+        if child is not None and child.poll() is None:
+            child.terminate()
 
     def stage(self, name: str) -> None:
         with self._lock:
