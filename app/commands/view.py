@@ -6,6 +6,7 @@ line that points at the headless commands and exits with status 2. See docs/view
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -50,8 +51,14 @@ def register(sub) -> None:
     p.add_argument("--ui-fps", dest="ui_fps", type=float, default=30.0,
                    help="cap of the window's redraw rate (the tracer shares the CPU)")
     p.add_argument("--hidden", action="store_true", help="an invisible window (scripted runs)")
-    p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=Path("screenshots"),
-                   help="where the P key and the screenshot button write their folders")
+    p.add_argument("--screenshot-dir", dest="screenshot_dir", type=Path, default=None,
+                   help="where the P key and the screenshot button write their folders [default: pic in the "
+                   "user's pictures folder (XDG_PICTURES_DIR, ~/Pictures), else $XDG_DATA_HOME/pic/screenshots]")
+    p.add_argument("--ground", choices=("auto", "on", "off"), default="auto",
+                   help="a ground plane under the model that catches its shadow (auto: under a bare .obj/.gltf/.glb "
+                   "mesh, not in a scene file; the panel toggles it)")
+    p.add_argument("--camera", choices=("auto", "orbit", "fly"), default="auto",
+                   help="orbit the model or fly (auto: orbit a bare mesh, fly through a scene file; O switches)")
     add_seed_argument(p, "RNG seed of the session")
     add_path_arguments(p)
     p.set_defaults(func=run)
@@ -120,20 +127,50 @@ def run(args) -> int:
         viewer = Viewer(scene, view, settings, scene_label=label, render_size=render_size,
                         window_size=window_size, visible=not args.hidden, ui_fps=args.ui_fps, seed=args.seed,
                         max_bounces=args.max_bounces, classification=args.classification,
-                        screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler)
+                        screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler,
+                        on_window_lost=lambda v: _end_with_a_lost_window(v, recorder, args),
+                        ground=args.ground, camera_mode=args.camera)
     except NoDisplay as exc:
         print(f"pic view: {exc}; {HEADLESS_HINT}", file=sys.stderr)
         return 2
     try:
         shown = viewer.run(frames=args.frames)
     finally:
-        error = viewer.close()  # stops the tracer thread (also on Ctrl-C)
-    if recorder is not None and recorder.rows:
-        recorder.write()
+        try:
+            error = viewer.close()  # stops the tracer thread (also on Ctrl-C)
+        finally:
+            if recorder is not None:  # what was recorded, also when the window was destroyed from outside
+                recorder.write()
     if error:
         print(f"pic view: error: the tracer failed: {error}", file=sys.stderr)
         return 1
     return _write_outputs(args, viewer, shown) if args.frames is not None else 0
+
+
+def _end_with_a_lost_window(viewer, recorder, args) -> None:
+    """The window was destroyed from outside (``xdotool windowclose``): called from inside the
+    X error handler, where returning would hand Mesa a failed request's unset drawable size
+    (app.viewer.window.XErrors). Stops the tracer, writes what was recorded and ends the
+    process: status 0, or 1 for a scripted run that had not shown its frames yet."""
+    try:
+        if viewer.session is not None:
+            viewer.session.stop(timeout=10.0)
+    except Exception:  # noqa: BLE001 - ending anyway; the recording matters more
+        pass
+    status = 0
+    try:
+        if recorder is not None:
+            recorder.write()
+        if args.frames is not None:
+            print(f"pic view: the window was closed after {viewer.shown_count} of {args.frames} frames; "
+                  "no screenshot written", file=sys.stderr)
+            status = 1
+    except Exception as exc:  # noqa: BLE001
+        print(f"pic view: error: {exc}", file=sys.stderr)
+        status = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def _write_outputs(args, viewer, shown: int) -> int:
