@@ -265,16 +265,19 @@ def available_memory() -> int | None:
     return None
 
 
-def kernels_cached() -> bool | None:
-    """Whether numba's on-disk cache holds the path-tracing kernels for the current source
-    (False: the first render of this process compiles them, 10-30 s); None if unknown."""
+def kernels_cached(*, flush: bool = True) -> bool | None:
+    """Whether numba's on-disk cache holds the path-tracing kernels for the current source: the
+    loop's (the megakernel, or the wavefront's stages where the native BVH is missing) and,
+    with ``flush``, the film flush that ``pic render`` also runs (False: this process's first
+    render compiles them); None if unknown."""
     try:
         from . import film_kernels, megakernel, wavefront
         from .bvh import native_available
 
         loop = ((megakernel.trace_paths,) if native_available() else
                 (wavefront.shade, wavefront.compact_rays))  # the kernels the default loop runs
-        return all(bool(k._cache._cache_file._load_index()) for k in (*loop, film_kernels.flush_paths))
+        kernels = (*loop, film_kernels.flush_paths) if flush else loop
+        return all(bool(k._cache._cache_file._load_index()) for k in kernels)
     except Exception:  # noqa: BLE001 - numba internals differ between versions
         return None
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracer.mesh_io import MaterialSpec
+from tracer.meshes import MaterialSpec
 from tracer.scene import Scene
 
 MATERIAL_NAME = "pic ground plane"

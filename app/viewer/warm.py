@@ -31,16 +31,10 @@ def warm(policy: str, max_bounces: int, classification: str, sampler: str) -> No
 def session_kernels_cached() -> bool | None:
     """Whether numba's cache holds the kernels a session's frames run for the current source
     (the megakernel, or the wavefront loop's where the native BVH is missing); None if that
-    cannot be told. ``tracer.render.kernels_cached`` also asks for ``pic render``'s."""
-    try:
-        from tracer import path_kernels
-        from tracer.bvh import native_available
+    cannot be told (``tracer.render.kernels_cached``, less the film flush)."""
+    from tracer.render import kernels_cached
 
-        loop = ((path_kernels.trace_paths,) if native_available() else
-                (path_kernels.shade, path_kernels.compact_rays))
-        return all(bool(k._cache._cache_file._load_index()) for k in loop)
-    except Exception:  # noqa: BLE001 - numba internals differ between versions
-        return None
+    return kernels_cached(flush=False)
 
 
 def command(policy: str, max_bounces: int, classification: str, sampler: str) -> list[str]:
