@@ -123,7 +123,7 @@ def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classificat
         halves.append({c: film.mean(c).astype(np.float32) for c in comps})
     seconds = time.perf_counter() - t0
     ref = Reference(halves[0], halves[1], spp, path, seconds, False)
-    from .outputs import atomic_write
+    from .files.outputs import atomic_write
 
     def save(tmp) -> None:
         with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name

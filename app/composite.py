@@ -16,7 +16,7 @@ Per pixel and channel (float32 throughout):
    0 and +-Inf (overflow of finite inputs) +-FLT_MAX. Mode ``"linear"`` stops here.
 4. tone map, then the sRGB code of the result clamped to [0, 1]:
 
-   - ``clip``: ``x`` itself. The code is exactly ``app.imageio.tonemap(x, 1.0)``,
+   - ``clip``: ``x`` itself. The code is exactly ``app.files.imageio.tonemap(x, 1.0)``,
      the PNG writer's mapping (clamp to [0, 1], piecewise sRGB OETF,
      ``round(255 v)``), for every float32 ``x``.
    - ``reinhard``: Reinhard et al. (2002) global operator on Rec. 709
@@ -30,12 +30,12 @@ Per pixel and channel (float32 throughout):
 
 The sRGB code is found without evaluating the OETF on the GPU: ``k`` is the
 number of thresholds ``t_k`` (``k = 1..255``, the smallest float32 whose code
-under ``app.imageio.tonemap`` is ``k``) with ``num >= t_k * den``, where the
+under ``app.files.imageio.tonemap`` is ``k``) with ``num >= t_k * den``, where the
 tone-mapped value is ``num / den`` (``den = 1`` for ``clip``). Comparisons and
 float32 products round the same everywhere, so GL and numpy agree exactly
 (a GPU ``pow`` or division would not).
 
-Differences from ``app.imageio.tonemap`` on a raw sum: a non-finite texel is 0
+Differences from ``app.files.imageio.tonemap`` on a raw sum: a non-finite texel is 0
 before the weighting (one NaN component does not blank a pixel), and the sum is
 float32. llvmpipe flushes denormals to zero (inputs and results of each
 operation); the reference does the same, which only matters below 1.2e-38.
@@ -50,7 +50,8 @@ import numpy as np
 
 from tracer.estimators import COMPONENTS
 
-from .imageio import tonemap as _png_tonemap
+from .errors import GLUnavailable
+from .files.imageio import tonemap as _png_tonemap
 
 TONEMAPS = ("clip", "reinhard", "aces")
 MODES = ("display", "linear")
@@ -71,10 +72,6 @@ _F32 = np.float32
 _FLT_MIN = _F32(np.finfo(np.float32).tiny)
 _FLT_MAX = _F32(np.finfo(np.float32).max)
 _REC709 = (_F32(0.2126), _F32(0.7152), _F32(0.0722))
-
-
-class GLUnavailable(RuntimeError):
-    """No OpenGL 3.3 context could be created (message: one line, with the fix)."""
 
 
 # ---------------------------------------------------------------- parameters
@@ -117,7 +114,7 @@ def _check_choice(value: str, choices: tuple[str, ...], what: str) -> int:
 @functools.cache
 def srgb_thresholds() -> np.ndarray:
     """(256,) float32: entry k (1..255) is the smallest float32 x in [0, 1] with
-    ``app.imageio.tonemap(x, 1.0) >= k``; entry 0 is 0 (unused).
+    ``app.files.imageio.tonemap(x, 1.0) >= k``; entry 0 is 0 (unused).
 
     Found by bisection over float32 bit patterns (ordered like the values for
     x >= 0). The PNG mapping is non-decreasing and steps by one code at a time

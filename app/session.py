@@ -36,7 +36,7 @@ from .allocation import Allocation, ComponentModel, allocate
 from .importance import NAMED as NAMED_MODELS
 from .importance import ImportanceModel, Weights, predicted_quality
 from .noise import convergence, display_slope, relative_noise, true_relative_error
-from .imageio import MAX_EXPOSURE_STOPS
+from .files.imageio import MAX_EXPOSURE_STOPS
 from .progressive import FrameTrace, ViewFilms
 
 POLICIES = ("perceptual", "balanced", "uniform", "full", "oracle")
@@ -70,7 +70,7 @@ class Settings:
     exposure: float | None = None  # display exposure in stops; None: automatic
 
     def validate(self) -> "Settings":
-        from .cli import UsageError
+        from .errors import UsageError
 
         if self.policy not in POLICIES:
             raise UsageError(f"--policy: unknown {self.policy!r} (choose from {', '.join(POLICIES)})")
@@ -614,7 +614,7 @@ class Session:
     def _exposure_scale(self, gold_sub: np.ndarray) -> float:
         if self.settings.exposure is not None:
             return 2.0 ** self.settings.exposure
-        from .imageio import auto_exposure
+        from .files.imageio import auto_exposure
 
         scale = auto_exposure(gold_sub.reshape(-1, 1, 3))
         self._exposure = scale if self._exposure is None else 0.8 * self._exposure + 0.2 * scale

@@ -20,7 +20,8 @@ def gl_required() -> bool:
 @pytest.fixture(scope="session")
 def gl_context():
     """The session's moderngl standalone EGL context (OpenGL >= 3.3 core)."""
-    from app.composite import GLUnavailable, create_headless_context
+    from app.composite import create_headless_context
+    from app.errors import GLUnavailable
 
     try:
         context = create_headless_context()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.imageio import read_exr
-from app.outputs import MARKER
+from app.files.imageio import read_exr
+from app.files.outputs import MARKER
 
 FAST = ["--spp", "1", "--res", "8x8", "--quiet"]
 
@@ -172,7 +172,7 @@ def test_negative_coordinates_in_the_natural_form(tmp_path):
 
 
 def test_repeated_spp_flags_merge_and_conflicts_are_refused(tmp_path, capsys):
-    from app.commands.render import parse_spp
+    from app.cli.commands.render import parse_spp
 
     assert parse_spp(["ID=32", "IS=8"]) == {"D": 16, "ID": 32, "IG": 16, "IS": 8, "H": 16}
     assert parse_spp(["4", "ID=32"])["D"] == 4

@@ -3,7 +3,8 @@ per flag across every subcommand that has it, and the Python API raises a clear 
 import numpy as np
 import pytest
 
-from app.cli import UsageError, build_parser, main
+from app.errors import UsageError
+from app.cli import build_parser, main
 from tracer import load_scene, render
 from tracer.integrator import MAX_BOUNCES, Integrator
 from tracer.rng import MAX_SEED
@@ -58,7 +59,7 @@ def test_max_bounces_out_of_range_is_one_line_naming_the_range(tmp_path, capsys,
 
 
 def test_view_checks_seed_and_max_bounces_like_render():
-    from app.commands.view import check_args
+    from app.cli.commands.view import check_args
 
     for flag, value, needle in (("--seed", HUGE, str(MAX_SEED)), ("--max-bounces", str(2**40), str(MAX_BOUNCES))):
         args = build_parser().parse_args(["view", flag, value])

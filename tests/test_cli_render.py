@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.imageio import read_exr
+from app.files.imageio import read_exr
 
 
 def _render_cornell_glossy(out, *extra):

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.composite import (COMPONENTS, MODES, PRESETS, TONEMAPS, Compositor, GLUnavailable,
-                           composite_reference, create_headless_context, letterbox,
-                           preset_weights, srgb_thresholds)
-from app.imageio import tonemap as png_tonemap
+from app.composite import (COMPONENTS, MODES, PRESETS, TONEMAPS, Compositor, composite_reference,
+                           create_headless_context, letterbox, preset_weights, srgb_thresholds)
+from app.errors import GLUnavailable
+from app.files.imageio import tonemap as png_tonemap
 
 H, W = 23, 37  # non-square, odd: a row/column flip or transpose cannot pass
 

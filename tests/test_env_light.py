@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from app.cli import main
-from app.imageio import read_exr
+from app.files.imageio import read_exr
 from tracer.environment import (DEFAULT_GROUND, DEFAULT_ZENITH, MAX_SELECT, MIN_SELECT, Environment,
                                 selection_probability)
 from tracer.integrator import Integrator

@@ -10,7 +10,7 @@ import trimesh
 from scipy import integrate
 
 from app.cli import main
-from app.imageio import write_exr
+from app.files.imageio import write_exr
 from tracer.environment import Environment, read_env_map
 from tracer.errors import SceneError
 from tracer.integrator import Integrator

@@ -105,7 +105,7 @@ def test_render_metric_and_bench_use_auto(tmp_path, capsys):
     assert main(["metric", "--scene", str(obj), "--res", "16x16"]) == 0
     captured = capsys.readouterr()
     assert "view auto" in captured.out
-    from app.commands.bench import _views
+    from app.cli.commands.bench import _views
 
     args = argparse.Namespace(scene=str(obj), view=None, eye=None, look_at=None, up=None, fov=None, res=None,
                               all=False, quiet=True, command="bench")

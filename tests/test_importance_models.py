@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.cli import UsageError
+from app.errors import UsageError
 from app.importance import ImportanceModel, check_model
 from metric import Indicators, evaluate, load_params
 from metric.params import params_to_toml

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.outputs import MARKER, SIGNATURE
+from app.files.outputs import MARKER, SIGNATURE
 from metric import load_params
 from metric.calibration import read_indicators_csv
 from test_metric_cli import write_experiment

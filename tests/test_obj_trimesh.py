@@ -8,7 +8,7 @@ import trimesh
 from PIL import Image
 
 from app.cli import main
-from app.imageio import read_exr
+from app.files.imageio import read_exr
 from tracer import lobes as L
 from tracer.errors import SceneError
 from tracer.meshes import load_obj, read_mtl

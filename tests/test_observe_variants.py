@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import tracer
-from app.cli import UsageError
+from app.errors import UsageError
 from app.observe.variants import ENERGY_BOUND, Variant, editable_materials, lobe_sum, variant_scene, variants
 from metric.indicators import gbuffer_indicators
 from tracer import lobes as L

@@ -366,7 +366,7 @@ def env_texels():
 
 def env_scene(folder):
     from scene_builders import make_scene, material, quad
-    from app.imageio import write_exr
+    from app.files.imageio import write_exr
     from tracer.environment import Environment
     from tracer.scene import View
 
@@ -414,7 +414,7 @@ def test_environment_map_matches_mitsuba(env_renders):
 def test_environment_map_comparison_has_power(env_renders, tmp_path):
     """The same statistic rejects Mitsuba's render under the map mirrored left-right (the sun on
     the other side of the scene)."""
-    from app.imageio import write_exr
+    from app.files.imageio import write_exr
     from tracer.environment import Environment
 
     scene, a, _ = env_renders

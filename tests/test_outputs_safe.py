@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from app.cli import main
-from app.outputs import MARKER, STAGING_MARKER, OutputDir, read_marker, remove_stale_staging
+from app.files.outputs import MARKER, STAGING_MARKER, OutputDir, read_marker, remove_stale_staging
 
 REPO = Path(__file__).resolve().parents[1]
 CORNELL = REPO / "assets" / "scenes" / "cornell.toml"
@@ -174,7 +174,7 @@ def test_sigterm_during_a_render_removes_its_staging_folder(tmp_path):
 
 def test_a_killed_runs_staging_is_removed_by_the_next_run_and_nothing_else(tmp_path):
     out = tmp_path / "o"
-    code = ("import os, sys\nfrom pathlib import Path\nfrom app.outputs import OutputDir\n"
+    code = ("import os, sys\nfrom pathlib import Path\nfrom app.files.outputs import OutputDir\n"
             "o = OutputDir(Path(sys.argv[1]), 'render')\n(o.staging / 'D.exr').write_text('half')\n"
             "print(o.staging, flush=True)\nos.kill(os.getpid(), 9)\n")
     proc = subprocess.run([sys.executable, "-c", code, str(out)], cwd=REPO, capture_output=True, text=True)
@@ -234,7 +234,7 @@ def test_output_dir_api_refuses_an_input_inside_at_commit(tmp_path):
         o.commit()
     data = out / "data.csv"
     data.write_text("x")
-    from app.cli import UsageError
+    from app.errors import UsageError
 
     with pytest.raises(UsageError, match="inside"):
         with OutputDir(out, "render") as o:
@@ -245,7 +245,7 @@ def test_output_dir_api_refuses_an_input_inside_at_commit(tmp_path):
 # ------------------------------------------------------------------ single files
 def test_a_file_output_that_is_one_of_the_inputs_is_refused(tmp_path, capsys):
     params = tmp_path / "p.toml"
-    from app.outputs import signature_line
+    from app.files.outputs import signature_line
 
     params.write_text(signature_line("calibrate") + "\n" + (REPO / "assets" / "metric" / "office.toml").read_text())
     before = params.read_bytes()
@@ -259,7 +259,7 @@ def test_a_file_output_that_is_one_of_the_inputs_is_refused(tmp_path, capsys):
 
 # ------------------------------------------------------------------ caches written on the way
 def test_a_baseline_extraction_that_fails_leaves_no_staging(tmp_path):
-    from app.cli import UsageError
+    from app.errors import UsageError
     from app.speed_baseline import extract_baseline
 
     repo = tmp_path / "repo"

@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 
 from app.cli import main
-from app.commands.render import write_previews
-from app.imageio import REC709, preview_exposure, tonemap
+from app.cli.commands.render import write_previews
+from app.files.imageio import REC709, preview_exposure, tonemap
 
 COMPONENTS = ("D", "ID", "IG", "IS", "H")
 
@@ -54,7 +54,7 @@ def test_previews_show_the_dim_components_the_shared_exposure_leaves_dark(render
 
 
 def test_the_shared_pngs_keep_one_exposure(rendered):
-    from app.imageio import read_exr
+    from app.files.imageio import read_exr
 
     out, summary = rendered
     scale = summary["png_scale"]

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from app.cli import UsageError
+from app.errors import UsageError
 from app.session import Session, SessionError, Settings
 from tracer import load_scene
 

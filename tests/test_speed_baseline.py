@@ -4,7 +4,8 @@ import subprocess
 
 import pytest
 
-from app.cli import UsageError, main
+from app.errors import UsageError
+from app.cli import main
 from app.speed_baseline import (BASELINE_PACKAGE, extract_baseline, paired_summary, repository_root,
                                 resolve_revision)
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.commands.speed import MISSING_MITSUBA
+from app.cli.commands.speed import MISSING_MITSUBA
 from app.speed import loglog_at, relmse_corrected, time_to_reach
 
 

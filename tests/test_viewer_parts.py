@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from app.cli import UsageError
+from app.errors import UsageError
 from app.session import Session, Settings
 from app.viewer import pie, record, screenshot, ui
 from app.viewer.worker import Worker
@@ -123,7 +123,7 @@ def test_screenshot_png_is_signed_and_foreign_files_are_kept(tmp_path):
 
 
 def test_component_folder_has_every_component_and_the_window(tmp_path, snap):
-    from app.imageio import read_exr
+    from app.files.imageio import read_exr
 
     rgb = np.full((8, 8, 3), 7, np.uint8)
     target = screenshot.next_screenshot_folder(tmp_path, "cornell-glossy", "main")
@@ -204,7 +204,7 @@ def test_screenshots_go_to_the_users_pictures_or_data_folder_not_the_working_dir
     # Issue 25: P wrote screenshots/ into the working directory (inside a clone, not ignored).
     import argparse
 
-    from app.commands import view as view_command
+    from app.cli.commands import view as view_command
 
     home = tmp_path / "home"
     home.mkdir()

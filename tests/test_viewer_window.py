@@ -299,7 +299,7 @@ def test_screenshot_key_writes_the_window_png_and_component_exrs(viewer):
     import glfw
     from PIL import Image
 
-    from app.imageio import read_exr
+    from app.files.imageio import read_exr
 
     v, inp = viewer, Input(viewer)
     inp.key(glfw.KEY_P)

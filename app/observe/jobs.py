@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files.outputs import pic_version
+
 COMPONENT_NAMES = ("D", "ID", "IG", "IS", "H")
 GBUFFER_FIELDS = ("rho_d", "rho_hg", "rho_lg", "rho_s", "material_id")
 JOB_VERSION = 1  # bump when what a job returns changes
@@ -97,12 +99,6 @@ def flip_version() -> str:
         return version("flip-evaluator")
     except Exception:  # noqa: BLE001
         return "unknown"
-
-
-def pic_version() -> str:
-    from ..cli import version
-
-    return version()
 
 
 def file_digest(path) -> str:
@@ -194,7 +190,7 @@ def judge_job(reference: dict, subject: dict, observer: str, ppd: float, exposur
 
 def warm_worker() -> float:
     """Compile (or load from numba's cache) every kernel in this process; returns seconds."""
-    from ..commands.cache import warm
+    from ..kernels import warm
 
     return warm()
 
@@ -257,7 +253,7 @@ class JobCache:
         self._write(self._judgement_path(key), lambda f: f.write(text))
 
     def _write(self, path: Path, write) -> None:
-        from ..outputs import atomic_write
+        from ..files.outputs import atomic_write
 
         def to_file(tmp):
             with open(tmp, "wb") as f:
@@ -334,7 +330,7 @@ class DaskExecutor:
 
         from distributed import Client, LocalCluster
 
-        from ..cli import UsageError
+        from ..errors import UsageError
 
         self.cluster = None
         if scheduler is not None:

@@ -1,4 +1,4 @@
-"""``pic observe``'s plan, execution and outputs (the command-line layer is app/commands/observe.py).
+"""``pic observe``'s plan, execution and outputs (the command-line layer is app/cli/commands/observe.py).
 
 One *set* = one (scene, view, variant): a reference render at ``reference_spp`` and K subject
 renders at ``spp`` (independent seeds), K judgements (each subject's nine stimuli scored
@@ -259,7 +259,8 @@ def observations(plans: list[SetPlan], ranks: dict, opt: Options, provenance: di
 
 
 def provenance(scene_views: dict[str, list[str]], opt: Options) -> dict:
-    from .jobs import flip_version, pic_version, tracer_source_hash
+    from ..files.outputs import pic_version
+    from .jobs import flip_version, tracer_source_hash
 
     return {"scenes": list(scene_views), "views": scene_views, "variants": opt.n_variants,
             "subjects": opt.subjects, "spp": opt.spp, "reference_spp": opt.reference_spp, "res": list(opt.res),

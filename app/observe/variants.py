@@ -59,7 +59,7 @@ class Variant:
 
 
 def _usage_error(message: str) -> Exception:
-    from app.cli import UsageError
+    from app.errors import UsageError
 
     return UsageError(message)
 

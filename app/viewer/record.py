@@ -18,7 +18,7 @@ import csv
 import io
 from pathlib import Path
 
-from ..outputs import check_output_file, signature_line, write_output_file
+from ..files.outputs import check_output_file, signature_line, write_output_file
 from .pie import COMPONENTS
 
 BASE_COLUMNS = ("window_frame", "wall_s", "session_frame", "elapsed_s", "frame_ms", "trace_ms", "metric_ms",

@@ -1,8 +1,8 @@
 """Screenshot files: the window as PNG, each component of the snapshot shown as EXR.
 
-Like every pic output (app.outputs), nothing is overwritten that pic did not write: a PNG
+Like every pic output (app.files.outputs), nothing is overwritten that pic did not write: a PNG
 pic writes carries a ``written_by`` text chunk, and a screenshot folder is an
-:class:`app.outputs.OutputDir` (with its marker file).
+:class:`app.files.outputs.OutputDir` (with its marker file).
 """
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import UsageError
-from ..outputs import OutputDir, atomic_write, check_output_file
+from ..errors import UsageError
+from ..files.outputs import OutputDir, atomic_write, check_output_file
 
 PNG_KEY = "written_by"
 
@@ -91,7 +91,7 @@ def write_component_folder(target: Path, snap, window_rgb: np.ndarray | None = N
                            flag: str = "--exr", force: bool = False, extra: dict | None = None) -> Path:
     """A folder with each component (and gold, silver) as linear EXR, the window as
     ``window.png`` when given, and ``snapshot.json``; replaced only if pic wrote it."""
-    from ..imageio import write_exr
+    from ..files.imageio import write_exr
 
     with OutputDir(Path(target), "view", flag=flag, force=force) as out:
         for name, image in component_images(snap).items():

@@ -586,7 +586,7 @@ class Viewer:
     # ------------------------------------------------------------------ actions
     def apply(self, action: ui.Action) -> None:
         """Apply one UI action (see app.viewer.ui.Action)."""
-        from ..cli import UsageError
+        from ..errors import UsageError
         from ..session import SessionError
 
         s, kind, value = self.state, action.kind, action.value
@@ -1113,7 +1113,7 @@ def load_scene_for_viewer(source: str, progress: Progress, ground: str = "auto")
 
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
-    from ..cli import user_errors
+    from ..errors import user_errors
 
     if isinstance(exc, user_errors()):
         return text or type(exc).__name__

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 
 
 def register(sub) -> None:
@@ -199,7 +199,7 @@ def run_pool(args) -> int:
     from metric.pooled import pooled_calibration
     from metric.validation import validate, validation_markdown
 
-    from ..outputs import check_output_file, signature_line, write_output_file
+    from ...files.outputs import check_output_file, signature_line, write_output_file
     from .metric import relay_metric_warnings
 
     ridge = _parse_ridge(args.ridge)
@@ -288,7 +288,7 @@ def run(args) -> int:
     from metric.params import params_to_toml
     from metric.scaling import read_ranks_csv, scale_all
 
-    from ..outputs import check_output_file, signature_line, write_output_file
+    from ...files.outputs import check_output_file, signature_line, write_output_file
     from .metric import relay_metric_warnings
 
     # Outputs first: nothing is read, scaled or rendered for a run that cannot write its result.
@@ -313,7 +313,8 @@ def run(args) -> int:
         else:
             from tracer import load_scene
 
-            from .metric import parse_resolution, scene_indicators
+            from ..scene_args import parse_resolution
+            from .metric import scene_indicators
 
             scene = load_scene(args.scene)
             indicators = scene_indicators(scene, [v for v in scales if v in scene.views] or None,

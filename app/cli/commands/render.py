@@ -9,9 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import UsageError
-from ..imageio import MAX_EXPOSURE_STOPS, auto_exposure, preview_exposure, write_exr, write_png
-from ..scene_args import load_from_args, parse_resolution  # noqa: F401 (re-exported)
+from ...errors import UsageError
+from ...files.imageio import MAX_EXPOSURE_STOPS, auto_exposure, preview_exposure, write_exr, write_png
 from ..scene_args import add_scene_arguments, load_with_inputs, resolution_origin
 from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
 
@@ -110,7 +109,7 @@ def run(args) -> int:
     from tracer.estimators import scene_components
     from tracer.render import kernels_cached, render
 
-    from ..outputs import OutputDir
+    from ...files.outputs import OutputDir
 
     spp = parse_spp(args.spp)
     check_path_arguments(args)

@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 from ..scene_args import add_scene_arguments, load_with_inputs, parse_resolution
 from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
 
@@ -76,11 +76,11 @@ def _window_size(text: str) -> tuple[int, int]:
 
 def check_args(args):
     """Every check that needs no scene and no window; returns (settings, window size, recorder)."""
-    from ..importance import check_model
-    from ..outputs import check_output_dir
-    from ..session import Settings
-    from ..viewer.record import Recorder
-    from ..viewer.screenshot import check_png_file
+    from ...importance import check_model
+    from ...files.outputs import check_output_dir
+    from ...session import Settings
+    from ...viewer.record import Recorder
+    from ...viewer.screenshot import check_png_file
 
     settings = Settings(policy=args.policy, mode=args.mode, fps=args.fps, target=args.target,
                         importance=args.importance, exposure=args.exposure).validate()
@@ -102,7 +102,7 @@ def check_args(args):
 
 
 def run(args) -> int:
-    from ..viewer.window import HEADLESS_HINT, NoDisplay, display_problem
+    from ...viewer.window import HEADLESS_HINT, NoDisplay, display_problem
 
     problem = display_problem()
     if problem:
@@ -115,12 +115,12 @@ def run(args) -> int:
     settings, window_size, recorder = check_args(args)
     scene, view, inputs = load_with_inputs(args)
     if args.exr is not None:
-        from ..outputs import check_inputs_outside
+        from ...files.outputs import check_inputs_outside
 
         check_inputs_outside(args.exr, inputs, flag="--exr")
     render_size = parse_resolution(args.res)
 
-    from ..viewer.window import Viewer
+    from ...viewer.window import Viewer
 
     label = scene.name if args.scene == scene.name else args.scene
     try:
@@ -174,7 +174,7 @@ def _end_with_a_lost_window(viewer, recorder, args) -> None:
 
 
 def _write_outputs(args, viewer, shown: int) -> int:
-    from ..viewer.screenshot import write_component_folder, write_png_file
+    from ...viewer.screenshot import write_component_folder, write_png_file
 
     finished = viewer.shown is not None and (shown >= args.frames or viewer.shown.converged)
     if not finished or viewer.last_rgb is None:

@@ -11,8 +11,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..cli import UsageError
-from .render import parse_resolution  # noqa: F401  (also used by calibrate and stimuli)
+from ...errors import UsageError
+from ..scene_args import parse_resolution
 
 
 def register(sub) -> None:
@@ -93,7 +93,7 @@ def indicators_csv_text(indicators: dict, command: str) -> str:
     import csv
     import io
 
-    from ..outputs import signature_line
+    from ...files.outputs import signature_line
 
     buf = io.StringIO()
     buf.write(signature_line(command) + "\n")
@@ -182,7 +182,7 @@ def run(args) -> int:
     from metric import Indicators, evaluate, load_params
     from metric.bench import bench_metric
 
-    from ..outputs import check_output_file, write_output_file
+    from ...files.outputs import check_output_file, write_output_file
 
     check_finite_flags(args)
     if args.indicators_csv is not None:  # before any work

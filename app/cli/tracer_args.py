@@ -38,7 +38,7 @@ def check_max_bounces(args) -> None:
     """UsageError (one line, exit 2) for a --max-bounces outside what the tracer takes."""
     from tracer.integrator import MAX_BOUNCES
 
-    from .cli import UsageError
+    from ..errors import UsageError
 
     if not 0 <= args.max_bounces <= MAX_BOUNCES:
         raise UsageError(f"--max-bounces must lie in [0, {MAX_BOUNCES}], got {args.max_bounces}")
@@ -48,7 +48,7 @@ def check_seed(args) -> None:
     """UsageError (one line, exit 2) for a --seed outside the range the RNG takes."""
     from tracer.rng import MAX_SEED
 
-    from .cli import UsageError
+    from ..errors import UsageError
 
     if not 0 <= args.seed <= MAX_SEED:
         raise UsageError(f"--seed must lie in [0, 2^63 - 1 = {MAX_SEED}], got {args.seed}")

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 from ..tracer_args import add_max_bounces_argument, add_sampler_argument, check_max_bounces
 
 MISSING_MITSUBA = "pic speed: --compare mitsuba needs the test extra (pip install -e .[test])"
@@ -89,7 +89,7 @@ def run(args) -> int:
     from tracer import load_scene
     from tracer.bvh import worker_count
 
-    from ..speed import format_rows, measure
+    from ...speed import format_rows, measure
     from ..scene_args import parse_resolution
 
     spp = 4 if args.spp is None else args.spp
@@ -104,7 +104,7 @@ def run(args) -> int:
         raise UsageError(f"--estimators: unknown {', '.join(unknown)}; choose from {','.join(ESTIMATORS)}")
     import numba
 
-    from ..outputs import check_output_file, write_output_file
+    from ...files.outputs import check_output_file, write_output_file
 
     if args.json:
         check_output_file(args.json, flag="--json", force=args.force)
@@ -135,10 +135,10 @@ def run_baseline(args) -> int:
     """``pic speed --baseline REV``."""
     from tracer.estimators import ESTIMATORS
 
-    from ..bench import cache_dir
-    from ..outputs import check_output_file, write_output_file
+    from ...bench import cache_dir
+    from ...files.outputs import check_output_file, write_output_file
     from ..scene_args import parse_resolution
-    from ..speed_baseline import compare, extract_baseline, format_rows, resolve_revision
+    from ...speed_baseline import compare, extract_baseline, format_rows, resolve_revision
 
     spp = 2 if args.spp is None else args.spp
     if spp < 1 or args.pairs < 1:
@@ -172,7 +172,7 @@ def run_compare(args) -> int:
     import math
 
     from ..scene_args import parse_resolution
-    from ..speed import COMPARE_SCENES, PIC_RENDERERS
+    from ...speed import COMPARE_SCENES, PIC_RENDERERS
 
     if args.spp is not None or args.estimators:
         raise UsageError("--spp and --estimators do not apply with --compare (it renders for --seconds)")
@@ -188,7 +188,7 @@ def run_compare(args) -> int:
                          f"choose from {','.join(PIC_RENDERERS)}")
     resolutions = [parse_resolution(r) for r in (args.res or "256x256").split(",") if r]
     names = [n for n in (args.scenes or ",".join(COMPARE_SCENES)).split(",") if n]
-    from ..outputs import check_output_file, write_output_file
+    from ...files.outputs import check_output_file, write_output_file
 
     if args.json:
         check_output_file(args.json, flag="--json", force=args.force)
@@ -197,7 +197,7 @@ def run_compare(args) -> int:
     except ImportError:
         print(MISSING_MITSUBA, file=sys.stderr)
         return 2
-    from ..mitsuba_scene import OracleUnsupported, import_mitsuba, load_compare_scene
+    from ...mitsuba_scene import OracleUnsupported, import_mitsuba, load_compare_scene
 
     scenes = []
     for name in names:
@@ -213,7 +213,7 @@ def run_compare(args) -> int:
     import numba
     from tracer.bvh import worker_count
 
-    from ..speed import compare_mitsuba, format_compare
+    from ...speed import compare_mitsuba, format_compare
 
     mi.set_log_level(mi.LogLevel.Warn)
     threads = worker_count()
@@ -234,7 +234,7 @@ def run_compare(args) -> int:
           "channels of (x - r)^2 / (r^2 + 0.01), the reference's own noise subtracted; ratio = efficiency / "
           "Mitsuba's; x time = time to reach Mitsuba's relMSE at T, / T)")
     if args.json:
-        from ..bench import _json_default
+        from ...bench import _json_default
 
         doc = {"written_by": "pic speed --compare mitsuba", "rows": [r.as_dict() for r in rows]}
         write_output_file(args.json, json.dumps(doc, indent=2, default=_json_default) + "\n", flag="--json",

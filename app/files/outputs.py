@@ -36,7 +36,7 @@ import threading
 import time
 from pathlib import Path, PurePosixPath
 
-from .cli import UsageError
+from ..errors import UsageError
 
 MARKER = ".pic-output"
 STAGING_MARKER = ".pic-staging"
@@ -51,7 +51,8 @@ def _umask_mode(mode: int = 0o777) -> int:
     return mode & ~mask
 
 
-def _version() -> str:
+def pic_version() -> str:
+    """The installed pic version, or "unknown" in a source tree that is not installed."""
     try:
         from importlib.metadata import version
 
@@ -446,7 +447,7 @@ class OutputDir:
         """Mark the staged folder as pic's and move it into place (module docstring)."""
         (self.staging / STAGING_MARKER).unlink(missing_ok=True)
         files = [f for f in _files_under(self.staging) if f != MARKER]
-        marker = {"written_by": f"pic {self.command}", "version": _version(),
+        marker = {"written_by": f"pic {self.command}", "version": pic_version(),
                   "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         marker.update(extra or {})
         marker["files"] = files
@@ -610,4 +611,4 @@ def write_output_file(path: Path, text: str, *, flag: str = "--out", force: bool
 
 def signature_line(command: str) -> str:
     """First line of a TOML or CSV file pic writes (lets a later run replace it)."""
-    return f"# {SIGNATURE} {command} {_version()}"
+    return f"# {SIGNATURE} {command} {pic_version()}"

@@ -5,7 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 
 
 def register(sub) -> None:
@@ -31,7 +31,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from metric.scaling import read_matrix_csv, read_ranks_csv, scale_all, scale_report
 
-    from ..outputs import check_output_file, write_output_file
+    from ...files.outputs import check_output_file, write_output_file
     from .metric import relay_metric_warnings
 
     if args.judgements is not None and args.matrix is None:

@@ -8,7 +8,7 @@ views has the view ``auto`` (``tracer.framing``), framing its bounding box.
 """
 from __future__ import annotations
 
-from .cli import UsageError
+from ..errors import UsageError
 
 DEFAULT_UP = "0,1,0"
 DEFAULT_FOV = 45.0
@@ -65,7 +65,7 @@ def load_from_args(args):
 
 def load_with_inputs(args):
     """(scene, view, inputs): :func:`load_from_args` and the files the scene was read from, as
-    (flag, path) pairs (``app.outputs.OutputDir`` refuses an output folder that holds one)."""
+    (flag, path) pairs (``app.files.outputs.OutputDir`` refuses an output folder that holds one)."""
     from tracer.camera import camera_basis
     from tracer.scene import View
     from tracer.scene_file import load_scene, parse_vec3
@@ -78,7 +78,7 @@ def load_with_inputs(args):
     fov = args.fov
     if fov is not None and not 0.0 < fov < 180.0:
         raise UsageError(f"--fov must lie in (0, 180) degrees, got {fov}")
-    from .outputs import recording_reads, scene_inputs
+    from ..files.outputs import recording_reads, scene_inputs
 
     overrides = env_overrides(args)
     with recording_reads() as opened:

@@ -1,4 +1,4 @@
-"""The `pic` console script: discovers subcommands in ``app.commands``."""
+"""The `pic` console script: discovers subcommands in ``app.cli.commands``."""
 from __future__ import annotations
 
 import argparse
@@ -6,23 +6,9 @@ import importlib
 import pkgutil
 import sys
 
+from ..errors import user_errors
+from ..files.outputs import pic_version
 from . import commands
-
-
-class UsageError(ValueError):
-    """Bad command-line input detected by the app layer itself."""
-
-
-def user_errors() -> tuple[type[BaseException], ...]:
-    """Exception types whose message is meant for the user (one line, exit 2)."""
-    types: list[type[BaseException]] = [UsageError]
-    for mod, name in (("tracer.errors", "SceneError"), ("metric.errors", "MetricInputError"),
-                      ("app.composite", "GLUnavailable")):
-        try:
-            types.append(getattr(importlib.import_module(mod), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(types)
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -43,20 +29,11 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
-def version() -> str:
-    try:
-        from importlib.metadata import version as dist_version
-
-        return dist_version("perceptual-components")
-    except Exception:  # noqa: BLE001 - running from a source tree that is not installed
-        return "unknown"
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="pic", description="Perceptual component renderer: renders global illumination "
                     "by light-transport components (D, ID, IG, IS, H) and allocates samples with a "
                     "perceptual metric. `pic COMMAND --help` for each command.")
-    parser.add_argument("--version", action="version", version=f"pic {version()}")
+    parser.add_argument("--version", action="version", version=f"pic {pic_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
@@ -82,6 +59,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pic {args.command}: interrupted", file=sys.stderr)
         return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 from ..scene_args import add_scene_arguments, load_with_inputs, parse_resolution
 from ..tracer_args import add_path_arguments, check_path_arguments
 
@@ -60,7 +60,7 @@ def _positive(value: float, flag: str) -> float:
 
 
 def parse_policies(text: str) -> list[str]:
-    from ..bench import BENCH_POLICIES as POLICIES
+    from ...bench import BENCH_POLICIES as POLICIES
 
     names = [p.strip() for p in text.split(",") if p.strip()]
     bad = [p for p in names if p not in POLICIES]
@@ -82,9 +82,9 @@ def parse_levels(text: str | None) -> list[float]:
 
 
 def run(args) -> int:
-    from ..importance import check_model
-    from ..outputs import OutputDir
-    from ..session import Settings
+    from ...importance import check_model
+    from ...files.outputs import OutputDir
+    from ...session import Settings
 
     _positive(args.budget, "--budget")
     _positive(args.seconds, "--seconds")
@@ -132,7 +132,7 @@ def _views(args, res):
     are the (flag, path) files the scenes were read from."""
     from tracer.scene_file import load_scene
 
-    from ..outputs import recording_reads, scene_inputs
+    from ...files.outputs import recording_reads, scene_inputs
 
     if not args.all:
         import argparse
@@ -208,7 +208,7 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
     from tracer.integrator import Integrator
     from tracer.render import kernels_cached
 
-    from .. import bench
+    from ... import bench
 
     rows, references = [], {}
     interrupted = False
@@ -331,7 +331,7 @@ def _frame_rates(args, views, fps_targets, resolutions, out) -> int:
 
     from tracer.integrator import Integrator
 
-    from .. import bench
+    from ... import bench
 
     policy = parse_policies(args.policies)[0] if args.policies != DEFAULT_POLICIES else "perceptual"
     rows = []

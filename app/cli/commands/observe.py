@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 from ..tracer_args import add_seed_argument, check_seed
 
 DEFAULT_RES = "96x96"
@@ -19,7 +19,7 @@ REFERENCE_FACTOR = 8
 
 
 def register(sub) -> None:
-    from ..observe.observer import DEFAULT_EXPOSURE, DEFAULT_NOISE, DEFAULT_OBSERVER, DEFAULT_PPD, EXPOSURES, OBSERVERS
+    from ...observe.observer import DEFAULT_EXPOSURE, DEFAULT_NOISE, DEFAULT_OBSERVER, DEFAULT_PPD, EXPOSURES, OBSERVERS
 
     p = sub.add_parser("observe", help="machine-observer rankings of the eight composites + gold (ranks.csv)",
                        description="For each scene, view, material variant (index 0 = shipped materials) and "
@@ -72,9 +72,9 @@ def register(sub) -> None:
 
 def check_options(args):
     """Options from the flags, or a UsageError (before anything is loaded or rendered)."""
-    from ..observe.observer import EXPOSURES, OBSERVERS
-    from ..observe.run import Options
-    from .metric import parse_resolution
+    from ...observe.observer import EXPOSURES, OBSERVERS
+    from ...observe.run import Options
+    from ..scene_args import parse_resolution
 
     if args.variants < 1:
         raise UsageError(f"--variants must be at least 1, got {args.variants}")
@@ -120,7 +120,7 @@ def load_scenes(args, inputs: list | None = None) -> list[tuple[str, object, lis
     the scenes were read from are appended to ``inputs`` as (flag, path)."""
     from tracer import load_scene
 
-    from ..outputs import recording_reads, scene_inputs
+    from ...files.outputs import recording_reads, scene_inputs
     from ..scene_args import print_notices
 
     loaded = []
@@ -171,10 +171,10 @@ def run(args) -> int:
     import time
 
     t_start = time.perf_counter()
-    from ..observe.jobs import JobCache, default_cache_dir
-    from ..observe.run import (dumps, execute, indicators_rows, observations, plan_sets, provenance,
+    from ...observe.jobs import JobCache, default_cache_dir
+    from ...observe.run import (dumps, execute, indicators_rows, observations, plan_sets, provenance,
                                rankings, ranks_csv_text)
-    from ..outputs import OutputDir, check_output_dir
+    from ...files.outputs import OutputDir, check_output_dir
     from .metric import indicators_csv_text
 
     opt = check_options(args)
@@ -190,11 +190,11 @@ def run(args) -> int:
     scene_views = {scene.name: views for _, scene, views in scenes}
     with OutputDir(args.out, "observe", force=args.force, inputs=inputs) as out_dir:
         if args.workers is None and args.scheduler is None:
-            from ..observe.jobs import SerialExecutor
+            from ...observe.jobs import SerialExecutor
 
             executor = SerialExecutor()
         else:
-            from ..observe.jobs import DaskExecutor
+            from ...observe.jobs import DaskExecutor
 
             executor = DaskExecutor(workers=args.workers, scheduler=args.scheduler)
         try:

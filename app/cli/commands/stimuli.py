@@ -5,7 +5,7 @@ import json
 import time
 from pathlib import Path
 
-from ..cli import UsageError
+from ...errors import UsageError
 from ..tracer_args import add_seed_argument, check_seed
 
 
@@ -37,8 +37,9 @@ def run(args) -> int:
     from metric import gbuffer_indicators
     from metric.stimuli import build_stimuli, display_exposure, to_srgb8
 
-    from ..outputs import OutputDir
-    from .metric import indicators_csv_text, parse_resolution
+    from ...files.outputs import OutputDir
+    from ..scene_args import parse_resolution
+    from .metric import indicators_csv_text
 
     if args.spp < 1:
         raise UsageError("--spp must be at least 1")
@@ -50,7 +51,7 @@ def run(args) -> int:
         from tracer import load_scene
         from tracer.render import render
 
-        from ..outputs import recording_reads, scene_inputs
+        from ...files.outputs import recording_reads, scene_inputs
 
         with recording_reads() as opened:
             scene = load_scene(args.scene)
