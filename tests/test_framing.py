@@ -109,7 +109,7 @@ def test_render_metric_and_bench_use_auto(tmp_path, capsys):
 
     args = argparse.Namespace(scene=str(obj), view=None, eye=None, look_at=None, up=None, fov=None, res=None,
                               all=False, quiet=True, command="bench")
-    (scene, view), = _views(args, (16, 16))
+    [(scene, view)], _inputs = _views(args, (16, 16))
     assert view.name == "auto" and (view.width, view.height) == (16, 16)
     # An explicit camera still wins.
     out2 = tmp_path / "o2"
