@@ -7,7 +7,7 @@ Var(r) and Var(r) is estimated per pixel by (A - B)^2 / 4, which is subtracted f
 MSE and the relative MSE (never below 0).  FLIP cannot be corrected that way; the FLIP of
 half A against half B is reported as the reference's own floor.
 
-Each policy then runs a :class:`app.session.Session` synchronously (``step``) for the
+Each policy then runs a :class:`app.interactive.session.Session` synchronously (``step``) for the
 same wall-clock budget; at geometric checkpoints in time the session is paused (the
 scoring is not timed) and the composite of its snapshot (all components, weight 1) is
 read back from the GL composite shader in linear mode (EGL; numpy's identical reference
@@ -216,7 +216,7 @@ ROW_FIELDS = ("scene", "view", "policy", "repeat", "checkpoint", "seconds", "fli
 
 def warm_kernels(scene, view, integrator, *, max_bounces: int, classification: str) -> float:
     """Compile (or load) every kernel a session uses, outside any timed run; returns seconds."""
-    from .session import Session, Settings
+    from .interactive.session import Session, Settings
 
     t0 = time.perf_counter()
     tiny = view.with_resolution(8, 8)
@@ -243,7 +243,7 @@ def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Sco
                importance: str, max_bounces: int, classification: str, reference: Reference,
                integrator=None, on_checkpoint=None) -> list[dict]:
     """One policy, one repeat: rows at every checkpoint."""
-    from .session import Session, Settings
+    from .interactive.session import Session, Settings
 
     session_name, importance = session_policy(policy, importance)
     settings = Settings(policy=session_name, mode="fps", fps=fps, importance=importance)
@@ -407,7 +407,7 @@ def plot(rows: list[dict], policies: list[str], path: Path, title: str, floor: f
 def frame_rate_run(scene, view, *, fps: float, seconds: float, policy: str, importance: str,
                    max_bounces: int, classification: str, integrator=None) -> dict:
     """Achieved frame times of the constant-frame-rate controller (synchronous frames)."""
-    from .session import Session, Settings
+    from .interactive.session import Session, Settings
 
     session_name, importance = session_policy(policy, importance)
     session = Session(scene, view, Settings(policy=session_name, mode="fps", fps=fps, importance=importance),

@@ -1,11 +1,11 @@
-"""Water-filling allocation (app.allocation) against brute-force optima and edge cases."""
+"""Water-filling allocation (app.interactive.allocation) against brute-force optima and edge cases."""
 import math
 
 import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from app.allocation import ComponentModel, allocate, objective
+from app.interactive.allocation import ComponentModel, allocate, objective
 
 
 def feasible(d, ind, a, budget, tol=1e-6):

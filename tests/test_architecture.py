@@ -215,3 +215,5 @@ def test_app_imports_each_name_from_where_it_is_defined(graph):
                for i in found if i.name and i.target in modules and modules[i.target].name != "__init__.py"
                and i.name not in _defined_names(modules[i.target])]
     assert not relayed, "\n".join(relayed)
+    found = offending(graph, "app", FACADES)
+    assert not found, "\n".join(found)

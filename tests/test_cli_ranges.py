@@ -108,7 +108,7 @@ def test_the_range_ends_are_accepted(cornell):
 
 
 def test_session_takes_the_same_seed_range(cornell):
-    from app.session import Session, Settings
+    from app.interactive.session import Session, Settings
 
     view = cornell.view(None).with_resolution(4, 4)
     with pytest.raises(ValueError, match="seed"):
@@ -126,7 +126,7 @@ def test_session_takes_the_same_seed_range(cornell):
 def test_exposure_out_of_range_is_one_line(tmp_path, capsys, value):
     """2^1e6 overflowed into a traceback; an exposure is a number of stops within +-64, for
     pic render and for the viewer's session settings alike."""
-    from app.session import Settings
+    from app.interactive.session import Settings
 
     out = tmp_path / "o"
     assert main(["render", "--scene", "cornell", "--res", "8x8", f"--exposure={value}", "--spp", "1",

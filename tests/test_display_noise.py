@@ -1,8 +1,8 @@
-"""The display slope of the session's noise measure (app.noise): the derivative of the
+"""The display slope of the session's noise measure (app.interactive.noise): the derivative of the
 displayed value srgb(clip(scale x)), checked by finite differences and at its limits."""
 import numpy as np
 
-from app.noise import display_slope
+from app.interactive.noise import display_slope
 
 
 def srgb(v):

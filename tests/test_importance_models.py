@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.errors import UsageError
-from app.importance import ImportanceModel, check_model
+from app.interactive.importance import ImportanceModel, check_model
 from metric import Indicators, evaluate, load_params
 from metric.params import params_to_toml
 from metric.hybrid import evaluate_h

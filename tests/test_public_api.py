@@ -13,3 +13,14 @@ def test_tracer_render_stays_the_function_after_its_module_is_imported():
             "r = tracer.render(load_scene('cornell'), 'main', spp=1, resolution=(4, 4)); "
             "assert r.image('gold').shape == (4, 4, 3)")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=600)
+
+
+def test_app_session_is_the_session_of_the_interactive_room():
+    """``from app.session import Session, Settings`` (the README) gives the classes the rest of
+    pic uses, not copies."""
+    import app.interactive.session as real
+    import app.session as public
+
+    assert set(public.__all__) == {"Session", "SessionError", "Settings", "Snapshot"}
+    for name in public.__all__:
+        assert getattr(public, name) is getattr(real, name)

@@ -305,7 +305,7 @@ def test_noise_pixels_are_replicated_with_the_stratified_sampler(scene, policy):
 
 
 def test_frame_traces_sum_keeping_the_survivors_a_cost_is_measured_on():
-    from app.progressive import FrameTrace
+    from app.interactive.progressive import FrameTrace
 
     a = FrameTrace(1000, 0.01, {"D": 2000, "ID": 500}, {"ID": 400, "H": 10}, {"ID": 0.5, "H": 1.0}, 1, {"ID": 3})
     b = FrameTrace(300, 0.004, {"D": 600, "IG": 50}, {"ID": 100, "IG": 20}, {"ID": 1.0, "IG": 0.25}, 0, {})

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-import app.session as session_module
-from app.session import Session, Settings
+import app.interactive.session as session_module
+from app.interactive.session import Session, Settings
 from tracer import load_scene
 from tracer.errors import SceneError
 from tracer.scene import View

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.errors import UsageError
-from app.session import Session, Settings
+from app.interactive.session import Session, Settings
 from app.viewer import pie, record, screenshot, ui
 from app.viewer.worker import Worker
 from tracer import load_scene
@@ -175,7 +175,7 @@ def test_the_quality_readout_is_consistent_when_only_d_has_converged():
     # The readout shows the convergence each number is made of, so each follows from the others.
     from types import SimpleNamespace
 
-    from app.importance import Weights, predicted_quality
+    from app.interactive.importance import Weights, predicted_quality
 
     weights = Weights(weight={"D": 1.12, "ID": 1.12, "IG": 0.11, "IS": 0.16, "H": 0.48}, model="paper",
                       importance={"ID": 1.12, "IG": 0.11, "IS": 0.16}, r2=0.9)

@@ -27,7 +27,7 @@ def office():
 
 
 def make_viewer(scene, tmp_path, **kw):
-    from app.session import Settings
+    from app.interactive.session import Settings
     from app.viewer.record import Recorder
     from app.viewer.window import Viewer
 

@@ -29,7 +29,7 @@ EXPOSURE_RANGE = (-10.0, 10.0)
 CONTROLS = ("Orbit: drag to turn about the model, right-drag to pan, scroll to dolly. Fly: WASD, Q/E "
             "move, drag to look, scroll sets the speed. O switches orbit/fly; R resets the camera; Space "
             "pauses; P or F12 screenshot; Tab hides the panels (the image takes the window); Esc quits.")
-FLAG_TEXT = {  # the metric's flags in words (metric/model.py, app/importance.py)
+FLAG_TEXT = {  # the metric's flags in words (metric/model.py, app/interactive/importance.py)
     "empty_view": "nothing in view has a lobe: the metric has nothing to weigh",
     "r2_below_0": "predicted r2 below 0: clamped to 0 (extrapolation)",
     "r2_above_1": "predicted r2 above 1: clamped to 1 (extrapolation)",

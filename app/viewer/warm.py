@@ -18,7 +18,7 @@ def warm(policy: str, max_bounces: int, classification: str, sampler: str) -> No
     from tracer.integrator import Integrator
     from tracer.scene_file import load_scene
 
-    from ..session import Session, Settings
+    from ..interactive.session import Session, Settings
 
     scene = load_scene("cornell-glossy")
     view = next(iter(scene.views.values())).with_resolution(8, 8)

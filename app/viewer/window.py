@@ -2,7 +2,7 @@
 
 Threads: every glfw, GL and imgui call happens on the thread that created the
 :class:`Viewer` (the main thread). The session traces in its own background thread
-(:class:`app.session.Session`); a :class:`~app.viewer.worker.Worker` thread loads scenes
+(:class:`app.interactive.session.Session`); a :class:`~app.viewer.worker.Worker` thread loads scenes
 and creates sessions. The window never waits for the tracer: each frame it takes the
 latest snapshot and uploads the component textures only when the snapshot changed.
 
@@ -249,7 +249,7 @@ class Viewer:
     scene, view : what to show first (``view`` at its own resolution: the base the render
         sizes scale; ``render_size`` picks one of them, default the largest with a side of
         at most 256 pixels).
-    settings : app.session.Settings of the session.
+    settings : app.interactive.session.Settings of the session.
     ui_fps : the cap of the redraw rate.
     visible : False opens a hidden window (tests); it renders and reads back the same.
     recorder : an app.viewer.record.Recorder, given a row per snapshot shown.
@@ -272,7 +272,7 @@ class Viewer:
         from imgui_bundle import imgui, implot
 
         from ..composite import Compositor
-        from ..session import Settings
+        from ..interactive.session import Settings
 
         self._glfw = glfw
         self._imgui = imgui
@@ -431,7 +431,7 @@ class Viewer:
 
     def _session_failed(self, exc) -> None:
         """The tracer thread died: show why and start again on the last scene shown."""
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         old, self.session = self.session, None
         try:
@@ -587,7 +587,7 @@ class Viewer:
     def apply(self, action: ui.Action) -> None:
         """Apply one UI action (see app.viewer.ui.Action)."""
         from ..errors import UsageError
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         s, kind, value = self.state, action.kind, action.value
         try:
@@ -659,7 +659,7 @@ class Viewer:
         """Change the session's settings (validated: a UsageError leaves everything as it was)."""
         new = replace(self.settings, **settings).validate()
         if "importance" in settings and new.importance not in ui.IMPORTANCE_CHOICES:
-            from ..importance import check_model
+            from ..interactive.importance import check_model
 
             check_model(new.importance)
         if self.session is not None:
@@ -755,7 +755,7 @@ class Viewer:
 
     # ------------------------------------------------------------------ the frame
     def _latest_snapshot(self):
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         if self.session is None:
             return None
@@ -987,7 +987,7 @@ class Viewer:
         if self._closed:
             return None
         self._closed = True
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         error = None
         state = getattr(self, "state", None)
@@ -1051,7 +1051,7 @@ def start_session(scene, view, settings, progress: Progress, *, seed: int, max_b
 
     from tracer.integrator import Integrator
 
-    from ..session import Session, Settings
+    from ..interactive.session import Session, Settings
     from . import warm
 
     progress.stage("building the BVH")

@@ -82,9 +82,9 @@ def parse_levels(text: str | None) -> list[float]:
 
 
 def run(args) -> int:
-    from ...importance import check_model
+    from ...interactive.importance import check_model
     from ...files.outputs import OutputDir
-    from ...session import Settings
+    from ...interactive.session import Settings
 
     _positive(args.budget, "--budget")
     _positive(args.seconds, "--seconds")

@@ -76,9 +76,9 @@ def _window_size(text: str) -> tuple[int, int]:
 
 def check_args(args):
     """Every check that needs no scene and no window; returns (settings, window size, recorder)."""
-    from ...importance import check_model
+    from ...interactive.importance import check_model
     from ...files.outputs import check_output_dir
-    from ...session import Settings
+    from ...interactive.session import Settings
     from ...viewer.record import Recorder
     from ...viewer.screenshot import check_png_file
 

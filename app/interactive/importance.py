@@ -51,7 +51,7 @@ class Weights:
 
 def check_model(name: str, *, allow_oracle: bool = False) -> str:
     """Validate an importance model name or parameter-file path (one-line errors)."""
-    from .errors import UsageError
+    from ..errors import UsageError
 
     text = str(name)
     if text in MODELS:

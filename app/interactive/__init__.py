@@ -1,0 +1,4 @@
+"""The interactive core behind `pic view` and `pic bench`: the progressive session (``session``),
+its films (``progressive``), the importance models (``importance``), each component's
+convergence on the displayed image (``noise``) and the allocation of a frame's time
+(``allocation``). No GL and no command-line parsing here."""
