@@ -1,10 +1,10 @@
 """Independent oracle: the same scene rendered by Mitsuba 3 (DESIGN.md section 3).
 
-The conversion lives in :mod:`app.mitsuba_scene` (``pic speed --compare mitsuba`` uses it
+The conversion lives in :mod:`app.measure.mitsuba_scene` (``pic speed --compare mitsuba`` uses it
 too); its docstring states the conventions that make the two renderers compute the same
 integral.  This module keeps the names the oracle tests import.
 """
-from app.mitsuba_scene import (  # noqa: F401 - re-exported for the tests
+from app.measure.mitsuba_scene import (  # noqa: F401 - re-exported for the tests
     ENV_UPSAMPLE,
     LLVM_SEARCH_DIRS,
     MIN_LLVM_MAJOR,

@@ -42,7 +42,7 @@ def test_bench_smoke_run_writes_every_output(tmp_path, cache, capsys):
 
 
 def test_bench_interrupted_keeps_what_was_gathered(tmp_path, cache, monkeypatch, capsys):
-    import app.bench as bench
+    import app.measure.bench as bench
 
     calls = {"n": 0}
     real = bench.run_policy
@@ -99,7 +99,7 @@ def test_bench_unknown_scene(tmp_path, cache, capsys):
 
 
 def test_extrapolating_a_nearly_flat_run_is_out_of_reach_not_an_overflow():
-    from app.bench import time_to_reach
+    from app.measure.bench import time_to_reach
 
     # FLIP falls by one part in 1e6 between the last two checkpoints: the power law through
     # them reaches a level 10 % lower only after e^(huge) seconds.
@@ -121,7 +121,7 @@ def test_bench_progress_is_one_wall_time_bar_per_stage_without_warnings(tmp_path
 
     from tqdm import TqdmWarning
 
-    import app.bench as bench
+    import app.measure.bench as bench
 
     real = bench.run_policy
 

@@ -58,7 +58,7 @@ def test_speed_estimators_the_scene_lacks_are_refused(capsys):
 
 def test_share_tables_only_for_the_loops_that_ran():
     """Without the native Embree library only the wavefront loop runs: no empty megakernel table."""
-    from app.speed import SpeedRow, format_rows
+    from app.measure.speed import SpeedRow, format_rows
 
     share = dict.fromkeys(STAGES, 0.1)
     share["other"] = 1.0 - sum(share.values())

@@ -260,7 +260,7 @@ def test_a_file_output_that_is_one_of_the_inputs_is_refused(tmp_path, capsys):
 # ------------------------------------------------------------------ caches written on the way
 def test_a_baseline_extraction_that_fails_leaves_no_staging(tmp_path):
     from app.errors import UsageError
-    from app.speed_baseline import extract_baseline
+    from app.measure.speed_baseline import extract_baseline
 
     repo = tmp_path / "repo"
     (repo / "tracer").mkdir(parents=True)
@@ -279,7 +279,7 @@ def test_a_baseline_extraction_that_fails_leaves_no_staging(tmp_path):
 def test_a_reference_cache_write_that_fails_leaves_no_partial_file(tmp_path, monkeypatch):
     import numpy as np
 
-    from app import bench
+    from app.measure import bench
     from tracer import load_scene
 
     scene = load_scene("cornell")

@@ -8,7 +8,7 @@ tolerance is 4 bootstrap standard errors of that ratio over the renders.
 import numpy as np
 import pytest
 
-from app.mitsuba_scene import load_compare_scene
+from app.measure.mitsuba_scene import load_compare_scene
 from tracer.camera import camera_basis
 from tracer.estimators import make_estimator, scene_components
 from tracer.film import Film, film_moments_at, film_stats

@@ -6,7 +6,7 @@ import pytest
 
 from app.errors import UsageError
 from app.cli import main
-from app.speed_baseline import (BASELINE_PACKAGE, extract_baseline, paired_summary, repository_root,
+from app.measure.speed_baseline import (BASELINE_PACKAGE, extract_baseline, paired_summary, repository_root,
                                 resolve_revision)
 
 ROOT = repository_root()

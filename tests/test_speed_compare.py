@@ -9,12 +9,12 @@ import pytest
 
 from app.cli import main
 from app.cli.commands.speed import MISSING_MITSUBA
-from app.speed import loglog_at, relmse_corrected, time_to_reach
+from app.measure.speed import loglog_at, relmse_corrected, time_to_reach
 
 
 def _mitsuba_llvm():
     try:
-        from app.mitsuba_scene import import_mitsuba
+        from app.measure.mitsuba_scene import import_mitsuba
 
         return import_mitsuba(("llvm_ad_rgb",))
     except ImportError as exc:
@@ -97,7 +97,7 @@ def test_compare_against_mitsuba_scalar_variant(tmp_path, capsys):
 
 def test_compare_scene_choice_and_bad_arguments(capsys):
     _mitsuba_llvm()
-    from app.mitsuba_scene import load_compare_scene
+    from app.measure.mitsuba_scene import load_compare_scene
     from tracer import lobes as L
 
     glossy = load_compare_scene("cornell-glossy")  # the Phong block as GGX alpha 0.2
@@ -152,7 +152,7 @@ def test_noise_subtraction_is_unbiased(noise):
 
 def test_noise_subtraction_is_the_bench_form():
     """relmse_corrected is bench.Scorer's relative MSE (same subtraction, same eps)."""
-    from app import bench
+    from app.measure import bench
 
     rng = np.random.default_rng(3)
     mu = rng.uniform(0.0, 3.0, (24, 24, 3))

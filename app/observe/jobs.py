@@ -110,9 +110,9 @@ def file_digest(path) -> str:
 
 def render_key(spec: RenderSpec, scene) -> str:
     """Cache key of a render job: the scene as rendered (geometry, materials of the variant,
-    lights, textures, environment: ``app.bench.scene_digest`` at the job's view, resolution and
-    spp), the scene file's bytes, the seed, the tracer's source hash and pic's version."""
-    from ..bench import scene_digest
+    lights, textures, environment: ``app.measure.bench.scene_digest`` at the job's view,
+    resolution and spp), the scene file's bytes, the seed, the tracer's source hash and pic's version."""
+    from ..measure.bench import scene_digest
 
     view = scene.view(spec.view).with_resolution(*spec.res)
     meta = {"job": "render", "v": JOB_VERSION,

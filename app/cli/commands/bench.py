@@ -60,7 +60,7 @@ def _positive(value: float, flag: str) -> float:
 
 
 def parse_policies(text: str) -> list[str]:
-    from ...bench import BENCH_POLICIES as POLICIES
+    from ...measure.bench import BENCH_POLICIES as POLICIES
 
     names = [p.strip() for p in text.split(",") if p.strip()]
     bad = [p for p in names if p not in POLICIES]
@@ -208,7 +208,7 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
     from tracer.integrator import Integrator
     from tracer.render import kernels_cached
 
-    from ... import bench
+    from ...measure import bench
 
     rows, references = [], {}
     interrupted = False
@@ -331,7 +331,7 @@ def _frame_rates(args, views, fps_targets, resolutions, out) -> int:
 
     from tracer.integrator import Integrator
 
-    from ... import bench
+    from ...measure import bench
 
     policy = parse_policies(args.policies)[0] if args.policies != DEFAULT_POLICIES else "perceptual"
     rows = []

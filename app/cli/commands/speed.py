@@ -89,7 +89,7 @@ def run(args) -> int:
     from tracer import load_scene
     from tracer.bvh import worker_count
 
-    from ...speed import format_rows, measure
+    from ...measure.speed import format_rows, measure
     from ..scene_args import parse_resolution
 
     spp = 4 if args.spp is None else args.spp
@@ -135,10 +135,10 @@ def run_baseline(args) -> int:
     """``pic speed --baseline REV``."""
     from tracer.estimators import ESTIMATORS
 
-    from ...bench import cache_dir
+    from ...measure.bench import cache_dir
     from ...files.outputs import check_output_file, write_output_file
     from ..scene_args import parse_resolution
-    from ...speed_baseline import compare, extract_baseline, format_rows, resolve_revision
+    from ...measure.speed_baseline import compare, extract_baseline, format_rows, resolve_revision
 
     spp = 2 if args.spp is None else args.spp
     if spp < 1 or args.pairs < 1:
@@ -172,7 +172,7 @@ def run_compare(args) -> int:
     import math
 
     from ..scene_args import parse_resolution
-    from ...speed import COMPARE_SCENES, PIC_RENDERERS
+    from ...measure.speed import COMPARE_SCENES, PIC_RENDERERS
 
     if args.spp is not None or args.estimators:
         raise UsageError("--spp and --estimators do not apply with --compare (it renders for --seconds)")
@@ -197,7 +197,7 @@ def run_compare(args) -> int:
     except ImportError:
         print(MISSING_MITSUBA, file=sys.stderr)
         return 2
-    from ...mitsuba_scene import OracleUnsupported, import_mitsuba, load_compare_scene
+    from ...measure.mitsuba_scene import OracleUnsupported, import_mitsuba, load_compare_scene
 
     scenes = []
     for name in names:
@@ -213,7 +213,7 @@ def run_compare(args) -> int:
     import numba
     from tracer.bvh import worker_count
 
-    from ...speed import compare_mitsuba, format_compare
+    from ...measure.speed import compare_mitsuba, format_compare
 
     mi.set_log_level(mi.LogLevel.Warn)
     threads = worker_count()
@@ -234,7 +234,7 @@ def run_compare(args) -> int:
           "channels of (x - r)^2 / (r^2 + 0.01), the reference's own noise subtracted; ratio = efficiency / "
           "Mitsuba's; x time = time to reach Mitsuba's relMSE at T, / T)")
     if args.json:
-        from ...bench import _json_default
+        from ...measure.bench import _json_default
 
         doc = {"written_by": "pic speed --compare mitsuba", "rows": [r.as_dict() for r in rows]}
         write_output_file(args.json, json.dumps(doc, indent=2, default=_json_default) + "\n", flag="--json",

@@ -123,7 +123,7 @@ def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classificat
         halves.append({c: film.mean(c).astype(np.float32) for c in comps})
     seconds = time.perf_counter() - t0
     ref = Reference(halves[0], halves[1], spp, path, seconds, False)
-    from .files.outputs import atomic_write
+    from ..files.outputs import atomic_write
 
     def save(tmp) -> None:
         with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name
@@ -151,7 +151,7 @@ class Scorer:
         self.gl_error = None
         if use_gl:
             try:
-                from .composite import Compositor, create_headless_context
+                from ..composite import Compositor, create_headless_context
 
                 self._ctx = create_headless_context()
                 self.compositor = Compositor(self._ctx)
@@ -165,7 +165,7 @@ class Scorer:
 
     def composite(self, snapshot) -> np.ndarray:
         """The linear gold composite of a snapshot, through the GL composite shader."""
-        from .composite import composite_reference
+        from ..composite import composite_reference
 
         weights = {c: 1.0 for c in snapshot.components}
         if self.compositor is not None:
@@ -216,7 +216,7 @@ ROW_FIELDS = ("scene", "view", "policy", "repeat", "checkpoint", "seconds", "fli
 
 def warm_kernels(scene, view, integrator, *, max_bounces: int, classification: str) -> float:
     """Compile (or load) every kernel a session uses, outside any timed run; returns seconds."""
-    from .interactive.session import Session, Settings
+    from ..interactive.session import Session, Settings
 
     t0 = time.perf_counter()
     tiny = view.with_resolution(8, 8)
@@ -243,7 +243,7 @@ def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Sco
                importance: str, max_bounces: int, classification: str, reference: Reference,
                integrator=None, on_checkpoint=None) -> list[dict]:
     """One policy, one repeat: rows at every checkpoint."""
-    from .interactive.session import Session, Settings
+    from ..interactive.session import Session, Settings
 
     session_name, importance = session_policy(policy, importance)
     settings = Settings(policy=session_name, mode="fps", fps=fps, importance=importance)
@@ -407,7 +407,7 @@ def plot(rows: list[dict], policies: list[str], path: Path, title: str, floor: f
 def frame_rate_run(scene, view, *, fps: float, seconds: float, policy: str, importance: str,
                    max_bounces: int, classification: str, integrator=None) -> dict:
     """Achieved frame times of the constant-frame-rate controller (synchronous frames)."""
-    from .interactive.session import Session, Settings
+    from ..interactive.session import Session, Settings
 
     session_name, importance = session_policy(policy, importance)
     session = Session(scene, view, Settings(policy=session_name, mode="fps", fps=fps, importance=importance),

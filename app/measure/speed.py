@@ -355,8 +355,8 @@ def _mitsuba_errors_only(mi):
 
 class MitsubaPath:
     """Mitsuba 3's ``path`` integrator (the variant ``mi`` has set) on the converted scene
-    (``app.mitsuba_scene``: max_depth = max_bounces + 2, the given sampler plugin, box filter);
-    each pass is ``mi.render`` calls of at most MAX_PASS_LANES pixel samples, distinct seeds."""
+    (``app.measure.mitsuba_scene``: max_depth = max_bounces + 2, the given sampler plugin, box
+    filter); each pass is ``mi.render`` calls of at most MAX_PASS_LANES pixel samples, distinct seeds."""
 
     def __init__(self, scene, view, max_bounces: int, mi, sampler: str = "independent"):
         from .mitsuba_scene import mitsuba_scene_dict
@@ -491,8 +491,8 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
                     pic: tuple[str, ...] = PIC_RENDERERS, cache=None, mi=None, log=print,
                     sampler: str = "sobol", mitsuba_sampler: str = "independent") -> list[CompareRow]:
     """Equal-time rows (pic renderers, then Mitsuba) of one scene view; ``mi``: mitsuba with
-    a variant set, llvm_ad_rgb or scalar_rgb (``app.mitsuba_scene.import_mitsuba``).  ``sampler``: pic's
-    (``Integrator``); ``mitsuba_sampler``: a Mitsuba sampler plugin name (``pic speed --mitsuba-sampler``)."""
+    a variant set, llvm_ad_rgb or scalar_rgb (``app.measure.mitsuba_scene.import_mitsuba``).
+    ``sampler``: pic's (``Integrator``); ``mitsuba_sampler``: a Mitsuba sampler plugin name (``pic speed --mitsuba-sampler``)."""
     from . import bench
 
     npix = view.width * view.height

@@ -23,7 +23,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from .errors import UsageError
+from ..errors import UsageError
 
 BASELINE_PACKAGE = "tracer_baseline"
 

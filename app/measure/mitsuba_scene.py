@@ -251,7 +251,7 @@ def mitsuba_scene_dict(scene: Scene, view: View | str | None = None, *, max_dept
     if env is not None and env.kind == "map":
         if env_file is None:
             raise OracleUnsupported("an environment map needs env_file (where to write it for Mitsuba)")
-        from .files.imageio import write_exr
+        from ..files.imageio import write_exr
 
         write_exr(Path(env_file), mitsuba_env_texels(env))
         out["environment"] = {"type": "envmap", "filename": str(env_file)}
