@@ -1,6 +1,6 @@
 #version 330
 // Composite of the per-component radiance textures (D, ID, IG, IS, H).
-// The numpy twin of this shader is app/composite.py:composite_reference; keep
+// The numpy twin of this shader is app/viewer/composite.py:composite_reference; keep
 // the two in step, operation for operation (the GL tests compare them bit for
 // bit on Mesa llvmpipe, which rounds float32 like numpy and flushes denormals).
 //

@@ -2,7 +2,7 @@
 // One triangle that covers the viewport; no vertex buffer (draw 3 vertices).
 // v_uv is (0, 0) at the bottom-left corner of the viewport and (1, 1) at the
 // top-right, GL's convention. Textures are uploaded bottom row first
-// (app/composite.py flips rows once, on upload), so the image's top row lands
+// (app/viewer/composite.py flips rows once, on upload), so the image's top row lands
 // at the top of the viewport.
 out vec2 v_uv;
 

@@ -20,7 +20,7 @@ def gl_required() -> bool:
 @pytest.fixture(scope="session")
 def gl_context():
     """The session's moderngl standalone EGL context (OpenGL >= 3.3 core)."""
-    from app.composite import create_headless_context
+    from app.viewer.composite import create_headless_context
     from app.errors import GLUnavailable
 
     try:

@@ -1,4 +1,5 @@
-"""The composite shader (shaders/composite.frag) against its numpy twin, app.composite.composite_reference.
+"""The composite shader (shaders/composite.frag) against its numpy twin,
+app.viewer.composite.composite_reference.
 
 On Mesa llvmpipe both round every float32 operation the same way (no fused
 multiply-add, denormals flushed, which the reference emulates), and the sRGB code is
@@ -16,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.composite import (COMPONENTS, MODES, PRESETS, TONEMAPS, Compositor, composite_reference,
-                           create_headless_context, letterbox, preset_weights, srgb_thresholds)
+from app.viewer.composite import (COMPONENTS, MODES, PRESETS, TONEMAPS, Compositor, composite_reference,
+                                  create_headless_context, letterbox, preset_weights, srgb_thresholds)
 from app.errors import GLUnavailable
 from app.files.imageio import tonemap as png_tonemap
 

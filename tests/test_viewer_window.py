@@ -119,7 +119,7 @@ def bilinear(image, u, t):
 
 
 def test_the_window_shows_the_composite_and_the_allocation_pie(viewer):
-    from app.composite import composite_reference, preset_weights
+    from app.viewer.composite import composite_reference, preset_weights
     from app.viewer import pie, ui
 
     v = viewer
@@ -184,7 +184,7 @@ def test_the_pie_can_show_the_planned_allocation(viewer):
 
 
 def test_display_presets_and_exposure(viewer):
-    from app.composite import preset_weights
+    from app.viewer.composite import preset_weights
     from app.viewer import ui
 
     v = viewer
@@ -427,7 +427,7 @@ def test_a_current_headless_egl_context_does_not_break_the_window(gl_context, gl
     # process); the viewer releases it, and `with ctx:` makes the headless context current again.
     import numpy as np
 
-    from app.composite import Compositor
+    from app.viewer.composite import Compositor
 
     with gl_context:
         v = make_viewer(office, tmp_path, recorder=None)

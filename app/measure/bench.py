@@ -151,7 +151,7 @@ class Scorer:
         self.gl_error = None
         if use_gl:
             try:
-                from ..composite import Compositor, create_headless_context
+                from ..viewer.composite import Compositor, create_headless_context
 
                 self._ctx = create_headless_context()
                 self.compositor = Compositor(self._ctx)
@@ -165,7 +165,7 @@ class Scorer:
 
     def composite(self, snapshot) -> np.ndarray:
         """The linear gold composite of a snapshot, through the GL composite shader."""
-        from ..composite import composite_reference
+        from ..viewer.composite import composite_reference
 
         weights = {c: 1.0 for c in snapshot.components}
         if self.compositor is not None:

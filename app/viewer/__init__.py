@@ -10,9 +10,11 @@
   latest snapshot and return actions (no GL drawing in them);
 * :mod:`.screenshot` and :mod:`.record` - the files a viewer writes (window PNG, component
   EXRs, per-frame CSV);
+* :mod:`.composite` - the composite of the component images (display weights, exposure, tone
+  map, sRGB) in one shader, shared with `pic bench`, and its numpy twin;
 * :mod:`.window` - the glfw window, the moderngl context, the frame loop, and the session
   that traces in its background thread.
 
-Only :mod:`.window` imports glfw and moderngl; the other modules are importable (and
-testable) without a display.
+Only :mod:`.window` imports glfw, and only it and :mod:`.composite` import moderngl (when they
+draw); the other modules are importable (and testable) without a display.
 """

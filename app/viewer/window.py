@@ -9,7 +9,7 @@ latest snapshot and uploads the component textures only when the snapshot change
 Per window frame (:meth:`Viewer.step`): poll events -> results of the loader -> latest
 snapshot (re-upload if new) -> imgui panels laid out by ``ui.layout`` -> keys and mouse from
 imgui's state (hotkeys, the orbit or fly camera; ``session.set_view`` on any change) ->
-actions applied -> composite (app.composite, the one shared shader, filtered) letterboxed
+actions applied -> composite (app.viewer.composite, the one shared shader, filtered) letterboxed
 into the image area -> imgui draw data -> optional screenshot read-back -> swap -> sleep (in
 ``glfwWaitEventsTimeout``) until the next frame. The redraw rate is capped (``ui_fps``, 30
 by default) because Mesa's llvmpipe draws on the same CPU cores the tracer uses; while the
@@ -76,7 +76,8 @@ def _on_glfw_error(code, description) -> None:
 
 def release_current_egl_context() -> bool:
     """Make a current EGL context of this thread (a headless moderngl context, e.g. from
-    ``app.composite.create_headless_context`` or the bench) not current; True if there was one.
+    ``app.viewer.composite.create_headless_context`` or the bench) not current; True if there
+    was one.
 
     Mesa refuses to make a GLX context current on a thread that has a current EGL context,
     and Xlib's default error handler then ends the process. moderngl's ``with ctx:`` makes
@@ -271,7 +272,7 @@ class Viewer:
         import moderngl
         from imgui_bundle import imgui, implot
 
-        from ..composite import Compositor
+        from .composite import Compositor
         from ..interactive.session import Settings
 
         self._glfw = glfw
@@ -787,7 +788,7 @@ class Viewer:
         self._restarts = 0 if snap.frame > 1 else self._restarts
 
     def exposure_stops(self) -> float:
-        from ..composite import MAX_EXPOSURE_STOPS
+        from .composite import MAX_EXPOSURE_STOPS
 
         if self.state.auto_exposure:
             scale = self.shown.exposure_scale if self.shown is not None else 1.0
@@ -799,7 +800,7 @@ class Viewer:
     def image_viewport(self, framebuffer=None, window=None) -> tuple[int, int, int, int]:
         """Where the image is drawn, in framebuffer pixels with GL's bottom-left origin: the
         layout's image area (clear of the panels), letterboxed, never stretched."""
-        from ..composite import letterbox
+        from .composite import letterbox
 
         size = self.compositor.size
         if size is None:
@@ -876,7 +877,7 @@ class Viewer:
         return True
 
     def _draw(self, fb_w: int, fb_h: int, win_w: int, win_h: int, dt: float) -> None:
-        from ..composite import preset_weights
+        from .composite import preset_weights
 
         imgui, ctx, state = self._imgui, self.ctx, self.state
         imgui.backends.opengl3_new_frame()

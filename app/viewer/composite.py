@@ -50,8 +50,8 @@ import numpy as np
 
 from tracer.estimators import COMPONENTS
 
-from .errors import GLUnavailable
-from .files.imageio import tonemap as _png_tonemap
+from ..errors import GLUnavailable
+from ..files.imageio import tonemap as _png_tonemap
 
 TONEMAPS = ("clip", "reinhard", "aces")
 MODES = ("display", "linear")
@@ -64,7 +64,7 @@ PRESETS = {  # display-weight presets, as the viewer's toggles name them
 }
 MAX_EXPOSURE_STOPS = 100.0  # 2**100 and 2**-100 are normal float32 numbers
 
-SHADER_DIR = Path(__file__).resolve().parent.parent / "shaders"
+SHADER_DIR = Path(__file__).resolve().parents[2] / "shaders"
 """Source tree and editable install: the repository's shaders/; a normal install puts
 shaders/ next to app/ in site-packages (pyproject.toml, [tool.setuptools.package-data])."""
 
