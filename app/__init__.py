@@ -1,1 +1,2 @@
-"""The application layer: CLI, progressive session, controller, GL viewer, benchmark."""
+"""The application layer, in rooms (docs/design.md section 8): cli, interactive, viewer, measure,
+observe, files."""

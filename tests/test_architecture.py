@@ -108,7 +108,44 @@ def test_only_the_cli_imports_the_cli(graph):
     """The entry point, its argument helpers and the commands sit on top: no library room
     (session, viewer, measurement, observer, files) imports them, and the commands in
     particular are reached only through ``app.cli``."""
-    found = offending(graph, "app", (COMMANDS,), outside=CLI) + offending(graph, "app", (CLI,), outside=CLI)
+    commands = offending(graph, "app", (COMMANDS,), outside=CLI)
+    assert not commands, "\n".join(commands)
+    cli = offending(graph, "app", (CLI,), outside=CLI)
+    assert not cli, "\n".join(cli)
+
+
+# The rooms of app/ and the other rooms each may import (docs/design.md, "The rooms"); the CLI
+# (app.cli, with its commands) sits on top and may import every room.
+ROOMS = {
+    "app.errors": ("tracer.errors", "metric.errors"),
+    "app.files": ("app.errors",),
+    "app.kernels": ("tracer",),
+    "app.interactive": ("app.errors", "app.files", "tracer", "metric"),
+    "app.viewer": ("app.errors", "app.files", "app.interactive", "tracer"),
+    "app.measure": ("app.errors", "app.files", "app.interactive", "app.viewer.composite", "tracer", "metric"),
+    "app.observe": ("app.errors", "app.files", "app.kernels", "app.measure.bench", "tracer", "metric"),
+    "app.session": ("app.interactive.session",),
+    "app.cli": ("app", "tracer", "metric"),
+}
+
+
+def room_of(module: str) -> str | None:
+    return next((r for r in ROOMS if in_package(module, r)), None)
+
+
+def test_every_module_of_app_is_in_a_room():
+    assert [m for m in project_modules() if in_package(m, "app") and m != "app" and room_of(m) is None] == []
+
+
+def test_each_room_imports_only_the_rooms_it_stands_on(graph):
+    found = [f"{i}  (room {room_of(m)})" for m, imports in graph.items() if room_of(m) for i in imports
+             if i.target.split(".")[0] in PACKAGES and room_of(i.target) != room_of(m)
+             and not any(in_package(i.target, allowed) for allowed in ROOMS[room_of(m)])]
+    assert not found, "\n".join(found)
+
+
+def test_only_the_viewer_imports_gl(graph):
+    found = offending(graph, "app", GL, outside="app.viewer")
     assert not found, "\n".join(found)
 
 
