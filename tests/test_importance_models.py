@@ -5,8 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.cli import UsageError
-from app.importance import ImportanceModel, check_model
+from app.errors import UsageError
+from app.interactive.importance import ImportanceModel, check_model
 from metric import Indicators, evaluate, load_params
 from metric.params import params_to_toml
 from metric.hybrid import evaluate_h

@@ -2,14 +2,14 @@
 
 Threads: every glfw, GL and imgui call happens on the thread that created the
 :class:`Viewer` (the main thread). The session traces in its own background thread
-(:class:`app.session.Session`); a :class:`~app.viewer.worker.Worker` thread loads scenes
+(:class:`app.interactive.session.Session`); a :class:`~app.viewer.worker.Worker` thread loads scenes
 and creates sessions. The window never waits for the tracer: each frame it takes the
 latest snapshot and uploads the component textures only when the snapshot changed.
 
 Per window frame (:meth:`Viewer.step`): poll events -> results of the loader -> latest
 snapshot (re-upload if new) -> imgui panels laid out by ``ui.layout`` -> keys and mouse from
 imgui's state (hotkeys, the orbit or fly camera; ``session.set_view`` on any change) ->
-actions applied -> composite (app.composite, the one shared shader, filtered) letterboxed
+actions applied -> composite (app.viewer.composite, the one shared shader, filtered) letterboxed
 into the image area -> imgui draw data -> optional screenshot read-back -> swap -> sleep (in
 ``glfwWaitEventsTimeout``) until the next frame. The redraw rate is capped (``ui_fps``, 30
 by default) because Mesa's llvmpipe draws on the same CPU cores the tracer uses; while the
@@ -76,7 +76,8 @@ def _on_glfw_error(code, description) -> None:
 
 def release_current_egl_context() -> bool:
     """Make a current EGL context of this thread (a headless moderngl context, e.g. from
-    ``app.composite.create_headless_context`` or the bench) not current; True if there was one.
+    ``app.viewer.composite.create_headless_context`` or the bench) not current; True if there
+    was one.
 
     Mesa refuses to make a GLX context current on a thread that has a current EGL context,
     and Xlib's default error handler then ends the process. moderngl's ``with ctx:`` makes
@@ -249,7 +250,7 @@ class Viewer:
     scene, view : what to show first (``view`` at its own resolution: the base the render
         sizes scale; ``render_size`` picks one of them, default the largest with a side of
         at most 256 pixels).
-    settings : app.session.Settings of the session.
+    settings : app.interactive.session.Settings of the session.
     ui_fps : the cap of the redraw rate.
     visible : False opens a hidden window (tests); it renders and reads back the same.
     recorder : an app.viewer.record.Recorder, given a row per snapshot shown.
@@ -271,8 +272,8 @@ class Viewer:
         import moderngl
         from imgui_bundle import imgui, implot
 
-        from ..composite import Compositor
-        from ..session import Settings
+        from .composite import Compositor
+        from ..interactive.session import Settings
 
         self._glfw = glfw
         self._imgui = imgui
@@ -431,7 +432,7 @@ class Viewer:
 
     def _session_failed(self, exc) -> None:
         """The tracer thread died: show why and start again on the last scene shown."""
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         old, self.session = self.session, None
         try:
@@ -586,8 +587,8 @@ class Viewer:
     # ------------------------------------------------------------------ actions
     def apply(self, action: ui.Action) -> None:
         """Apply one UI action (see app.viewer.ui.Action)."""
-        from ..cli import UsageError
-        from ..session import SessionError
+        from ..errors import UsageError
+        from ..interactive.session import SessionError
 
         s, kind, value = self.state, action.kind, action.value
         try:
@@ -659,7 +660,7 @@ class Viewer:
         """Change the session's settings (validated: a UsageError leaves everything as it was)."""
         new = replace(self.settings, **settings).validate()
         if "importance" in settings and new.importance not in ui.IMPORTANCE_CHOICES:
-            from ..importance import check_model
+            from ..interactive.importance import check_model
 
             check_model(new.importance)
         if self.session is not None:
@@ -755,7 +756,7 @@ class Viewer:
 
     # ------------------------------------------------------------------ the frame
     def _latest_snapshot(self):
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         if self.session is None:
             return None
@@ -787,7 +788,7 @@ class Viewer:
         self._restarts = 0 if snap.frame > 1 else self._restarts
 
     def exposure_stops(self) -> float:
-        from ..composite import MAX_EXPOSURE_STOPS
+        from .composite import MAX_EXPOSURE_STOPS
 
         if self.state.auto_exposure:
             scale = self.shown.exposure_scale if self.shown is not None else 1.0
@@ -799,7 +800,7 @@ class Viewer:
     def image_viewport(self, framebuffer=None, window=None) -> tuple[int, int, int, int]:
         """Where the image is drawn, in framebuffer pixels with GL's bottom-left origin: the
         layout's image area (clear of the panels), letterboxed, never stretched."""
-        from ..composite import letterbox
+        from .composite import letterbox
 
         size = self.compositor.size
         if size is None:
@@ -876,7 +877,7 @@ class Viewer:
         return True
 
     def _draw(self, fb_w: int, fb_h: int, win_w: int, win_h: int, dt: float) -> None:
-        from ..composite import preset_weights
+        from .composite import preset_weights
 
         imgui, ctx, state = self._imgui, self.ctx, self.state
         imgui.backends.opengl3_new_frame()
@@ -987,7 +988,7 @@ class Viewer:
         if self._closed:
             return None
         self._closed = True
-        from ..session import SessionError
+        from ..interactive.session import SessionError
 
         error = None
         state = getattr(self, "state", None)
@@ -1051,7 +1052,7 @@ def start_session(scene, view, settings, progress: Progress, *, seed: int, max_b
 
     from tracer.integrator import Integrator
 
-    from ..session import Session, Settings
+    from ..interactive.session import Session, Settings
     from . import warm
 
     progress.stage("building the BVH")
@@ -1113,7 +1114,7 @@ def load_scene_for_viewer(source: str, progress: Progress, ground: str = "auto")
 
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
-    from ..cli import user_errors
+    from ..errors import user_errors
 
     if isinstance(exc, user_errors()):
         return text or type(exc).__name__
