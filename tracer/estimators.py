@@ -6,10 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import lobes as L
-from .path_classes import CLASS_NAMES
+from .path_classes import COMPONENTS  # re-exported: app/ imports it from here
 
 CLASSIFICATIONS = ("pure", "first-lobe")
-COMPONENTS = ("D", "ID", "IG", "IS", "H")
 LOBE_OF_COMPONENT = {"ID": L.DIFFUSE, "IG": L.GLOSSY, "IS": L.SPECULAR}
 ESTIMATORS = ("D", *LOBE_OF_COMPONENT, "full")  # the names make_estimator takes
 
@@ -31,13 +30,13 @@ class Estimator:
 
     @property
     def record_mask(self) -> int:
-        return sum(1 << CLASS_NAMES.index(c) for c in self.records)
+        return sum(1 << COMPONENTS.index(c) for c in self.records)
 
     def class_slots(self) -> np.ndarray:
         """(5,) int32: film slot of each class, -1 for classes not recorded."""
-        slots = np.full(len(CLASS_NAMES), -1, np.int32)
+        slots = np.full(len(COMPONENTS), -1, np.int32)
         for i, c in enumerate(self.records):
-            slots[CLASS_NAMES.index(c)] = i
+            slots[COMPONENTS.index(c)] = i
         return slots
 
 

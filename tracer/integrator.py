@@ -20,7 +20,7 @@ from .estimators import LOBE_OF_COMPONENT, Estimator
 from .film import Film
 from .film_kernels import flush_film, flush_replica
 from .megakernel import COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, SLOT_STRIDE, trace_paths
-from .path_classes import CLASS_NAMES, N_CLASSES
+from .path_classes import COMPONENTS, N_CLASSES
 from .rng import check_seed, path_keys, replicate_samples
 from .scene import Scene
 from .wavefront import compact_rays, compact_shadows, resolve_shadows, shade
@@ -363,13 +363,13 @@ class Integrator:
         if keep.shape != (N_CLASSES,) or not np.all((keep >= 0.0) & (keep <= 1.0)):
             raise ValueError(f"class_keep must be {N_CLASSES} probabilities in [0, 1], got {keep}")
         for c in estimator.records:
-            if keep[CLASS_NAMES.index(c)] <= 0.0 and c != "D":
+            if keep[COMPONENTS.index(c)] <= 0.0 and c != "D":
                 raise ValueError(f"class {c} is recorded with survival probability 0 (biased)")
         if "H" in estimator.records and not self.first_lobe:
             present = self.scene.lobes_present()
             for c in ("ID", "IG", "IS"):  # their paths are H's too: none may be cut for good
                 # A class whose lobe no material has never occurs: its probability is moot.
-                if keep[CLASS_NAMES.index(c)] <= 0.0 and present & LOBE_OF_COMPONENT[c]:
+                if keep[COMPONENTS.index(c)] <= 0.0 and present & LOBE_OF_COMPONENT[c]:
                     raise ValueError(f"class {c} has survival probability 0 while H is recorded (H biased)")
         cw = np.ones(N_CLASSES) if class_weight is None else np.ascontiguousarray(class_weight, np.float64)
         if cw.shape != (N_CLASSES,) or not np.all(np.isfinite(cw) & (cw > 0.0)):
@@ -524,5 +524,5 @@ def film_slots(estimator: Estimator, film: Film) -> np.ndarray:
     """(5,) int32 slot in ``film`` of each class ``estimator`` records, -1 for the others."""
     slots = np.full(N_CLASSES, -1, np.int32)
     for c in estimator.records:
-        slots[CLASS_NAMES.index(c)] = film.slot(c)
+        slots[COMPONENTS.index(c)] = film.slot(c)
     return slots

@@ -16,7 +16,9 @@ CLASS_IG = 2
 CLASS_IS = 3
 CLASS_H = 4
 N_CLASSES = 5
-CLASS_NAMES = ("D", "ID", "IG", "IS", "H")
+# The components' names in class-index order, defined here only.
+COMPONENTS = ("D", "ID", "IG", "IS", "H")
+CLASS_NAMES = COMPONENTS  # the older name, still imported by app/progressive.py
 
 
 @njit(cache=True, inline="always")

@@ -38,10 +38,11 @@ import numpy as np
 
 from . import lobes as L
 from .camera import camera_basis
-from .estimators import COMPONENTS, LOBE_OF_COMPONENT, make_estimator, scene_components
+from .estimators import LOBE_OF_COMPONENT, make_estimator, scene_components
 from .film import Film
 from .gbuffer import GBuffer, render_gbuffer_with
 from .integrator import Integrator, TraceStats
+from .path_classes import COMPONENTS
 from .rng import check_seed, uniform_array
 from .scene import Scene, View
 
