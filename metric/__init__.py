@@ -25,8 +25,8 @@ from .indicators import (
     split_gloss,
 )
 from .model import (
-    COMPONENTS,
     COMPOSITES,
+    INDIRECT_COMPONENTS,
     MetricResult,
     check_indicators,
     estimate_r2,
@@ -44,11 +44,11 @@ from .stability import IndicatorSmoother
 from .validation import validate
 
 __all__ = [
-    "COMPONENTS",
     "COMPOSITES",
     "HResult",
     "Indicators",
     "IndicatorSmoother",
+    "INDIRECT_COMPONENTS",
     "MetricInputError",
     "MetricParams",
     "MetricResult",

@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import MetricInputError, MetricWarning
 from .indicators import Indicators
-from .model import COMPONENTS, estimate_r2
+from .model import INDIRECT_COMPONENTS, estimate_r2
 from .params import C_NAMES, W_NAMES, MetricParams
 
 # Singular values below this times the largest count as zero (rank decisions).
@@ -55,7 +55,7 @@ def parse_composite(name: str) -> tuple[int, int, int] | None:
     upper = [p.upper() for p in parts]
     if upper.count("D") != 1 or len(set(upper)) != len(upper):
         return None
-    return tuple(int(c in upper) for c in COMPONENTS)
+    return tuple(int(c in upper) for c in INDIRECT_COMPONENTS)
 
 
 def is_gold(name: str) -> bool:
@@ -78,7 +78,7 @@ class ViewFit:
         return self.r2 is not None
 
     def as_dict(self) -> dict:
-        out = {"a_i": self.a_i, **{f"a_{c}": float(a) for c, a in zip(COMPONENTS, self.importance)},
+        out = {"a_i": self.a_i, **{f"a_{c}": float(a) for c, a in zip(INDIRECT_COMPONENTS, self.importance)},
                "r2": self.r2, "residual_rms": self.residual_rms, "images": self.images}
         if self.r2 is None:
             out["r2_undefined"] = R2_UNDEFINED
@@ -257,7 +257,7 @@ def fit_importance_model(x, r2, importance, *, where: str = "calibration", r2_fo
         fold_design = lambda i: _eq12_design(x, r2_folds[i])  # noqa: E731
     labels = ["1", "1 - r2", "r2 x_d", "r2 x_hg", "r2 x_lg"]
     fits = []
-    for j, comp in enumerate(COMPONENTS):
+    for j, comp in enumerate(INDIRECT_COMPONENTS):
         fits.append(fit_linear(design, a[:, j], list(W_NAMES), what=f"eq 12 ({comp})", where=where,
                                column_labels=labels, fold_design=fold_design,
                                fold_underdetermined=folds_underdetermined))
@@ -324,7 +324,7 @@ def calibrate(view_scales: dict[str, dict[str, float]], view_indicators: dict[st
     r2_used = r2_hat if r2_for_w == "estimated" else r2_obs
     w_fits = fit_importance_model(x, r2_used, a_obs, where=where, r2_folds=r2_folds,
                                   folds_underdetermined=folds_under)
-    report["eq12"] = {comp: f.as_dict(views) for comp, f in zip(COMPONENTS, w_fits)}
+    report["eq12"] = {comp: f.as_dict(views) for comp, f in zip(INDIRECT_COMPONENTS, w_fits)}
     report["eq12_loo_refits_c"] = r2_folds is not None
     report["r2_for_w"] = r2_for_w
     w = np.array([f.coef for f in w_fits])

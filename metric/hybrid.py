@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .indicators import Indicators
-from .model import COMPONENTS, _gradient_eq12, check_indicators, estimate_r2, evaluate
+from .model import INDIRECT_COMPONENTS, _gradient_eq12, check_indicators, estimate_r2, evaluate
 from .params import MetricParams
 
 # ------------------------------------------------------------------ H importance
@@ -64,7 +64,7 @@ def importances(indicators: Indicators, params: MetricParams) -> dict[str, float
     """``{"ID", "IG", "IS"[, "H"]}``: :func:`metric.evaluate`'s importances, plus H when the
     set has an H row."""
     res = evaluate(indicators, params)
-    out = {c: float(a) for c, a in zip(COMPONENTS, res.importance)}
+    out = {c: float(a) for c, a in zip(INDIRECT_COMPONENTS, res.importance)}
     h = evaluate_h(indicators, params)
     if h is not None:
         out["H"] = h.importance
@@ -75,7 +75,7 @@ def max_gradient(indicators: Indicators, params: MetricParams) -> dict[str, floa
     """Max |d a_j / d x_k| over k (x_d, x_hg, x_lg) per component of the model as used
     (:attr:`MetricResult.gradient`), and ``"unclamped"``: the largest of the analytic gradient."""
     res = evaluate(indicators, params)
-    out = {c: float(np.max(np.abs(g))) for c, g in zip(COMPONENTS, res.gradient)}
+    out = {c: float(np.max(np.abs(g))) for c, g in zip(INDIRECT_COMPONENTS, res.gradient)}
     unclamped = float(np.max(np.abs(res.gradient_unclamped)))
     h = evaluate_h(indicators, params)
     if h is not None:

@@ -15,7 +15,9 @@ from .errors import MetricInputError
 from .indicators import SUM_TOLERANCE, Indicators
 from .params import MetricParams, load_params
 
-COMPONENTS = ("ID", "IG", "IS")
+# The components the metric weighs (it predicts no importance for D, which is always rendered).
+INDIRECT_COMPONENTS = ("ID", "IG", "IS")
+COMPONENTS = INDIRECT_COMPONENTS  # the older name, still imported by app/commands/metric.py
 
 # The paper's stimuli per view (section 4.1): D plus every subset of the
 # indirect components, and gold (all paths).  Inclusion vectors over ID, IG, IS.
@@ -158,11 +160,11 @@ class MetricResult:
 
     def as_dict(self, a_i: float = 0.0) -> dict:
         def by_comp(values):
-            return {c: float(v) for c, v in zip(COMPONENTS, values)}
+            return {c: float(v) for c, v in zip(INDIRECT_COMPONENTS, values)}
 
         def grad(matrix):
             return {c: {"d_x_d": float(g[0]), "d_x_hg": float(g[1]), "d_x_lg": float(g[2])}
-                    for c, g in zip(COMPONENTS, matrix)}
+                    for c, g in zip(INDIRECT_COMPONENTS, matrix)}
 
         return {
             "params": self.params,
@@ -171,7 +173,7 @@ class MetricResult:
             "r2": self.r2,
             "importance_raw": by_comp(self.importance_raw),
             "importance": by_comp(self.importance),
-            "present": {c: bool(p) for c, p in zip(COMPONENTS, self.indicators.present())},
+            "present": {c: bool(p) for c, p in zip(INDIRECT_COMPONENTS, self.indicators.present())},
             "sensitivity": grad(self.gradient),
             "sensitivity_unclamped": grad(self.gradient_unclamped),
             "quality": self.composite_qualities(a_i),
@@ -259,7 +261,7 @@ def evaluate(indicators: Indicators, params) -> MetricResult:
         flags.insert(0, "empty_view")
     importance = np.where(present, np.maximum(raw, 0.0), 0.0)
     gradient = np.where(((raw > 0.0) & present)[:, None], grad_r2_clamped, 0.0)
-    flags += [f"absent:{comp}" for comp, here in zip(COMPONENTS, present) if not here]
-    flags += [f"importance_clamped:{comp}" for comp, a, here in zip(COMPONENTS, raw, present)
+    flags += [f"absent:{comp}" for comp, here in zip(INDIRECT_COMPONENTS, present) if not here]
+    flags += [f"importance_clamped:{comp}" for comp, a, here in zip(INDIRECT_COMPONENTS, raw, present)
               if here and a < 0.0]
     return MetricResult(params.name, indicators, r2_raw, r2, raw, importance, gradient, grad_raw, flags)

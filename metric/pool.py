@@ -28,9 +28,9 @@ from .calibration import fit_view, is_gold, read_indicators_csv
 from .errors import MetricInputError, MetricWarning
 from .files import read_json
 from .indicators import Indicators
-from .model import COMPONENTS
+from .model import INDIRECT_COMPONENTS
 
-COMPONENTS_H = COMPONENTS + ("H",)
+COMPONENTS_H = INDIRECT_COMPONENTS + ("H",)
 POOL_FILES = ("ranks.csv", "indicators.csv", "observations.json")
 _SET_NAME = re.compile(r"^(?P<scene>[^/]+)/(?P<view>[^/]+)/v(?P<variant>\d+)$")
 

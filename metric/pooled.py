@@ -17,7 +17,7 @@ import numpy as np
 from .errors import MetricInputError, MetricWarning
 from .hybrid import max_gradient
 from .indicators import INDICATOR_NAMES
-from .model import COMPONENTS, estimate_r2
+from .model import INDIRECT_COMPONENTS, estimate_r2
 from .params import C_NAMES, W_NAMES, MetricParams
 from .pool import COMPONENTS_H, PoolData, finite_or_none
 from .ridge import (
@@ -73,7 +73,7 @@ def check_design(d: Design, where: str) -> None:
     if n_r2 < live13:
         raise MetricInputError(f"{where}: eq 13 (r2): {n_r2} sets with a defined r2 for {live13} parameters "
                                f"({len(d.names)} sets in all); need at least {live13}")
-    for j, comp in enumerate(COMPONENTS):
+    for j, comp in enumerate(INDIRECT_COMPONENTS):
         mask = d.present[:, j] & np.isfinite(d.a[:, j])
         rows = int(mask.sum())
         # w_1, w_2 and one w_k per indicator that varies over these sets (a constant one gets 0).
@@ -102,7 +102,7 @@ def _fit_report(d: Design, rows: np.ndarray, design: np.ndarray, target: np.ndar
 
 def _curve(curve: list[Loso]) -> list[dict]:
     return [{"lambda": r.lam, "rms": r.rms, "per_scene": dict(r.per_scene),
-             "per_component": {c: r.per_component[c] for c in COMPONENTS}} for r in curve]
+             "per_component": {c: r.per_component[c] for c in INDIRECT_COMPONENTS}} for r in curve]
 
 
 def pooled_calibration(data: PoolData, *, ridge_lambda: float | str = "auto", lambdas=DEFAULT_LAMBDAS,

@@ -12,7 +12,7 @@ import numpy as np
 
 from .equalize import equalise, hue_shift, luminance, summary_contrast
 from .errors import MetricInputError
-from .model import COMPONENTS, COMPOSITES
+from .model import COMPOSITES, INDIRECT_COMPONENTS
 
 # Display: one exposure per set (so the images differ only by their components),
 # placing gold's 99th-percentile luminance at this display value before the sRGB curve.
@@ -26,11 +26,11 @@ def compose(components: dict) -> dict[str, np.ndarray]:
     components : D, ID, IG, IS (H, W, 3) linear radiance, and either gold or H
     (gold = D + ID + IG + IS + H).  A component the scene lacks may be zeros.
     """
-    for name in ("D",) + COMPONENTS:
+    for name in ("D",) + INDIRECT_COMPONENTS:
         if name not in components:
             raise MetricInputError(f"stimuli: missing component image {name}")
     d = np.asarray(components["D"], dtype=np.float64)
-    parts = {c: np.asarray(components[c], dtype=np.float64) for c in COMPONENTS}
+    parts = {c: np.asarray(components[c], dtype=np.float64) for c in INDIRECT_COMPONENTS}
     for name, img in [("D", d), *parts.items()]:
         if img.shape != d.shape or img.ndim != 3 or img.shape[2] != 3:
             raise MetricInputError(f"stimuli: component {name} has shape {img.shape}, expected {d.shape} (H, W, 3)")
@@ -41,7 +41,7 @@ def compose(components: dict) -> dict[str, np.ndarray]:
         if name == "gold":
             continue
         img = d.copy()
-        for comp, on in zip(COMPONENTS, inclusion):
+        for comp, on in zip(INDIRECT_COMPONENTS, inclusion):
             if on:
                 img = img + parts[comp]
         out[name] = img
@@ -64,12 +64,13 @@ def build_stimuli(components: dict, albedo, *, equalise_contrast: bool = True,
     albedo = np.asarray(albedo, dtype=np.float64)
     if albedo.shape != images["gold"].shape:
         raise MetricInputError(f"stimuli: albedo has shape {albedo.shape}, expected {images['gold'].shape}")
-    indirect = sum(np.asarray(components[c], dtype=np.float64) for c in COMPONENTS)
+    indirect = sum(np.asarray(components[c], dtype=np.float64) for c in INDIRECT_COMPONENTS)
     ambient = hue_shift(albedo, indirect) if shift_hue else albedo
     target = summary_contrast(images["gold"])
     result, entries = {}, {}
     for name, img in images.items():
-        entry = {"inclusion": dict(zip(COMPONENTS, COMPOSITES[name])), "contrast_before": summary_contrast(img)}
+        entry = {"inclusion": dict(zip(INDIRECT_COMPONENTS, COMPOSITES[name])),
+                 "contrast_before": summary_contrast(img)}
         if name == "gold" or not equalise_contrast:
             result[name] = img
             entry.update(albedo_scale=0.0, contrast_after=entry["contrast_before"], reached=True)

@@ -37,7 +37,7 @@ import numpy as np
 
 from .calibration import is_gold, parse_composite
 from .errors import MetricInputError
-from .model import COMPONENTS, evaluate
+from .model import INDIRECT_COMPONENTS, evaluate
 from .params import MetricParams, load_params
 from .hybrid import importances, max_gradient
 from .pool import COMPONENTS_H, PoolData
@@ -82,9 +82,9 @@ def predicted_q(imp: dict[str, float], images) -> np.ndarray:
     for image in images:
         inc = parse_composite(image)
         if inc is None:  # gold (validated by the caller)
-            q = sum(imp[c] for c in COMPONENTS) + imp.get("H", 0.0)
+            q = sum(imp[c] for c in INDIRECT_COMPONENTS) + imp.get("H", 0.0)
         else:
-            q = sum(a * imp[c] for a, c in zip(inc, COMPONENTS))
+            q = sum(a * imp[c] for a, c in zip(inc, INDIRECT_COMPONENTS))
         out.append(q)
     return _round_q(np.array(out, dtype=np.float64))
 
