@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .colour import LUMINANCE_709
 from .errors import MetricInputError
-from .indicators import LUMINANCE_709
 
 # Binary search: stop when the bracket is this small relative to its upper end.
 SEARCH_RTOL = 1e-7

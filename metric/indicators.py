@@ -28,9 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .colour import LUMINANCE_709
 from .errors import MetricInputError
-
-LUMINANCE_709 = np.array([0.2126, 0.7152, 0.0722])
 
 # Paper 5.4: high gloss = Ward alpha <= 0.05 or Phong exponent >= 320; GGX by analogy with Ward.
 HIGH_GLOSS_MAX_ALPHA = 0.05

@@ -18,12 +18,13 @@ Conventions (binding for the integrator):
 """
 from numba import njit
 
+from metric.colour import LUMINANCE_709
+
 from . import lobes as L
 from .bsdfs import ggx, lambert, phong, specular, ward
 
-LUM_R = 0.2126
-LUM_G = 0.7152
-LUM_B = 0.0722
+# As plain floats: numba compiles module-level floats into the kernels as constants.
+LUM_R, LUM_G, LUM_B = (float(c) for c in LUMINANCE_709)
 
 
 @njit(cache=True)

@@ -26,13 +26,14 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from metric.colour import LUMINANCE_709
+
 from . import env_kernels as K
 from .errors import SceneError
 from .scene import MAX_RADIANCE
 
 DEFAULT_ZENITH = 1.0
 DEFAULT_GROUND = 0.25
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 # Bounds of the environment's share of next-event estimation when triangles emit too. The power
 # estimate ignores occlusion, so a sky seen only through a room's window (the kitchen's) is
 # overestimated: the triangles, which the scene's author placed, keep at least half.
@@ -123,12 +124,12 @@ class Environment:
     def integral_luminance(self) -> float:
         """Integral of the luminance over the sphere of directions (sr)."""
         if self.kind == "constant":
-            return 4.0 * math.pi * float(self.radiance @ LUMINANCE)
+            return 4.0 * math.pi * float(self.radiance @ LUMINANCE_709)
         if self.kind == "sky":
-            return 2.0 * math.pi * float((self.zenith + self.ground) @ LUMINANCE)
+            return 2.0 * math.pi * float((self.zenith + self.ground) @ LUMINANCE_709)
         h, w = self.texels.shape[:2]
         theta = (np.arange(h) + 0.5) / h * math.pi
-        lum = np.clip(self.texels @ LUMINANCE, 0.0, None)
+        lum = np.clip(self.texels @ LUMINANCE_709, 0.0, None)
         return float((lum.sum(axis=1) * np.sin(theta)).sum() * (2.0 * math.pi / w) * (math.pi / h))
 
     def radiance_of(self, directions: np.ndarray) -> np.ndarray:
@@ -160,7 +161,7 @@ class Environment:
     # ---------------------------------------------------------------- kernels
     def sampling_weights(self) -> np.ndarray:
         """(h, w) weights of the map's piecewise-constant sampling distribution."""
-        lum = np.clip(self.texels @ LUMINANCE, 0.0, None)
+        lum = np.clip(self.texels @ LUMINANCE_709, 0.0, None)
         h, w = lum.shape
         # Brightest of the 3 x 3 neighbourhood (wrapping in u, clamped in v): the bilinear lookup
         # spreads a texel's light half a texel into its neighbours, which must have density too.

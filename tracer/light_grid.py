@@ -23,8 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from metric.colour import LUMINANCE_709
+
 from . import lobes as L
-from .bsdf import LUM_B, LUM_G, LUM_R
 
 MAX_GROUPS = 32
 MAX_CELLS_PER_AXIS = 16
@@ -147,7 +148,6 @@ def _pilot(scene, groups, group_start, group_tri, group_cdf, lo, inv, dims, seed
     p = _uniform_on_triangles(scene.tri_vertices[t], rng)
     ng = scene.tri_geo_normal[t]
     cell = _cells(p, lo, inv, dims)
-    lum = np.array([LUM_R, LUM_G, LUM_B])
     sums = np.zeros((n_cells, n_groups))
     eps = scene.epsilon
     for g in range(n_groups):
@@ -167,7 +167,7 @@ def _pilot(scene, groups, group_start, group_tri, group_cdf, lo, inv, dims, seed
             two = scene.materials[mat, L.TWO_SIDED_EMIT] > 0.5
             cos_l = np.where(two, np.abs(cos_l), cos_l)
             cos_r = np.einsum("ij,ij->i", ng, w)
-            emit = scene.materials[mat, L.EMIT:L.EMIT + 3] @ lum
+            emit = scene.materials[mat, L.EMIT:L.EMIT + 3] @ LUMINANCE_709
             value = np.where(ok & (cos_l > 0), emit * np.abs(cos_r) * cos_l / np.maximum(d2, 1e-300) / pdf_tri, 0.0)
             test = value > 0
             if test.any():

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from metric.colour import LUMINANCE_709
+
 from . import lobes as L
 from .errors import SceneError
 
@@ -271,7 +273,7 @@ class Scene:
             tx = self.textures
             emit = emit * triangle_texture_means(tx.data, tx.offset, tx.width, tx.height, tex, self.tri_uvs,
                                                  candidates.astype(np.int64), 4, 64)
-        lum = emit @ np.array([0.2126, 0.7152, 0.0722])
+        lum = emit @ LUMINANCE_709
         sides = np.where(self.materials[self.tri_material[candidates], L.TWO_SIDED_EMIT] > 0.5, 2.0, 1.0)
         power = lum * self.tri_area[candidates] * sides
         keep = power > 0
