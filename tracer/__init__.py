@@ -8,20 +8,15 @@ Notebook use::
 """
 import os
 
-# numba's OpenMP workers spin after each parallel kernel and steal the cores
-# from any other threads (embreex's thread pool in the wavefront fallback, the
-# viewer's); passive waiting doubled throughput when Embree ran on that pool
-# (`pic speed`, cornell 256x256: 0.51 -> 0.91 M paths/s for the full tracer).
-# The megakernel runs one parallel region per batch; there active and passive
-# waiting measured alike within this machine's noise (0.9-1.5 M paths/s either way).
-# It must be set before the OpenMP runtime starts, i.e. before the first kernel.
-# Passive workers sleep at the end of every parallel kernel, though, and on these virtual
-# CPUs one that has slept for 10 ms or more takes 4-6 ms to wake (a parallel launch after
-# 1-5 ms idle: 10-80 us), which the progressive session paid on most frames: it runs the
-# metric, the allocation and its snapshot between kernels.  So with Embree called from the
-# kernels (nothing else then needs the cores between them) libgomp's workers first spin for
-# about 50 ms (GOMP_SPINCOUNT iterations, which override PASSIVE's zero).  A 30 fps cornell
-# 256x256 session reached 1.02-1.28 times the samples in 6 s; `pic render` measured alike.
+# numba's OpenMP workers spin after each parallel kernel and take the cores from any other
+# threads (embreex's thread pool in the wavefront fallback, the viewer's), so they wait
+# passively.  It must be set before the OpenMP runtime starts, i.e. before the first kernel.
+# Passive workers sleep at the end of every parallel kernel, though, and waking them costs
+# milliseconds on these virtual CPUs, which the progressive session would pay on most frames:
+# it runs the metric, the allocation and its snapshot between kernels.  So with Embree called
+# from the kernels (nothing else then needs the cores between them) libgomp's workers first
+# spin for some tens of milliseconds (GOMP_SPINCOUNT iterations, which override PASSIVE's zero).
+# docs/speed.md, section 6, has the measurements.
 if "OMP_WAIT_POLICY" not in os.environ and os.environ.get("PIC_EMBREE", "native") != "embreex":
     os.environ.setdefault("GOMP_SPINCOUNT", "3000000")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

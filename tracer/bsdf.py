@@ -14,7 +14,7 @@ Conventions (binding for the integrator):
 * A smooth dielectric is not flipped: wo.z < 0 arrives from inside.
 * ``bsdf_sample`` returns the lobe-only estimator f_l cos / (p_l pdf_l), so
   that E[weight * 1(lobe == l)] is the lobe-l integral, which is what routing
-  a path by the sampled lobe requires (DESIGN.md section 3).
+  a path by the sampled lobe requires (docs/design.md, section 1).
 """
 from numba import njit
 

@@ -9,12 +9,11 @@ worker), and the integrator to its wavefront loop.  Inputs are C-contiguous floa
 outputs are written into caller-owned arrays, so a wavefront loop allocates nothing per
 bounce.
 
-Triangle test: Embree's default one, as Mitsuba 3 builds its Embree scenes, not its
-watertight ``robust`` mode (1.25-1.35x the raw query rate, about 1.1x a whole render).  The
-two differ only for rays through a shared edge or vertex, or hitting coplanar overlapping
-triangles at the same distance: on the rays of the shipped scenes' paths, no hit turned into
-a miss or back, under 2e-4 of the closest hits changed triangle (all at the same distance)
-and under 2e-5 of the shadow rays changed answer (``tests/test_bvh_robust.py``).
+Triangle test: Embree's default one, as Mitsuba 3 builds its Embree scenes, not its slower
+watertight ``robust`` mode (docs/speed.md, section 4).  The two differ only for rays through
+a shared edge or vertex, or hitting coplanar overlapping triangles at the same distance;
+``tests/test_bvh_robust.py`` bounds how often they differ on the rays of the shipped scenes'
+paths.
 ``PIC_EMBREE_ROBUST=1`` selects the watertight test (for both the native and the embreex
 queries, so the two stay bit-identical either way).
 """

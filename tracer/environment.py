@@ -1,4 +1,4 @@
-"""The environment: the radiance of rays that leave the scene (DESIGN.md section 4, "Lights").
+"""The environment: the radiance of rays that leave the scene (docs/design.md, section 2, "Lights").
 
 Three kinds, one :class:`Environment`:
 
@@ -36,7 +36,8 @@ DEFAULT_ZENITH = 1.0
 DEFAULT_GROUND = 0.25
 # Bounds of the environment's share of next-event estimation when triangles emit too. The power
 # estimate ignores occlusion, so a sky seen only through a room's window (the kitchen's) is
-# overestimated: the triangles, which the scene's author placed, keep at least half.
+# overestimated: the triangles, which the scene's author placed, keep most of it (at least
+# 1 - MAX_SELECT), and BSDF sampling (MIS) finds a broad sky well on its own.
 MIN_SELECT, MAX_SELECT = 0.02, 0.1
 ENV_MAP_SUFFIXES = (".hdr", ".pic", ".exr")
 
@@ -227,12 +228,9 @@ def selection_probability(env: Environment, triangle_power: float, radius: float
 
     By estimated power: a triangle emits pi L A (one side), the environment pi r^2 times the
     integral of its luminance over the sphere (the flux through the scene's bounding sphere of
-    radius r); clamped to [0.02, 0.1] when both kinds of light exist.  The estimate ignores
-    occlusion, so a sky seen through a window is overestimated: measured on kitchen (full
-    tracer, 128x128, 4 s, HDR-FLIP), an environment share of 0.5 gave 0.160 on view 2 and 0.19
-    on view 3, 0.1 gave 0.134 and 0.151, and 0.05 gave 0.138.  BSDF sampling (MIS) finds a
-    broad sky well on its own.  Any positive split is
-    unbiased; MIS uses the same one.
+    radius r); clamped to [MIN_SELECT, MAX_SELECT] when both kinds of light exist, because the
+    estimate ignores occlusion (see there).  Any positive split is unbiased; MIS uses the same
+    one.
     """
     if env.is_black:
         return 0.0

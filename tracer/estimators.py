@@ -1,4 +1,4 @@
-"""The component estimators (DESIGN.md section 3) and which of them a scene needs."""
+"""The component estimators (docs/design.md, section 2) and which of them a scene needs."""
 from __future__ import annotations
 
 from dataclasses import dataclass

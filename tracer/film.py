@@ -11,8 +11,8 @@ estimated without bias by (S2 - Q2 m^2) / (Q1^2 - Q2); with every w = 1 these ar
 usual sample mean and s^2 / n.
 
 That estimate assumes independent samples.  A stratified (Sobol) pixel's samples are not:
-their sample variance overstates the variance of their mean (four times for D on
-cornell-glossy at 16 spp).  A *replicated* film (``Film.empty(..., replicated=pixels)``)
+their sample variance overstates the variance of their mean (docs/design.md, section 2, "The
+variance of a stratified pixel").  A *replicated* film (``Film.empty(..., replicated=pixels)``)
 therefore also keeps, at the given pixels, the sums of replicate 0 (R1 = sum of w x,
 W0 = sum of w over the samples with even sample numbers; ``tracer.rng.replicate_samples``
 gives the two replicates independent scrambles, the integrator applies it to these

@@ -1,4 +1,5 @@
-"""The wavefront loop: runs one estimator over a list of (pixel, sample) paths.
+"""The integrator: runs one estimator over a list of (pixel, sample) paths, path by path in
+the megakernel or a stage at a time in the wavefront loop.
 
 Buffers are allocated once per batch size and reused, so a progressive
 session can call :meth:`Integrator.trace` every frame without allocating.
@@ -30,11 +31,8 @@ PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (th
 LOOPS = ("megakernel", "wavefront")
 SAMPLERS = ("sobol", "independent")
 # Path vertices whose light and BSDF samples come from the stratified sampler; deeper ones
-# hash independent numbers.  Measured, relMSE x spp at 64 spp for 1 / 2 / 3 vertices
-# (independent sampler in brackets): cornell 0.130 / 0.128 / 0.127 (0.256), cornell-glossy
-# 1.68 / 1.65 / 1.63 (2.06); 128x128 kitchen 2.19 / 2.29 and office 0.732 / 0.735 for 1 / 2
-# (2.39, 0.832); time per path +5 / 6 / 12 % on cornell, +6 / 9 / 13 % on cornell-glossy
-# (one thread, medians of 11): 1 is as efficient as 2 and cheaper.
+# hash independent numbers.  Stratifying a second or third vertex too lowered the error less
+# than it added to the time per path (docs/design.md, section 2, "The sampler").
 SOBOL_VERTICES = 1
 # Indirect bounces a path may take.  The kernels count vertices in int32; beyond a few thousand
 # bounces Russian roulette has ended all but a vanishing share of paths in any scene.
@@ -148,7 +146,7 @@ class ClassCounts:
 
 
 class Integrator:
-    """Wavefront path tracer over one scene.
+    """Path tracer over one scene.
 
     max_bounces : indirect bounces (Cycles' convention: at most 1 + max_bounces
     scattering vertices; Mitsuba's max_depth = max_bounces + 2).

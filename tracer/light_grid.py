@@ -1,19 +1,19 @@
 """Spatial light selection: a grid over the scene whose cells know which lights reach them.
 
 The scene-wide light pmf (half by power, half uniform) spends most next-event samples of a
-room on its brightest emitter even where that emitter is hidden: in the kitchen the sun
-outside the window gets 56 % of the samples and lights under 1 % of what the camera sees.
+room on its brightest emitter even where that emitter is hidden, as the kitchen's sun outside
+the window is from most of the room (docs/design.md, section 2, "Spatial light selection").
 Here the emitters are put in groups (one per lamp: a connected piece of emissive surface),
 a pilot pass estimates at points spread over the surfaces how much unoccluded light each
 group sends into each grid cell, and next-event estimation at a point picks a group from
 its cell's pmf, then a triangle of that group by the scene-wide pmf restricted to it:
 
     p(tri | cell) = q_cell(group(tri)) * p_scene(tri) / p_scene(group(tri)),
-    q_cell(g) = 1/2 p_scene(g) + 1/2 L_cell(g) / sum_g' L_cell(g').
+    q_cell(g) = d p_scene(g) + (1 - d) L_cell(g) / sum_g' L_cell(g'),   d = DEFENSIVE.
 
-The defensive half keeps every light that the scene pmf can pick pickable everywhere, so
-the estimator stays unbiased whatever the pilot saw (and at most doubles the variance
-where the pilot is wrong); MIS weights of BSDF-sampled hits on an emitter use the pmf of
+The defensive share d keeps every light that the scene pmf can pick pickable everywhere, so
+the estimator stays unbiased whatever the pilot saw (and the variance grows at most 1 / d
+times where the pilot is wrong); MIS weights of BSDF-sampled hits on an emitter use the pmf of
 the cell of the vertex that sampled the direction, so both strategies agree on it.
 A scene with one group gets no grid (``LightGrid.on`` False): nothing changes for it.
 """

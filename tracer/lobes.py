@@ -1,8 +1,8 @@
 """Lobe flags and the packed material table shared by every kernel.
 
-A material is a sum of lobes (DESIGN.md section 4): Lambertian ``rho_d``, one
-glossy lobe ``rho_g`` (Ward, modified Phong or GGX) and one ideal-specular lobe
-``rho_s`` (mirror or smooth dielectric), plus emission.  Kernels read materials
+A material is a sum of lobes (assets/README.md, "Scene file (TOML)"): Lambertian
+``rho_d``, one glossy lobe ``rho_g`` (Ward, modified Phong or GGX) and one ideal-specular
+lobe ``rho_s`` (mirror or smooth dielectric), plus emission.  Kernels read materials
 from one float64 array ``materials`` of shape (n_materials, N_COLS); the column
 offsets below are module constants, which numba folds in at compile time.
 

@@ -72,11 +72,12 @@ def trace_paths(
     with throughput weight[i] and leaves its class sums in acc[i]; while work item ``c``
     follows it, its state, ray and hit live in slot ``c * SLOT_STRIDE`` of the other arrays
     (``chunks * SLOT_STRIDE`` long), which therefore stay in the core's cache (a batch's worth
-    of per-path state is some 50 MB, and writing it cost 2-3 % of the loop); the stride keeps
-    the slots of work items that run at once on other threads on other cache lines.  The kernel makes each path's
-    key and camera ray (the same as ``camera.generate_camera_rays``).  primary_given : path i instead starts from camera ray
-    src[i] of ``p_*`` and its hit (shared by several estimators: not traced or counted again),
-    for pixel[src[i]] and sample[src[i]], with its own key (``stream``).
+    of per-path state is far larger, and writing it slowed the loop); the stride keeps the
+    slots of work items that run at once on other threads on other cache lines.  The kernel
+    makes each path's key and camera ray (the same as ``camera.generate_camera_rays``).
+    primary_given : path i instead starts from camera ray src[i] of ``p_*`` and its hit
+    (shared by several estimators: not traced or counted again), for pixel[src[i]] and
+    sample[src[i]], with its own key (``stream``).
     rayhits : ``embree_native.rayhit_buffers(chunks)``.
     counts : (chunks, 4, 5) int64, zeroed, one row block per work item (item c takes the
     contiguous paths r n / chunks .. (r + 1) n / chunks - 1, r = ``spread_chunk(c, chunks)``);
@@ -84,9 +85,9 @@ def trace_paths(
     """
     for c in prange(counts.shape[0]):
         # numba types c as int64 when it types this function and as uint64 in the parallel
-        # loop it then builds, and compiled _trace_chunk (the shading inlined) for each: half
-        # of a cold render's first compile.  uint64 is what ran; it keeps the slot indices
-        # unsigned (no negative-index wraparound).
+        # loop it then builds, and compiled _trace_chunk (the shading inlined) for each, twice
+        # the compile.  uint64 is what ran; it keeps the slot indices unsigned (no
+        # negative-index wraparound).
         _trace_chunk(np.uint64(c), rtc_scene, rayhits, counts, primary_given, ray_o32, ray_d32,
                      (cam_eye, cam_fwd, cam_right, cam_up, cam_width, cam_height, pixel, sample, seed, stream),
                      (src, p_o32, p_d32, p_d64, p_t, p_prim, p_u, p_v),

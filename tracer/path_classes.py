@@ -1,7 +1,7 @@
 """Path classes: the light-transport components a path's contributions belong to.
 
 Classes are indices 0..4: D (direct, including emission seen directly), ID, IG, IS, H
-(hybrid), as docs/design.md defines them.  A path carries ``label``, the class of the
+(hybrid), as docs/design.md, section 1, defines them.  A path carries ``label``, the class of the
 contributions made at its current vertex, i.e. the class of its eye-side lobes: D at the
 visible point, then the class of the first sampled lobe, becoming H in ``pure``
 classification as soon as a different lobe is sampled (in ``first-lobe`` it never changes).

@@ -3,7 +3,7 @@
 Three ways to spend the samples (``estimators``):
 
 * ``separate`` (the default of :func:`render`): each component gets its own estimator and
-  sample budget (DESIGN.md section 3): D from the direct estimator, ID / IG / IS from the
+  sample budget (docs/design.md, section 2): D from the direct estimator, ID / IG / IS from the
   dedicated lobe-restricted estimators, H from the full path tracer that routes every
   contribution to its class (its other classes are kept too, for the consistency tests).
   The estimators are independent, which the decomposition tests need.
@@ -66,8 +66,8 @@ class RenderResult:
     @property
     def gbuffer(self) -> GBuffer:
         """The view's G-buffer.  A ``shared`` render does not need one to trace, so it renders
-        it only when first read (a camera-ray pass, 3-5 ms at 256x256, that a progressive loop of
-        renders would pay at every pass)."""
+        it only when first read (a camera-ray pass that a progressive loop of renders would
+        otherwise pay at every pass)."""
         if callable(self.gbuffer_source):
             self.gbuffer_source = self.gbuffer_source()
         return self.gbuffer_source
@@ -153,7 +153,7 @@ def dedicated_pixels(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) ->
 
 def _qualified(gbuffer: GBuffer, material_lobes: np.ndarray, lobe: int) -> np.ndarray:
     has = (gbuffer.lobe_mask(material_lobes) & lobe) != 0
-    from scipy.ndimage import maximum_filter  # here: scipy.ndimage costs 0.2 s to import
+    from scipy.ndimage import maximum_filter  # here: slow to import, and only this mask needs it
 
     return maximum_filter(has, size=3, mode="nearest").ravel()
 
@@ -426,9 +426,9 @@ def render(scene: Scene, view: str | View | None = None, *, spp: int | dict = DE
     replicated : every pixel's samples alternate between two independent replicates, so that
       ``mean_variance`` is unbiased with the stratified sampler too (``tracer.film``; one
       degree of freedom per pixel, for sums over many pixels; each replicate is stratified
-      over half the samples, which costs 9-11 % relative MSE on the test boxes).  Without
-      it the variance is the sample variance, an overestimate with ``sobol``.  Not with
-      ``shared-primary``.
+      over half the samples, which costs some relative MSE: docs/design.md, section 2, "The
+      variance of a stratified pixel").  Without it the variance is the sample variance, an
+      overestimate with ``sobol``.  Not with ``shared-primary``.
     Compilation of the kernels (first use in a process) is done before any timing starts and
     reported as ``RenderResult.warmup_seconds``.
     """

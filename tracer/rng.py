@@ -54,8 +54,8 @@ _HIGH40 = np.uint64(0xFFFFFFFFFF000000)
 _M32 = np.uint64(0xFFFFFFFF)
 # Shift counts and masks of the kernels as uint64 constants.  Written inline as np.uint64(n),
 # each is a call in numba's IR, and numba copies an inlined function's IR into the caller at
-# every call site: the sampler's draws were a third of the megakernel's IR (cold compile of
-# pic render 48.5 -> 44.6 s).
+# every call site, so the sampler's draws made much of the megakernel's IR and of its cold
+# compile (docs/speed.md, section 7).
 _U1 = np.uint64(1)
 _U2 = np.uint64(2)
 _U4 = np.uint64(4)
@@ -252,8 +252,8 @@ def sample_1d(key, dim):
     return (np.float64(_reverse32(_lk_hash(i, s1))) + _HALF) * _INV_2_32
 
 
-# Not inline="always" (LLVM inlines it all the same): numba's IR inlining copied its 330
-# statements into the megakernel at each of five draws, 5.6 s of a cold compile.
+# Not inline="always" (LLVM inlines it all the same): numba's IR inlining copied its statements
+# into the megakernel at each of its five draws, which lengthened a cold compile.
 @njit(cache=True)
 def sample_2d(key, dim):
     """A point in (0, 1)^2 for dimensions ``dim``, ``dim + 1``: the first two Sobol

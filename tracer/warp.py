@@ -28,7 +28,7 @@ _COS_C = tuple((-1.0) ** k / math.factorial(2 * k) for k in range(1, 9))
 def sincos_quarter(a):
     """(sin a, cos a) for |a| <= pi/4, as polynomials.  The concentric map needs no wider
     range, and inline the two short sums cost less than libm's sincos, a call across which
-    every live register of the shading is spilled (5 % of the megakernel's time in perf)."""
+    every live register of the shading is spilled (docs/speed.md, section 4)."""
     a2 = a * a
     s = _SIN_C[6]
     s = _SIN_C[5] + a2 * s

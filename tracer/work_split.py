@@ -3,9 +3,9 @@
 numba's parallel loop (OpenMP layer, static schedule) gives each thread one contiguous block of
 the loop's work items.  Where work items take contiguous ranges of a batch in order, each thread
 then gets one part of it, one part of the image, whose paths may be longer or shorter than the
-other's (the two halves of a 512x512 cornell batch differ by 16 % in rays), and one thread waits
-for the other.  ``spread_chunk`` gives work item ``c`` the range whose index is ``c`` with its
-bits reversed, so that each thread's ranges lie spread over the whole batch.
+other's (docs/speed.md, section 4), and one thread waits for the other.  ``spread_chunk``
+gives work item ``c`` the range whose index is ``c`` with its bits reversed, so that each
+thread's ranges lie spread over the whole batch.
 """
 from numba import njit
 

@@ -327,7 +327,7 @@ _OBJ_STUB_MTL = "__pic_materials__.mtl"
 def _obj_text(text: str) -> str:
     """OBJ text as trimesh's reader needs it: one space after each keyword (it looks for
     "\\nv ", "\\nf ", "usemtl "), comments dropped. Both only where the file needs it, found by
-    plain substring searches (a regex over a 50 MB file costs a second)."""
+    plain substring searches (a regex over a large file is slow)."""
     if "\t" in text or "\n " in text or "  " in text:
         text = re.sub(r"(?m)^[ \t]*(\S+)[ \t]+", r"\1 ", text)
     at = text.find("#")
