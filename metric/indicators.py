@@ -9,8 +9,8 @@ when already scalar), where the glossy lobe's reflectance sits in ``rho_hg`` or
 Colour handling: every indicator works on the Rec. 709 luminance of the RGB
 reflectance (``LUMINANCE_709``; pass ``colour_weights`` to use, say, the
 channel mean instead).  Luminance is linear, so for eq 5 the pixel sums are taken
-in RGB first and weighted afterwards, which is what makes a 512x512 view cost
-well under a millisecond.
+in RGB first and weighted afterwards: one matrix-vector product over the pixels per
+frame (``pic metric --bench`` times it).
 
 Pixels count with weight ``weights`` (default 1), times ``mask`` (default:
 every pixel).  A G-buffer's ``material_id >= 0`` is the natural mask: rays that
@@ -79,7 +79,7 @@ class Indicators(NamedTuple):
         """(ID, IG, IS): which indirect components the view can have at all.
 
         ID needs a diffuse lobe at the visible point, IG a glossy one (high or low
-        gloss), IS a specular one (DESIGN.md section 3: a pixel whose visible
+        gloss), IS a specular one (docs/design.md, section 1: a pixel whose visible
         material lacks the lobe contributes exactly zero to that component).
         """
         d, hg, lg, s = self.lobes_present()

@@ -220,7 +220,7 @@ def check_indicators(indicators: Indicators, where: str = "indicators") -> np.nd
 
 
 def evaluate(indicators: Indicators, params) -> MetricResult:
-    """Eqs 12-13 (or 11) for one view, with the stability rules of DESIGN.md section 5.
+    """Eqs 12-13 (or 11) for one view, with the stability rules of metric/README.md ("Stability").
 
     The indicators must lie on the simplex (:func:`check_indicators`).  r2 is
     clamped to [0, 1] before it enters eq 12; importances are clamped at >= 0.

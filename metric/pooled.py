@@ -237,9 +237,7 @@ def _h_report(d: Design, at: Loso, has_h: bool) -> dict:
     h = d.a[d.present[:, 3] & np.isfinite(d.a[:, 3]), 3]
     t_test = None
     if h.size > 1 and np.std(h) > 0:
-        from scipy import (
-            stats,  # here: importing scipy.stats costs ~0.5 s at `import metric`
-        )
+        from scipy import stats  # here: slow to import, and `import metric` should stay quick
 
         t, p = stats.ttest_1samp(h, 0.0)
         t_test = {"t": finite_or_none(t), "p": finite_or_none(p), "sets": int(h.size)}

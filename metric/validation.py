@@ -1,5 +1,5 @@
-"""Validation of the metric on held-out scenes (issue 9): does the predicted quality order the
-images as the observer does?
+"""Validation of the metric on held-out scenes: does the predicted quality order the images as
+the observer does?
 
 For every image set, with its whole scene held out of the pooled fit
 (:mod:`metric.pooled`; lambda chosen by leave-one-scene-out on the remaining
@@ -58,7 +58,7 @@ def rank_correlation(predicted, observed) -> float | None:
         return None
     if np.ptp(p) == 0.0 or np.ptp(o) == 0.0:
         return None
-    from scipy import stats  # here: importing scipy.stats costs ~0.5 s at `import metric`
+    from scipy import stats  # here: slow to import, and `import metric` should stay quick
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -156,7 +156,8 @@ def validate(data: PoolData, *, ridge_lambda: float | str = "auto", lambdas=DEFA
              r2_for_w: str = "estimated", where: str | None = None) -> dict:
     """Held-out-scene validation of the pooled fit against each scene's paper set (see the
     module docstring).  Returns a JSON-ready dict (no NaN): per set, per shipped view
-    (variant 0), per scene, overall, and the goals of issue 9 with whether each is met."""
+    (variant 0), per scene, overall, and the validation goals (metric/README.md, "Validation")
+    with whether each is met."""
     where = where or data.source or "pool"
     if not data.sets:
         raise MetricInputError(f"{where}: no image sets")
