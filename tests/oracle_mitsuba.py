@@ -1,4 +1,4 @@
-"""Independent oracle: the same scene rendered by Mitsuba 3 (DESIGN.md section 3).
+"""Independent oracle: the same scene rendered by Mitsuba 3 (docs/design.md, section 1).
 
 The conversion lives in :mod:`app.mitsuba_scene` (``pic speed --compare mitsuba`` uses it
 too); its docstring states the conventions that make the two renderers compute the same

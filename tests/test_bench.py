@@ -115,8 +115,8 @@ def _finished_bars(stderr: str) -> list[str]:
 
 
 def test_bench_progress_is_one_wall_time_bar_per_stage_without_warnings(tmp_path, cache, capsys, monkeypatch):
-    # Issue 25: one bar counted budget seconds over the whole run (0 % while the reference
-    # rendered), and rounded increments ran past its total (TqdmWarning: clamping frac).
+    # The defect guarded against: one bar counted budget seconds over the whole run (0 % while
+    # the reference rendered), and rounded increments ran past its total (TqdmWarning: clamping frac).
     import warnings
 
     from tqdm import TqdmWarning

@@ -1,4 +1,6 @@
-"""Issue 6's new-user defects of `pic render` and the CLI (items 1, 2, 7, 8, 10, 11, 12, 15, 16)."""
+"""Defects a new user met in `pic render` and the CLI, one section each: --out never loses data,
+re-running the obvious command, --component, the output checked before any work, memory, flags
+applied or refused, compile time apart, one documented spp default, small things."""
 import importlib
 import json
 import os
@@ -21,7 +23,7 @@ def one_line_error(capsys) -> str:
     return err
 
 
-# ------------------------------------------------------------------ 1. --out never loses data
+# ------------------------------------------------------------------ --out never loses data
 def test_out_refuses_a_folder_pic_did_not_write(tmp_path, capsys):
     precious = tmp_path / "precious"
     precious.mkdir()
@@ -64,7 +66,7 @@ def test_output_folders_follow_the_umask(tmp_path):
         assert stat.S_IMODE(d.stat().st_mode) == 0o755, d
 
 
-# ------------------------------------------------------------------ 2. re-running the obvious command
+# ------------------------------------------------------------------ re-running the obvious command
 def test_rerunning_with_out_named_like_the_scene_works(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     for _ in range(2):
@@ -79,7 +81,7 @@ def test_a_directory_is_never_a_scene(tmp_path, capsys):
     assert "is a directory, not a scene" in one_line_error(capsys)
 
 
-# ------------------------------------------------------------------ 7. --component writes what was rendered
+# ------------------------------------------------------------------ --component writes what was rendered
 def test_component_d_writes_only_d(tmp_path):
     out = tmp_path / "o"
     assert main(["render", "--scene", "cornell-glossy", "--component", "D", "--out", str(out), *FAST]) == 0
@@ -105,7 +107,7 @@ def test_component_partly_absent_renders_the_rest_with_a_note(tmp_path, capsys):
     assert sorted(p.stem for p in out.glob("*.exr")) == ["ID"]
 
 
-# ------------------------------------------------------------------ 8. output checked before any work
+# ------------------------------------------------------------------ output checked before any work
 @pytest.mark.parametrize("target", ["/proc/pic-cannot-write-here", "/sys/pic-cannot-write-here"])
 def test_unwritable_out_fails_before_rendering(target, capsys, monkeypatch):
     render_module = importlib.import_module("tracer.render")  # tracer.render is the function
@@ -124,7 +126,7 @@ def test_out_dot_is_refused(tmp_path, monkeypatch, capsys):
     assert "current directory" in one_line_error(capsys)
 
 
-# ------------------------------------------------------------------ 10. memory
+# ------------------------------------------------------------------ memory
 def test_resolution_limits_name_the_limit_and_the_estimate(tmp_path, capsys, monkeypatch):
     assert main(["render", "--scene", "cornell", "--res", "20000x20000", "--out", str(tmp_path / "o"),
                  "--quiet"]) == 2
@@ -149,7 +151,7 @@ def test_memory_estimate_grows_with_pixels_and_films():
     assert estimate_memory(8192, 8192, ("D", "ID", "IG", "IS", "H")) > 40e9
 
 
-# ------------------------------------------------------------------ 11. flags are applied or refused
+# ------------------------------------------------------------------ flags are applied or refused
 def test_camera_flags_override_the_named_view(tmp_path):
     base, fov = tmp_path / "base", tmp_path / "fov"
     assert main(["render", "--scene", "cornell", "--out", str(base), *FAST]) == 0
@@ -182,7 +184,7 @@ def test_repeated_spp_flags_merge_and_conflicts_are_refused(tmp_path, capsys):
         one_line_error(capsys)
 
 
-# ------------------------------------------------------------------ 12. compile time apart
+# ------------------------------------------------------------------ compile time apart
 def test_summary_keeps_warmup_out_of_the_estimator_figures(tmp_path):
     out = tmp_path / "o"
     assert main(["render", "--scene", "cornell", "--out", str(out), *FAST]) == 0
@@ -191,7 +193,7 @@ def test_summary_keeps_warmup_out_of_the_estimator_figures(tmp_path):
     assert s["seconds"] >= sum(e["seconds"] for e in s["estimators"].values()) * 0.5
 
 
-# ------------------------------------------------------------------ 15, 16. small things
+# ------------------------------------------------------------------ small things
 def test_summary_names_the_materials_and_what_full_serves(tmp_path):
     out = tmp_path / "o"
     assert main(["render", "--scene", "cornell-glossy", "--out", str(out), *FAST]) == 0
@@ -216,7 +218,7 @@ def test_version_scenes_and_defaults_in_help(capsys):
     assert "[default: 0]" in capsys.readouterr().out  # --seed
 
 
-# ------------------------------------------------------------------ 14. one documented spp default
+# ------------------------------------------------------------------ one documented spp default
 def test_spp_dict_gives_every_left_out_component_the_default():
     from tracer import load_scene
     from tracer.render import DEFAULT_SPP, render

@@ -1,4 +1,4 @@
-"""Issue 25: --seed and --max-bounces take the range the tracer really handles, with one check
+"""--seed and --max-bounces take the range the tracer really handles, with one check
 per flag across every subcommand that has it, and the Python API raises a clear ValueError."""
 import numpy as np
 import pytest

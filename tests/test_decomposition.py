@@ -1,4 +1,4 @@
-"""The decomposition on cornell-glossy (DESIGN.md section 3).
+"""The decomposition on cornell-glossy (docs/design.md, section 1).
 
 Each dedicated estimator must agree in expectation with the full tracer's
 routed class, and D + ID + IG + IS + H with the full tracer's total.  The test

@@ -1,4 +1,4 @@
-"""Constant and sky environments as lights (issue 11 item 2): next-event estimation with MIS,
+"""Constant and sky environments as lights: next-event estimation with MIS,
 the default sky of a scene without lights, and the --env flags."""
 import json
 

@@ -1,4 +1,4 @@
-"""Equirectangular environment maps (issue 11 item 3): reading (.hdr, .exr), the sampling
+"""Equirectangular environment maps: reading (.hdr, .exr), the sampling
 distribution (chi-square, the pdf's integral), image-based lighting against analytic answers,
 the decomposition under a map, degenerate maps and bad input."""
 import json

@@ -1,4 +1,4 @@
-"""Automatic framing (issue 11 item 1): a scene without views gets the view ``auto``."""
+"""Automatic framing: a scene without views gets the view ``auto``."""
 import argparse
 import json
 
@@ -152,7 +152,7 @@ def write_animal(path, head: str):
 
 @pytest.mark.parametrize("head", ["+x", "-x", "+z", "-z"])
 def test_an_elongated_obj_is_framed_from_the_end_its_head_is_at(tmp_path, head):
-    # Issue 25: a loaded bare model (the cow) was framed from behind it.
+    # The defect guarded against: a loaded bare model (the cow) was framed from behind it.
     from tracer.framing import front_direction
 
     obj = tmp_path / "animal.obj"

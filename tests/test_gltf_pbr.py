@@ -1,4 +1,4 @@
-"""glTF metallic-roughness and emission textures applied per texel (issue 6, item 3).
+"""glTF metallic-roughness and emission textures applied per texel.
 
 The files are written by hand (tests/gltf_writer.py): JSON, a binary buffer and PNG data URIs.
 """

@@ -1,4 +1,4 @@
-"""A hostile-input corpus (issue 25): malformed and extreme scene files, generated here at test
+"""A hostile-input corpus: malformed and extreme scene files, generated here at test
 time, each run through ``tracer.load_scene`` and then ``tracer.render`` in both sampling modes.
 
 Every case declares its outcome: a :class:`SceneError` whose message is one line naming the file,
@@ -288,7 +288,7 @@ def test_a_valid_extreme_scene_renders_finite_images(corpus, case, estimators):
 
 
 def test_the_corpus_covers_h_with_an_absent_component(corpus):
-    """The shared mode's crash (issue 25) struck scenes with H and not all of ID, IG, IS."""
+    """The shared mode's former crash struck scenes with H and not all of ID, IG, IS."""
     from tracer.estimators import scene_components
 
     for name in ("ggx-alpha-1", "phong-n-0", "dielectric-ior-1e8", "mtl-ns-1e308", "gltf-textured-metallic-roughness"):

@@ -1,4 +1,7 @@
-"""Skipping of absent components and the stiff / extreme cases of DESIGN.md section 8."""
+"""Skipping of absent components, and the stiff and extreme cases: near-delta lobes and grazing
+views, mirrors facing each other, a tiny bright light, a black scene and a view of nothing, bad
+geometry and reflectances, float64 accumulation over millions of samples, non-finite samples.
+Each gets a clear error or a defined result, never NaN."""
 import numpy as np
 import pytest
 

@@ -117,7 +117,7 @@ def test_white_furnace_glossy_albedo_one_does_not_gain_energy(glossy, kw):
 
 def test_emitter_seen_directly_and_through_a_mirror():
     """Camera looks at a mirror that faces an emitter: the reflection L S E has one scattering
-    vertex, so by DESIGN.md section 3 it is direct light: D = rho_s * Le exactly, IS = 0."""
+    vertex, so it is direct light (docs/design.md, section 1): D = rho_s * Le exactly, IS = 0."""
     le = np.array([2.0, 1.0, 0.5])
     mats = [material(rho_s=(0.8, 0.8, 0.8), specular=L.MIRROR), material(emit=le)]
     # Mirror in the plane z = 0 facing +z; an emitter quad at z = 2 facing -z.

@@ -1,4 +1,4 @@
-"""Spatial light selection (``tracer.light_grid``, issue 10): per-cell light pmfs learned from
+"""Spatial light selection (``tracer.light_grid``): per-cell light pmfs learned from
 a pilot pass.  Any positive pmf with matching MIS densities is unbiased, so renders with and
 without the grid must agree within their measured standard errors; where a bright lamp is
 hidden (the kitchen's sun) the grid must lower the variance of direct light.

@@ -1,4 +1,4 @@
-"""Issue 6 item 13: metric inputs that gave silent nonsense (a single ranking, SS_tot = 0,
+"""Metric inputs that once gave silent nonsense (a single ranking, SS_tot = 0,
 leave-one-out with c fitted on the held-out view, non-finite flags, indicators off the
 simplex, transposed masks)."""
 import json

@@ -1,4 +1,4 @@
-"""Issue 6 item 8 (metric-side commands): every output path is checked before any work, with
+"""The metric-side commands' outputs: every output path is checked before any work, with
 one line and exit 2; pic never replaces what it did not write (without --force)."""
 import importlib
 import json

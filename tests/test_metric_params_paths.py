@@ -1,4 +1,4 @@
-"""Issue 6 item 9: a --params path resolves against the working directory; a path written in
+"""A --params path resolves against the working directory; a path written in
 a scene file against the scene file's folder."""
 import json
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Pooled calibration (issue 9): eq 4 with H per set, ridge fits of eqs 13 and 12 over scenes,
+"""Pooled calibration: eq 4 with H per set, ridge fits of eqs 13 and 12 over scenes,
 leave-one-scene-out, the H row of a parameter set, and `pic calibrate --pool`."""
 import json
 import warnings

@@ -1,5 +1,5 @@
-"""The shipped pooled set is what its committed observations give, and it meets issue 9's
-goals on them with every scene held out (metric/README.md, Validation)."""
+"""The shipped pooled set is what its committed observations give, and it meets the validation
+goals on them with every scene held out (metric/README.md, "Validation")."""
 from pathlib import Path
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Issue 6 item 5: a component whose lobe no visible pixel has gets importance 0, and a
+"""A component whose lobe no visible pixel has gets importance 0, and a
 clamped importance counts as extrapolation."""
 import numpy as np
 import pytest
@@ -15,7 +15,7 @@ def diffuse_only_gbuffer(h=4, w=5):
 
 
 def test_diffuse_only_view_gives_ig_and_is_no_importance():
-    # The Cornell box of the issue: x_d = 1, office set.  Eq 12 says IG 21.65, IS 6.64 there.
+    # The diffuse-only Cornell box: x_d = 1, office set.  Eq 12 says IG 21.65, IS 6.64 there.
     x = gbuffer_indicators(diffuse_only_gbuffer())
     assert x.as_array().tolist() == [1.0, 0.0, 0.0, 0.0]
     assert x.lobes == (True, False, False, False) and x.present() == (True, False, False)

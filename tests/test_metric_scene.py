@@ -112,7 +112,7 @@ def test_pic_calibrate_from_scene_indicators(capsys, tmp_path):
 
 
 def test_pic_metric_cornell_gives_no_importance_to_absent_components(capsys):
-    # Issue 6 item 5: no glossy or specular material anywhere; eq 12 said IG 21.65, IS 6.64.
+    # Cornell: no glossy or specular material anywhere; eq 12 said IG 21.65, IS 6.64.
     assert main(["metric", "--scene", "cornell", "--res", "16x16", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     (entry,) = doc["views"].values()

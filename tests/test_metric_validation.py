@@ -1,4 +1,4 @@
-"""Held-out-scene validation (issue 9): rank correlation of predicted Q with the observer's order."""
+"""Held-out-scene validation: rank correlation of predicted Q with the observer's order."""
 import json
 import math
 

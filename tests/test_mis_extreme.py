@@ -1,4 +1,4 @@
-"""MIS weights at extreme densities (issue 6, item 14): no inf / inf = NaN, in the helper and in shade()."""
+"""MIS weights at extreme densities: no inf / inf = NaN, in the helper and in shade()."""
 import math
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""MTL -> lobes (issue 6, item 6): Blender's reading of Blender-written files, the classic reading
+"""MTL -> lobes: Blender's reading of Blender-written files, the classic reading
 of others, one common energy-conservation factor, warnings for dissolve and map options."""
 import logging
 

@@ -1,4 +1,4 @@
-"""OBJ through trimesh (issue 11 item 4): geometry, normals and uvs from trimesh's reader, the MTL
+"""OBJ through trimesh: geometry, normals and uvs from trimesh's reader, the MTL
 fields from trimesh's MTL reader, mapped to lobes by the project's own mtl_material."""
 import logging
 

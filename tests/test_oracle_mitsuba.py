@@ -1,4 +1,4 @@
-"""Independent oracle: our gold image against Mitsuba 3 on the same scenes (DESIGN.md section 3).
+"""Independent oracle: our gold image against Mitsuba 3 on the same scenes (docs/design.md, section 1).
 
 Both renderers integrate the same thing (see ``oracle_mitsuba`` for the
 conventions), so their means may differ by noise only.  The statistic, per

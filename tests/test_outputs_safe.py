@@ -1,4 +1,4 @@
-"""Issue 25: outputs never lose a user's file.  Re-rendering into a folder pic wrote replaces
+"""Outputs never lose a user's file.  Re-rendering into a folder pic wrote replaces
 only pic's files; an input inside the output folder is refused; a folder holding a file that
 merely has the marker's name is not pic's; SIGTERM and SIGKILL leave no staging behind."""
 import json

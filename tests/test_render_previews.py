@@ -1,4 +1,4 @@
-"""Issue 25: pic render's per-component PNGs share gold's exposure (for comparison), so IG and
+"""pic render's per-component PNGs share gold's exposure (for comparison), so IG and
 IS look black to a newcomer; each component also gets a preview exposed on its own."""
 import json
 

@@ -459,7 +459,7 @@ def test_obj_mtl_mapping(tmp_path, caplog):
     Image.fromarray(np.array([[[255, 0, 0], [0, 255, 0]]], np.uint8)).save(tmp_path / "t.png")
     with caplog.at_level(logging.WARNING, logger="tracer.scene"):
         scene = load_scene(tmp_path / "m.obj")
-    assert list(scene.views) == ["auto"] and scene.metric_params == "office" and scene.name == "m"  # issue 11
+    assert list(scene.views) == ["auto"] and scene.metric_params == "office" and scene.name == "m"
     np.testing.assert_array_equal(scene.environment, 0)
     with pytest.raises(SceneError, match="no view named"):
         scene.view("main")
@@ -492,7 +492,7 @@ def test_obj_mtl_mapping(tmp_path, caplog):
     # Per-corner normals and uvs from the file; the quad is fan-triangulated.
     assert scene.triangle_count == 9
     np.testing.assert_allclose(scene.tri_normals[0], [[0, 0, 1], [0, 0, 1], [0, 0.6, 0.8]])
-    # trimesh triangulates the quad (0, 1, 2), (2, 3, 0) (issue 11: the OBJ reader is trimesh's)
+    # trimesh triangulates the quad (0, 1, 2), (2, 3, 0) (the OBJ reader is trimesh's)
     np.testing.assert_array_equal(scene.tri_uvs[1], [[1, 1], [0, 1], [0, 0]])
     np.testing.assert_array_equal(scene.tri_uvs[3], 0)  # no vt
     np.testing.assert_allclose(scene.tri_normals[3], [[0, 0, 1]] * 3)  # no vn: the face normal
@@ -536,7 +536,7 @@ def test_obj_non_finite_vertex_raises_naming_the_mesh(tmp_path):
 
 
 def test_obj_bad_face_index_and_bad_number(tmp_path):
-    """One line naming the file (issue 11: trimesh reads the OBJ, so no line numbers)."""
+    """One line naming the file (trimesh reads the OBJ, so no line numbers)."""
     (tmp_path / "a.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
     with pytest.raises(SceneError, match=r"a.obj: cannot read OBJ: a face refers to a missing vertex"):
         load_scene(tmp_path / "a.obj")

@@ -1,4 +1,4 @@
-"""Issue 25: the session under misuse.  An invalid view is refused when it is set and the
+"""The session under misuse.  An invalid view is refused when it is set and the
 session keeps its view and its tracer; a failed change leaves the session as it was; start()
 and stop() from many threads never run two tracers on one session."""
 import random

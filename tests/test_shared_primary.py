@@ -1,4 +1,4 @@
-"""Primary-hit sharing (``render(estimators="shared-primary")``, issue 10).
+"""Primary-hit sharing (``render(estimators="shared-primary")``).
 
 D and the dedicated ID/IG/IS estimators (and the full tracer for H) share one camera ray and
 first hit per pixel sample; beyond it every estimator draws its own random numbers.  The

@@ -22,5 +22,5 @@ def test_shipped_scene_renders_every_view(name):
         assert (r.gbuffer.material_id >= 0).mean() > 0.9  # views look at the scene, not out of it
 
 
-def test_shipped_scenes_include_the_four_of_the_issue():
+def test_shipped_scenes_include_the_boxes_the_office_and_the_kitchen():
     assert {"cornell", "cornell-glossy", "office", "kitchen"} <= set(list_scenes())

@@ -1,4 +1,4 @@
-"""Skipping pixels for the dedicated estimators must never bias them (issue 6, item 4).
+"""Skipping pixels for the dedicated estimators must never bias them.
 
 A glossy strip 0.3 px tall lies between the pixel centres of two rows: no G-buffer
 ray sees it, so no pixel qualifies for the dedicated IG estimator by its centre.  The

@@ -107,7 +107,7 @@ def test_framing_view_of_a_mesh_without_views():
     assert scene_size(scene) == pytest.approx(float(np.linalg.norm(hi - lo)))
 
 
-# ---------------------------------------------------------------- the orbit camera (issue 25)
+# ---------------------------------------------------------------- the orbit camera
 
 MODEL_VIEW = View("auto", np.array([2.0, 1.5, 4.0]), np.array([0.2, 0.4, -0.3]), np.array([0.0, 1.0, 0.0]), 40.0,
                   64, 48)

@@ -91,7 +91,7 @@ def test_quality_mode_ends_a_scripted_run_when_converged(gl_display, tmp_path):
 
 
 def test_a_window_destroyed_from_outside_writes_the_record_and_exits_cleanly(gl_display, tmp_path):
-    # Issue 25: `xdotool windowclose` ended the viewer with an X error (BadWindow/BadDrawable),
+    # The defect guarded against: `xdotool windowclose` ended the viewer with an X error (BadWindow/BadDrawable),
     # exit status 1, and the --record CSV was lost.
     import shutil
     import time

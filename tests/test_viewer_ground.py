@@ -1,4 +1,4 @@
-"""The ground plane `pic view` puts under a bare model (app/viewer/ground.py, issue 25): where
+"""The ground plane `pic view` puts under a bare model (app/viewer/ground.py): where
 it lies, and that the model casts a shadow on it under the default sky."""
 import numpy as np
 import pytest

@@ -169,7 +169,7 @@ def _numbers_after(text: str, label: str) -> dict[str, float]:
 
 
 def test_the_quality_readout_is_consistent_when_only_d_has_converged():
-    # Issue 25: "predicted Q 0 of 1.39 (quality fraction 0.260)" for seconds after a change. Both
+    # The readout once said "predicted Q 0 of 1.39 (quality fraction 0.260)" for seconds after a change. Both
     # come from one convergence dict: the fraction weighs D..H by the display weights, eq 14's Q
     # only ID, IG and IS, whose convergence stays 0 until most pixels hold two samples of them.
     # The readout shows the convergence each number is made of, so each follows from the others.
@@ -201,7 +201,7 @@ def test_the_quality_readout_is_consistent_when_only_d_has_converged():
 
 
 def test_screenshots_go_to_the_users_pictures_or_data_folder_not_the_working_directory(tmp_path, monkeypatch):
-    # Issue 25: P wrote screenshots/ into the working directory (inside a clone, not ignored).
+    # The defect guarded against: P wrote screenshots/ into the working directory (inside a clone, not ignored).
     import argparse
 
     from app.commands import view as view_command

@@ -3,7 +3,8 @@ refinement restarts, screenshots with pixel checks of the image and the pie char
 minimise, failing and quick scene loads, tracer failure, closing.
 
 Input is driven through imgui's glfw callbacks (``imgui.backends.glfw_*_callback``), which
-update imgui and chain to the viewer's own callbacks, as real events would (STACK-NOTES).
+update imgui and chain to the viewer's own callbacks, as real events would (imgui calls the
+callbacks an app set with ``glfw.set_*_callback`` before ``glfw_init_for_opengl``).
 Renders are 64x64 to keep the tests quick on two cores.
 """
 from __future__ import annotations
@@ -442,7 +443,7 @@ def test_a_current_headless_egl_context_does_not_break_the_window(gl_context, gl
         assert gl_context.error == "GL_NO_ERROR"
 
 
-# ---------------------------------------------------------------- issue 25: a new user's session
+# ---------------------------------------------------------------- a new user's session
 
 def _runs(values) -> list[int]:
     """Lengths of the runs of equal consecutive entries."""
@@ -591,8 +592,8 @@ def _slow_first_run(monkeypatch, seconds: float):
 
 def test_the_start_shows_its_stages_and_seconds_while_the_window_keeps_drawing(gl_display, office, tmp_path,
                                                                                monkeypatch):
-    # Issue 25: "starting the tracer (the first run compiles kernels)" with no progress for the
-    # whole compile. The compile runs in a helper process; a sleeping one stands in for it.
+    # The defect guarded against: "starting the tracer (the first run compiles kernels)" with no
+    # progress for the whole compile. The compile runs in a helper process; a sleeping one stands in for it.
     import re
 
     _slow_first_run(monkeypatch, 2.5)
@@ -636,7 +637,7 @@ def test_closing_while_the_kernels_compile_ends_the_helper_process(gl_display, o
 
 
 def test_a_bare_model_stands_on_a_ground_plane_and_the_camera_orbits_it(gl_display, tmp_path):
-    # Issue 25: a loaded bare model floated with no ground, and only the fly camera existed.
+    # The defect guarded against: a loaded bare model floated with no ground, and only the fly camera existed.
     import glfw
 
     from app.viewer import record, ui

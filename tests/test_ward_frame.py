@@ -1,4 +1,4 @@
-"""The tangent of anisotropic lobes (issue 6, item 14): dp/du of the triangle, else a world axis.
+"""The tangent of anisotropic lobes: dp/du of the triangle, else a world axis.
 
 The brushing direction of an anisotropic Ward lobe must keep its angle to a cylinder's axis
 all the way round, in the G-buffer and in the shading kernel alike.
