@@ -12,15 +12,9 @@ import pytest
 from app.cli import main
 from app.imageio import read_exr
 from app.outputs import MARKER
+from cli_checks import one_line_error
 
 FAST = ["--spp", "1", "--res", "8x8", "--quiet"]
-
-
-def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in err
-    return err
 
 
 # ------------------------------------------------------------------ --out never loses data

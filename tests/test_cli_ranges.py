@@ -7,15 +7,9 @@ from app.cli import UsageError, build_parser, main
 from tracer import load_scene, render
 from tracer.integrator import MAX_BOUNCES, Integrator
 from tracer.rng import MAX_SEED
+from cli_checks import one_line_error
 
 HUGE = str(2**80)
-
-
-def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in err
-    return err
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from metric import load_params
 from metric.model import COMPOSITES, estimate_r2, importance_eq12
 from test_metric_calibration import TRUE_C, TRUE_W, view_scale_values
 from test_metric_scaling import thurstone_ranks
+from cli_checks import pic_refuses
 
 NAMES = list(COMPOSITES)
 
@@ -16,15 +17,6 @@ NAMES = list(COMPOSITES)
 def run_json(capsys, argv):
     assert main(argv) == 0
     return json.loads(capsys.readouterr().out)
-
-
-def assert_user_error(capsys, argv, *fragments):
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
-    return err
 
 
 def test_metric_from_given_indicators(capsys):
@@ -42,13 +34,13 @@ def test_metric_from_given_indicators(capsys):
 
 
 def test_metric_bad_input(capsys, tmp_path):
-    assert_user_error(capsys, ["metric", "--x-d", "0.9", "--x-hg", "0.2", "--x-lg", "0.1"], "exceeds 1")
-    assert_user_error(capsys, ["metric", "--x-d", "0.9"], "--x-hg")
-    assert_user_error(capsys, ["metric", "--x-d", "0.5", "--x-hg", "0", "--x-lg", "0", "--params", "attic"],
+    pic_refuses(capsys, ["metric", "--x-d", "0.9", "--x-hg", "0.2", "--x-lg", "0.1"], "exceeds 1")
+    pic_refuses(capsys, ["metric", "--x-d", "0.9"], "--x-hg")
+    pic_refuses(capsys, ["metric", "--x-d", "0.5", "--x-hg", "0", "--x-lg", "0", "--params", "attic"],
                       "no parameter set named 'attic'")
     bad = tmp_path / "p.toml"
     bad.write_text('name = "p"\n[r2]\nc_1 = 1\n')
-    assert_user_error(capsys, ["metric", "--x-d", "0.5", "--x-hg", "0", "--x-lg", "0", "--params", str(bad)],
+    pic_refuses(capsys, ["metric", "--x-d", "0.5", "--x-hg", "0", "--x-lg", "0", "--params", str(bad)],
                       "p.toml", "r2.c_d")
 
 
@@ -120,29 +112,29 @@ def test_calibrate_singular_design_warns(capsys, tmp_path):
 
 def test_calibrate_and_scale_bad_input(capsys, tmp_path):
     ranks_csv, ind_csv, _, _ = write_experiment(tmp_path, 3, 20, seed=2)
-    assert_user_error(capsys, ["calibrate", "--ranks", str(ranks_csv), "--indicators", str(ind_csv),
+    pic_refuses(capsys, ["calibrate", "--ranks", str(ranks_csv), "--indicators", str(ind_csv),
                                "--out", str(tmp_path / "f.toml")], "3 views for 4 parameters")
     dup = tmp_path / "dup.csv"
     dup.write_text("subject,set,image,rank\na,v0,D,1\na,v0,D+ID,2\na,v0,D,3\n")
-    assert_user_error(capsys, ["scale", "--ranks", str(dup)], "dup.csv", "row 4", "ranks image 'D' twice")
+    pic_refuses(capsys, ["scale", "--ranks", str(dup)], "dup.csv", "row 4", "ranks image 'D' twice")
     malformed = tmp_path / "bad.csv"
     malformed.write_text("subject,set,image\na,v0,D\n")
-    assert_user_error(capsys, ["scale", "--ranks", str(malformed)], "bad.csv", "row 1", "rank")
+    pic_refuses(capsys, ["scale", "--ranks", str(malformed)], "bad.csv", "row 1", "rank")
     unknown = tmp_path / "unknown.csv"
     unknown.write_text("subject,set,image,rank\n" + "".join(
         f"{subject},v0,{n},{k + 1}\n" for subject in "ab" for k, n in enumerate(NAMES[:-1] + ["silver"])))
-    assert_user_error(capsys, ["calibrate", "--ranks", str(unknown), "--indicators", str(ind_csv),
+    pic_refuses(capsys, ["calibrate", "--ranks", str(unknown), "--indicators", str(ind_csv),
                                "--out", str(tmp_path / "f.toml")], "unknown.csv", "unknown item 'silver'")
     missing_view = tmp_path / "ind2.csv"
     missing_view.write_text("view,x_d,x_hg,x_lg\nv0,0.5,0.2,0.2\n")
-    assert_user_error(capsys, ["calibrate", "--ranks", str(ranks_csv), "--indicators", str(missing_view),
+    pic_refuses(capsys, ["calibrate", "--ranks", str(ranks_csv), "--indicators", str(missing_view),
                                "--out", str(tmp_path / "f.toml")], "ind2.csv", "no indicators for view 'v1'")
     bad_ind = tmp_path / "ind3.csv"
     bad_ind.write_text("view,x_d,x_hg,x_lg\nv0,0.5,0.6,0.2\n")
-    assert_user_error(capsys, ["calibrate", "--ranks", str(ranks_csv), "--indicators", str(bad_ind),
+    pic_refuses(capsys, ["calibrate", "--ranks", str(ranks_csv), "--indicators", str(bad_ind),
                                "--out", str(tmp_path / "f.toml")], "ind3.csv", "row 2", "exceeds 1")
     matrix = tmp_path / "m.csv"
     matrix.write_text("a,b\n0.5,1\n0,0.5\n")
-    assert_user_error(capsys, ["scale", "--matrix", str(matrix)], "m.csv", "--judgements")
+    pic_refuses(capsys, ["scale", "--matrix", str(matrix)], "m.csv", "--judgements")
     doc = run_json(capsys, ["scale", "--matrix", str(matrix), "--judgements", "10"])
     assert np.isfinite(doc["sets"]["m"]["scale"]["b"])

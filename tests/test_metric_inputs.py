@@ -13,17 +13,9 @@ from metric.indicators import SUM_TOLERANCE, lobe_counts, pixel_reflectivities
 from metric.model import COMPOSITES, estimate_r2, importance_eq12
 from metric.scaling import counts_from_rank_matrix, counts_from_rankings, read_matrix_csv, scale
 from test_metric_calibration import TRUE_C, TRUE_W, synthetic_views, view_scale_values
+from cli_checks import pic_refuses
 
 NAMES = list(COMPOSITES)
-
-
-def one_error_line(capsys, argv, *fragments):
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
-    return err
 
 
 # --- one judgement per pair -------------------------------------------------------------
@@ -56,8 +48,8 @@ def test_cli_refuses_a_single_subject(capsys, tmp_path):
     ranks.write_text("subject,set,image,rank\n" + "".join(f"s1,v0,{n},{k + 1}\n" for k, n in enumerate(NAMES)))
     ind = tmp_path / "ind.csv"
     ind.write_text("view,x_d,x_hg,x_lg\nv0,0.5,0.2,0.2\n")
-    one_error_line(capsys, ["scale", "--ranks", str(ranks)], "one.csv", "'v0'", "judged only once")
-    one_error_line(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(ind), "--c", "office",
+    pic_refuses(capsys, ["scale", "--ranks", str(ranks)], "one.csv", "'v0'", "judged only once")
+    pic_refuses(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(ind), "--c", "office",
                             "--out", str(tmp_path / "fit.toml")], "one.csv", "judged only once")
     assert not (tmp_path / "fit.toml").exists()
 
@@ -109,7 +101,7 @@ def test_cli_reports_undefined_r2(capsys, tmp_path):
     ind_csv.write_text("view,x_d,x_hg,x_lg,x_s\n" + "".join(
         f"{v},{x.x_d!r},{x.x_hg!r},{x.x_lg!r},{x.x_s!r}\n" for v, x in ind.items()))
     base = ["calibrate", "--scale", str(scale_json), "--indicators", str(ind_csv)]
-    one_error_line(capsys, base + ["--out", str(tmp_path / "a.toml")], "'v2'", "undefined", "--exclude v2")
+    pic_refuses(capsys, base + ["--out", str(tmp_path / "a.toml")], "'v2'", "undefined", "--exclude v2")
     report_path = tmp_path / "report.json"
     assert main(base + ["--c", "office", "--out", str(tmp_path / "b.toml"), "--report", str(report_path)]) == 0
     captured = capsys.readouterr()
@@ -182,7 +174,7 @@ def test_non_finite_float_flags_are_refused(capsys, flag, value):
     argv = {"--x-d": "0.8", "--x-hg": "0", "--x-lg": "0.2"}
     argv[flag] = value
     flat = ["metric", "--json"] + [f"{k}={v}" for k, v in argv.items()]
-    one_error_line(capsys, flat, flag, "finite")
+    pic_refuses(capsys, flat, flag, "finite")
 
 
 # --- indicators off the simplex, masks --------------------------------------------------

@@ -12,22 +12,9 @@ from app.outputs import MARKER, SIGNATURE
 from metric import load_params
 from metric.calibration import read_indicators_csv
 from test_metric_cli import write_experiment
+from cli_checks import file_tree, pic_refuses
 
 UNWRITABLE_DIR = "/proc/pic-no-such-dir"  # not writable even by root
-
-
-def one_error_line(capsys, argv, *fragments):
-    assert main(argv) == 2
-    captured = capsys.readouterr()
-    err = captured.err.strip()
-    assert len(err.splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
-    return err
-
-
-def snapshot(folder):
-    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture
@@ -57,21 +44,21 @@ def test_stimuli_leaves_a_foreign_directory_alone(capsys, tmp_path, no_rendering
     precious = tmp_path / "precious"
     precious.mkdir()
     (precious / "thesis.txt").write_text("x")
-    before = snapshot(tmp_path)
-    one_error_line(capsys, stimuli(precious), "--out", "precious", "not written by pic", "--force")
-    assert snapshot(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["precious"]
+    before = file_tree(tmp_path)
+    pic_refuses(capsys, stimuli(precious), "--out", "precious", "not written by pic", "--force")
+    assert file_tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["precious"]
 
 
 def test_stimuli_refuses_a_file_the_current_directory_and_unwritable_places(capsys, tmp_path, monkeypatch,
                                                                               no_rendering):
     afile = tmp_path / "afile"
     afile.write_text("keep")
-    one_error_line(capsys, stimuli(afile), "afile", "is a file")
+    pic_refuses(capsys, stimuli(afile), "afile", "is a file")
     assert afile.read_text() == "keep" and sorted(os.listdir(tmp_path)) == ["afile"]
     monkeypatch.chdir(tmp_path)
-    one_error_line(capsys, stimuli("."), "current directory")
-    one_error_line(capsys, stimuli(f"{UNWRITABLE_DIR}/stim"), "--out", "cannot write there")
-    one_error_line(capsys, stimuli("/sys/pic-stim"), "--out", "cannot write there")
+    pic_refuses(capsys, stimuli("."), "current directory")
+    pic_refuses(capsys, stimuli(f"{UNWRITABLE_DIR}/stim"), "--out", "cannot write there")
+    pic_refuses(capsys, stimuli("/sys/pic-stim"), "--out", "cannot write there")
 
 
 def test_stimuli_replaces_its_own_output_and_force_replaces_a_foreign_one(capsys, tmp_path):
@@ -100,14 +87,14 @@ def test_scale_checks_out_before_reading(capsys, tmp_path, experiment, monkeypat
     ranks, _ = experiment
     missing = tmp_path / "missing.csv"
     # The output is checked first: the error names --out, not the missing input.
-    one_error_line(capsys, ["scale", "--ranks", str(missing), "--out", f"{UNWRITABLE_DIR}/s.json"],
+    pic_refuses(capsys, ["scale", "--ranks", str(missing), "--out", f"{UNWRITABLE_DIR}/s.json"],
                    "--out", "cannot write there")
-    one_error_line(capsys, ["scale", "--ranks", str(ranks), "--out", "/sys/pic-s.json"], "cannot write there")
+    pic_refuses(capsys, ["scale", "--ranks", str(ranks), "--out", "/sys/pic-s.json"], "cannot write there")
     monkeypatch.chdir(tmp_path)
-    one_error_line(capsys, ["scale", "--ranks", str(ranks), "--out", "."], "--out .", "is a directory")
+    pic_refuses(capsys, ["scale", "--ranks", str(ranks), "--out", "."], "--out .", "is a directory")
     mine = tmp_path / "mine.json"
     mine.write_text('{"my": "data"}')
-    one_error_line(capsys, ["scale", "--ranks", str(ranks), "--out", str(mine)], "not written by pic", "--force")
+    pic_refuses(capsys, ["scale", "--ranks", str(ranks), "--out", str(mine)], "not written by pic", "--force")
     assert mine.read_text() == '{"my": "data"}'
     assert main(["scale", "--ranks", str(ranks), "--out", str(mine), "--force"]) == 0
     doc = json.loads(mine.read_text())
@@ -116,9 +103,9 @@ def test_scale_checks_out_before_reading(capsys, tmp_path, experiment, monkeypat
 
 
 def test_scale_inputs_that_are_directories_or_missing(capsys, tmp_path):
-    one_error_line(capsys, ["scale", "--ranks", str(tmp_path)], str(tmp_path), "is a directory")
-    one_error_line(capsys, ["scale", "--matrix", str(tmp_path)], "is a directory")
-    one_error_line(capsys, ["scale", "--ranks", str(tmp_path / "none.csv")], "none.csv", "no such file")
+    pic_refuses(capsys, ["scale", "--ranks", str(tmp_path)], str(tmp_path), "is a directory")
+    pic_refuses(capsys, ["scale", "--matrix", str(tmp_path)], "is a directory")
+    pic_refuses(capsys, ["scale", "--ranks", str(tmp_path / "none.csv")], "none.csv", "no such file")
 
 
 # --- pic calibrate ---------------------------------------------------------------------------
@@ -127,18 +114,18 @@ def test_calibrate_checks_out_and_report_before_any_work(capsys, tmp_path, exper
     ranks, ind = experiment
     missing = str(tmp_path / "missing.csv")
     base = ["calibrate", "--ranks", missing, "--indicators", str(ind)]
-    one_error_line(capsys, base + ["--out", f"{UNWRITABLE_DIR}/fit.toml"], "--out", "cannot write there")
-    one_error_line(capsys, base + ["--out", str(tmp_path / "fit.json")], "--out", "should end in .toml")
-    one_error_line(capsys, base + ["--out", str(tmp_path / "fit.toml"), "--report", "/sys/pic-r.json"],
+    pic_refuses(capsys, base + ["--out", f"{UNWRITABLE_DIR}/fit.toml"], "--out", "cannot write there")
+    pic_refuses(capsys, base + ["--out", str(tmp_path / "fit.json")], "--out", "should end in .toml")
+    pic_refuses(capsys, base + ["--out", str(tmp_path / "fit.toml"), "--report", "/sys/pic-r.json"],
                    "--report", "cannot write there")
-    one_error_line(capsys, base + ["--out", str(tmp_path / "f.toml"), "--report", str(tmp_path / "f.toml")],
+    pic_refuses(capsys, base + ["--out", str(tmp_path / "f.toml"), "--report", str(tmp_path / "f.toml")],
                    "--report", "same file as --out")
-    one_error_line(capsys, base + ["--out", str(tmp_path), "--report", str(tmp_path / "r.json")], "--out")
-    one_error_line(capsys, base + ["--out", str(tmp_path / "fit.toml"), "--report", str(tmp_path)],
+    pic_refuses(capsys, base + ["--out", str(tmp_path), "--report", str(tmp_path / "r.json")], "--out")
+    pic_refuses(capsys, base + ["--out", str(tmp_path / "fit.toml"), "--report", str(tmp_path)],
                    "--report", "is a directory")
     mine = tmp_path / "mine.toml"
     mine.write_text("# my notes\n")
-    one_error_line(capsys, base + ["--out", str(mine)], "not written by pic")
+    pic_refuses(capsys, base + ["--out", str(mine)], "not written by pic")
     assert mine.read_text() == "# my notes\n"
     assert not (tmp_path / "fit.toml").exists()
 
@@ -159,13 +146,13 @@ def test_calibrate_writes_signed_files_that_read_back(capsys, tmp_path, experime
 def test_calibrate_inputs_that_are_directories(capsys, tmp_path, experiment):
     ranks, ind = experiment
     out = str(tmp_path / "fit.toml")
-    one_error_line(capsys, ["calibrate", "--ranks", str(tmp_path), "--indicators", str(ind), "--out", out],
+    pic_refuses(capsys, ["calibrate", "--ranks", str(tmp_path), "--indicators", str(ind), "--out", out],
                    "is a directory")
-    one_error_line(capsys, ["calibrate", "--scale", str(tmp_path), "--indicators", str(ind), "--out", out],
+    pic_refuses(capsys, ["calibrate", "--scale", str(tmp_path), "--indicators", str(ind), "--out", out],
                    "is a directory")
-    one_error_line(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(tmp_path), "--out", out],
+    pic_refuses(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(tmp_path), "--out", out],
                    "is a directory")
-    one_error_line(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(ind), "--c",
+    pic_refuses(capsys, ["calibrate", "--ranks", str(ranks), "--indicators", str(ind), "--c",
                             str(tmp_path) + "/", "--out", out], "is a directory")
 
 
@@ -174,14 +161,14 @@ def test_calibrate_inputs_that_are_directories(capsys, tmp_path, experiment):
 def test_metric_indicators_csv_is_checked_before_the_scene_is_loaded(capsys, tmp_path, no_rendering):
     # A scene that does not exist: the error is about the CSV, so it was checked first.
     scene = ["metric", "--scene", "no-such-scene"]
-    one_error_line(capsys, scene + ["--indicators-csv", f"{UNWRITABLE_DIR}/x.csv"], "--indicators-csv",
+    pic_refuses(capsys, scene + ["--indicators-csv", f"{UNWRITABLE_DIR}/x.csv"], "--indicators-csv",
                    "cannot write there")
-    one_error_line(capsys, scene + ["--indicators-csv", str(tmp_path)], "--indicators-csv", "is a directory")
+    pic_refuses(capsys, scene + ["--indicators-csv", str(tmp_path)], "--indicators-csv", "is a directory")
     mine = tmp_path / "mine.csv"
     mine.write_text("a,b\n1,2\n")
-    one_error_line(capsys, scene + ["--indicators-csv", str(mine)], "not written by pic")
+    pic_refuses(capsys, scene + ["--indicators-csv", str(mine)], "not written by pic")
     assert mine.read_text() == "a,b\n1,2\n"
-    one_error_line(capsys, ["metric", "--x-d", "1", "--x-hg", "0", "--x-lg", "0", "--params", str(tmp_path)],
+    pic_refuses(capsys, ["metric", "--x-d", "1", "--x-hg", "0", "--x-lg", "0", "--params", str(tmp_path)],
                    "is a directory")
 
 

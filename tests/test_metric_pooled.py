@@ -18,6 +18,7 @@ from metric.pooled import pooled_calibration
 from metric.ridge import build_design, loso, predict, ridge
 from metric.scaling import counts_from_rank_matrix, scale
 from test_metric_scaling import thurstone_ranks
+from cli_checks import pic_refuses
 
 NAMES = list(COMPOSITES)  # the eight composites, then gold
 INCLUSION = np.array([COMPOSITES[n] for n in NAMES[:8]], dtype=np.float64)
@@ -313,14 +314,6 @@ def run_ok(capsys, argv):
     return capsys.readouterr()
 
 
-def assert_user_error(capsys, argv, *fragments):
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
-
-
 def test_cli_pool_writes_a_loadable_set_with_provenance(capsys, tmp_path, monkeypatch):
     obs = synthetic_pool_dir(tmp_path)
     out = tmp_path / "assets" / "pooled.toml"
@@ -353,23 +346,23 @@ def test_cli_pool_bad_input_exits_2_and_writes_nothing(capsys, tmp_path):
     obs = synthetic_pool_dir(tmp_path, per_scene=1, subjects=10)
     out, rep = tmp_path / "p.toml", tmp_path / "p.json"
     base = ["calibrate", "--out", str(out), "--report", str(rep)]
-    assert_user_error(capsys, base + ["--pool", str(obs)], "eq 13 (r2): 3 sets", "for 4 parameters")
+    pic_refuses(capsys, base + ["--pool", str(obs)], "eq 13 (r2): 3 sets", "for 4 parameters")
     for missing in ("indicators.csv", "ranks.csv", "observations.json"):
         broken = tmp_path / f"no-{missing}"
         broken.mkdir()
         for f in ("ranks.csv", "indicators.csv", "observations.json"):
             if f != missing:
                 (broken / f).write_bytes((obs / f).read_bytes())
-        assert_user_error(capsys, base + ["--pool", str(broken)], f"missing {missing}")
-    assert_user_error(capsys, base + ["--pool", str(tmp_path / "nowhere")], "no such directory")
+        pic_refuses(capsys, base + ["--pool", str(broken)], f"missing {missing}")
+    pic_refuses(capsys, base + ["--pool", str(tmp_path / "nowhere")], "no such directory")
     one = synthetic_pool_dir(tmp_path / "one", per_scene=8, subjects=10)
     lines = [l for l in (one / "ranks.csv").read_text().splitlines() if ",attic/" in l or l.startswith("subject")]
     (one / "ranks.csv").write_text("\n".join(lines) + "\n")
-    assert_user_error(capsys, base + ["--pool", str(one)], "at least 2 scenes", "found 1: attic")
-    assert_user_error(capsys, base + ["--pool", str(obs), "--ridge", "-1"], "--ridge -1")
-    assert_user_error(capsys, base + ["--pool", str(obs), "--indicators", "x.csv"], "--indicators: not used")
-    assert_user_error(capsys, ["calibrate", "--pool", str(obs)], "needs --out")
-    assert_user_error(capsys, base + ["--ranks", str(obs / "ranks.csv"), "--ridge", "1"], "only with --pool")
+    pic_refuses(capsys, base + ["--pool", str(one)], "at least 2 scenes", "found 1: attic")
+    pic_refuses(capsys, base + ["--pool", str(obs), "--ridge", "-1"], "--ridge -1")
+    pic_refuses(capsys, base + ["--pool", str(obs), "--indicators", "x.csv"], "--indicators: not used")
+    pic_refuses(capsys, ["calibrate", "--pool", str(obs)], "needs --out")
+    pic_refuses(capsys, base + ["--ranks", str(obs / "ranks.csv"), "--ridge", "1"], "only with --pool")
     assert not out.exists() and not rep.exists()
 
 

@@ -15,6 +15,7 @@ import pytest
 
 from app.cli import main
 from app.outputs import MARKER, STAGING_MARKER, OutputDir, read_marker, remove_stale_staging
+from cli_checks import file_tree, one_line_error
 
 REPO = Path(__file__).resolve().parents[1]
 CORNELL = REPO / "assets" / "scenes" / "cornell.toml"
@@ -23,18 +24,6 @@ FAST = ["--spp", "1", "--res", "8x8", "--quiet"]
 
 def render(*argv) -> int:
     return main(["render", *argv, *FAST])
-
-
-def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in err
-    return err
-
-
-def tree(folder: Path) -> dict:
-    """Every file under ``folder`` with its bytes (what 'nothing changed' compares)."""
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def leftovers(parent: Path) -> list[str]:
@@ -65,18 +54,18 @@ def test_rerender_removes_only_the_files_pic_no_longer_writes(tmp_path):
     assert render("--scene", "cornell", "--component", "D", "--out", str(out)) == 0
     assert not (out / "ID.exr").exists() and not (out / "gold.png").exists()  # pic's, not written now
     assert (out / "D.exr").is_file() and (out / "notes.txt").read_text() == "mine"
-    assert set(read_marker(out)["files"]) == {p for p in tree(out) if p not in (MARKER, "notes.txt")}
+    assert set(read_marker(out)["files"]) == {p for p in file_tree(out) if p not in (MARKER, "notes.txt")}
 
 
 def test_a_users_file_where_pic_would_write_is_refused(tmp_path, capsys):
     out = tmp_path / "o"
     assert render("--scene", "cornell", "--component", "D", "--out", str(out)) == 0
     (out / "gold.png").write_text("my own picture")  # not pic's: the marker does not list it
-    before = tree(out)
+    before = file_tree(out)
     assert render("--scene", "cornell", "--out", str(out)) == 2
     err = one_line_error(capsys)
     assert "gold.png" in err and "not written by pic" in err and "--force" in err
-    assert tree(out) == before and leftovers(tmp_path) == []
+    assert file_tree(out) == before and leftovers(tmp_path) == []
 
 
 # ------------------------------------------------------------------ an input inside the output
@@ -84,12 +73,12 @@ def test_a_scene_file_inside_the_output_folder_is_refused(tmp_path, capsys):
     out = tmp_path / "o"
     assert render("--scene", "cornell", "--out", str(out)) == 0
     shutil.copy(CORNELL, out / "my-scene.toml")
-    before = tree(out)
+    before = file_tree(out)
     for extra in ([], ["--force"]):
         assert render("--scene", str(out / "my-scene.toml"), "--out", str(out), *extra) == 2
         err = one_line_error(capsys)
         assert "my-scene.toml" in err and "--scene" in err and "inside" in err
-        assert tree(out) == before and leftovers(tmp_path) == []
+        assert file_tree(out) == before and leftovers(tmp_path) == []
 
 
 def test_a_mesh_inside_the_output_folder_is_refused(tmp_path, capsys):
@@ -106,11 +95,11 @@ def test_a_mesh_inside_the_output_folder_is_refused(tmp_path, capsys):
         path = "o/tri.obj"
         material = "grey"
     """))
-    before = tree(out)
+    before = file_tree(out)
     assert render("--scene", str(scene), "--out", str(out)) == 2
     err = one_line_error(capsys)
     assert "tri.obj" in err and "inside" in err
-    assert tree(out) == before and leftovers(tmp_path) == []
+    assert file_tree(out) == before and leftovers(tmp_path) == []
     assert render("--scene", str(scene), "--out", str(tmp_path / "elsewhere")) == 0  # the scene itself is fine
 
 
@@ -119,11 +108,11 @@ def test_an_env_map_inside_the_output_folder_is_refused(tmp_path, capsys):
     assert render("--scene", "cornell", "--out", str(out)) == 0
     env = out / "sky.hdr"
     env.write_bytes(b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 1 +X 2\n" + bytes([128, 128, 128, 129]) * 2)
-    before = tree(out)
+    before = file_tree(out)
     assert render("--scene", "cornell", "--env-map", str(env), "--out", str(out)) == 2
     err = one_line_error(capsys)
     assert "sky.hdr" in err and "--env-map" in err
-    assert tree(out) == before
+    assert file_tree(out) == before
 
 
 # ------------------------------------------------------------------ a marker by name alone
@@ -133,10 +122,10 @@ def test_a_file_named_like_the_marker_does_not_make_a_folder_pics(tmp_path, caps
     mine.mkdir()
     (mine / MARKER).write_text(content)
     (mine / "thesis.txt").write_text("x")
-    before = tree(mine)
+    before = file_tree(mine)
     assert render("--scene", "cornell", "--out", str(mine)) == 2
     assert "not written by pic" in one_line_error(capsys)
-    assert tree(mine) == before and leftovers(tmp_path) == []
+    assert file_tree(mine) == before and leftovers(tmp_path) == []
 
 
 # ------------------------------------------------------------------ interrupted runs
