@@ -6,6 +6,7 @@ import re
 import pytest
 
 from app.cli import main
+from cli_checks import one_line_error
 
 
 @pytest.fixture()
@@ -88,8 +89,7 @@ def test_bench_bad_input_is_one_line_and_writes_nothing(tmp_path, cache, capsys,
     out = tmp_path / "b"
     rc = main(["bench", "--scene", "cornell-glossy", "--res", "8x8", "--out", str(out), "--quiet", *bad])
     assert rc == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and what in err
+    assert what in one_line_error(capsys)
     assert not out.exists() and not list(tmp_path.glob(".b.*"))
 
 

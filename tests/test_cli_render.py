@@ -6,6 +6,7 @@ import pytest
 
 from app.cli import main
 from app.imageio import read_exr
+from cli_checks import one_line_error
 
 
 def _render_cornell_glossy(out, *extra):
@@ -125,10 +126,8 @@ def test_bare_obj_with_camera_flags(tmp_path):
 ])
 def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, argv, needle):
     out = tmp_path / "never"
-    rc = main(["render", *argv, "--out", str(out), "--quiet"])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2
-    assert needle in err and len(err.splitlines()) == 1
+    assert main(["render", *argv, "--out", str(out), "--quiet"]) == 2
+    assert needle in one_line_error(capsys)
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".never")]
 
@@ -138,8 +137,7 @@ def test_malformed_scene_file_names_the_file(tmp_path, capsys):
     bad.write_text("name = 'x'\n[materials.wall\nrho_d = [0.5, 0.5]\n")
     out = tmp_path / "out"
     assert main(["render", "--scene", str(bad), "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "bad.toml" in err and len(err.strip().splitlines()) == 1
+    assert "bad.toml" in one_line_error(capsys)
     assert not out.exists()
 
 

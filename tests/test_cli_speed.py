@@ -3,6 +3,7 @@ import json
 
 from app.cli import main
 from tracer.integrator import LOOPS, MEGAKERNEL_STAGES, STAGES
+from cli_checks import one_line_error
 
 
 def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
@@ -44,8 +45,7 @@ def test_speed_reports_every_estimator_with_its_ceiling(tmp_path, capsys):
 
 def test_speed_bad_arguments_are_one_line_errors(capsys):
     assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--estimators", "D,XX"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "XX" in err
+    assert "XX" in one_line_error(capsys)
     assert main(["speed", "--scenes", "cornell", "--res", "16x16", "--spp", "0"]) == 2
     assert main(["speed", "--scenes", "nosuch", "--res", "16x16"]) == 2
 

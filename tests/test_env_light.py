@@ -16,6 +16,7 @@ from tracer.scene import View
 from tracer.scene_file import load_scene
 
 from scene_builders import make_scene, material, quad
+from cli_checks import one_line_error
 
 DOWN = View("top", np.array([0.0, 3.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]), 30.0, 16, 16)
 
@@ -166,8 +167,8 @@ def test_env_flag_sets_a_constant_environment_and_black_is_respected(tmp_path, c
 def test_bad_env_flags_are_one_line_exit_2(tmp_path, capsys, argv, needle):
     out = tmp_path / "never"
     assert main(["render", "--scene", "cornell", *argv, "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert needle in err and len(err.splitlines()) == 1, err
+    err = one_line_error(capsys)
+    assert needle in err, err
     assert not out.exists()
 
 

@@ -20,6 +20,7 @@ from tracer.scene_file import load_scene
 
 from chi2 import P_MIN, chi2_test, integrate_sphere
 from scene_builders import make_scene, material, quad
+from cli_checks import one_line_error
 
 
 # ---------------------------------------------------------------- files
@@ -130,8 +131,8 @@ def test_bad_maps_are_one_line_errors_naming_the_file(tmp_path, capsys, make, ne
         read_env_map(path, path.name)
     out = tmp_path / "never"
     assert main(["render", "--scene", "cornell", "--env-map", str(path), "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and path.name in err and needle in err, err
+    err = one_line_error(capsys)
+    assert path.name in err and needle in err, err
     assert not out.exists()
 
 
@@ -140,8 +141,7 @@ def test_negative_scale_and_missing_map(tmp_path, capsys):
     for argv, needle in ((["--env-map", str(tmp_path / "ok.hdr"), "--env-scale=-1"], "--env-scale"),
                          (["--env-map", str(tmp_path / "missing.hdr")], "not found")):
         assert main(["render", "--scene", "cornell", *argv, "--out", str(tmp_path / "o"), "--quiet"]) == 2
-        err = capsys.readouterr().err.strip()
-        assert needle in err and len(err.splitlines()) == 1
+        assert needle in one_line_error(capsys)
     toml = tmp_path / "s.toml"
     toml.write_text('environment_map = { path = "ok.hdr", scale = -2 }\n[materials.m]\nrho_d = 0.5\n'
                     '[[quads]]\ncorners = [[0,0,0],[1,0,0],[1,0,1],[0,0,1]]\nmaterial = "m"\n')

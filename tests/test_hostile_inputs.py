@@ -22,6 +22,7 @@ import pytest
 from app.cli import main
 from gltf_writer import gltf_document, save_gltf
 from tracer import SceneError, load_scene, render
+from cli_checks import one_line_error
 
 SQUARE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)
 SQUARE_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
@@ -371,8 +372,7 @@ def test_pic_refuses_a_broken_file_in_one_line_with_status_2_and_writes_nothing(
     if command == "render" and path.suffix != ".toml":
         argv += ["--eye", "0.5,0.5,2", "--look-at", "0.5,0.5,0", "--res", "8x8"]
     assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    err = one_line_error(capsys)
     assert err.startswith(f"pic {command}: error: ") and path.name in err and case.error[0] in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]  # no output folder, no staging leftovers
 
@@ -386,8 +386,8 @@ def test_a_resolution_beyond_memory_names_the_scene_files_field_not_res(tmp_path
     path = _edited_room(tmp_path, ("resolution = [8, 8]", "resolution = [8192, 8192]"))
     out = tmp_path / "out"
     assert main(["render", "--scene", str(path), "--spp", "1", "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "views.front.resolution 8192x8192" in err and "--res" not in err
+    err = one_line_error(capsys)
+    assert "views.front.resolution 8192x8192" in err and "--res" not in err
     assert main(["render", "--scene", str(path), "--res", "8000x8000", "--spp", "1", "--out", str(out),
                  "--quiet"]) == 2
     assert "--res 8000x8000" in capsys.readouterr().err

@@ -12,6 +12,7 @@ from metric.model import COMPOSITES
 from tracer import load_scene
 from tracer import lobes as L
 from tracer.render import render_gbuffer
+from cli_checks import one_line_error
 
 RES = (24, 24)
 
@@ -53,8 +54,7 @@ def test_pic_metric_scene(capsys, tmp_path):
     assert set(entry["quality"]) == set(COMPOSITES)
     assert read_indicators_csv(csv)[view].x_d == pytest.approx(entry["indicators"]["x_d"])
     assert main(["metric", "--scene", "cornell-glossy", "--view", "nosuch"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "nosuch" in err
+    assert "nosuch" in one_line_error(capsys)
 
 
 def test_pic_stimuli_writes_a_ranking_ready_set(capsys, tmp_path):

@@ -13,6 +13,7 @@ from tracer import lobes as L
 from tracer.errors import SceneError
 from tracer.meshes import load_obj, read_mtl
 from tracer.scene_file import load_scene
+from cli_checks import one_line_error
 
 QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
 
@@ -124,6 +125,6 @@ def test_bad_files_are_one_line_and_exit_2(tmp_path, capsys, text, needle):
         load_scene(tmp_path / "bad.obj")
     out = tmp_path / "o"
     assert main(["render", "--scene", str(tmp_path / "bad.obj"), "--out", str(out), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "bad.obj" in err or "m.mtl" in err
+    err = one_line_error(capsys)
+    assert "bad.obj" in err or "m.mtl" in err
     assert not out.exists()

@@ -10,6 +10,7 @@ from app.cli import main
 from app.observe.jobs import RenderSpec, job_seed
 from app.observe.observer import judge_stimuli, rank_scores, score_images
 from metric.model import COMPOSITES
+from cli_checks import one_line_error
 
 NAMES = list(COMPOSITES)
 
@@ -259,8 +260,7 @@ def assert_refused(capsys, tmp_path, argv, *fragments):
     out = tmp_path / "refused"
     cache = tmp_path / "refused-cache"
     assert main(["observe", "--out", str(out), "--cache", str(cache), "--quiet"] + argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
+    err = one_line_error(capsys)
     assert err.startswith("pic observe:"), err
     for fragment in fragments:
         assert fragment in err, err

@@ -15,6 +15,7 @@ from tracer.errors import SceneError
 from tracer.film import film_stats
 from tracer.render import render
 from tracer.scene import MAX_COORDINATE, MAX_OFFSET, MAX_RADIANCE, MIN_EXTENT, View
+from cli_checks import one_line_error
 
 RES = 12
 
@@ -119,6 +120,6 @@ def test_cli_refuses_in_one_line_and_writes_nothing(tmp_path, capsys, argv, need
     out = tmp_path / "o"
     assert main(["render", "--scene", "cornell", "--res", "8x8", "--spp", "1", *argv, "--out", str(out),
                  "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and needle in err, err
+    err = one_line_error(capsys)
+    assert needle in err, err
     assert not out.exists()
