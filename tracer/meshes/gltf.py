@@ -78,7 +78,7 @@ def _gltf_checks(header: dict, where: str, name: str) -> float:
 
 
 def gltf_material(material, index: int, path: Path, header: dict | None = None) -> MaterialSpec:
-    """Map a glTF metallic-roughness material to Lambert + GGX (assets/README.md, 'glTF').
+    """Map a glTF metallic-roughness material to Lambert + GGX (assets/README.md, "glTF 2.0").
 
     ``material`` is trimesh's (for the decoded images), ``header`` the material's own JSON
     object (for exact factors and the extensions trimesh drops).  Metallic and the base colour
