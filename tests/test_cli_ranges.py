@@ -1,4 +1,4 @@
-"""Issue 25: --seed and --max-bounces take the range the tracer really handles, with one check
+"""--seed and --max-bounces take the range the tracer really handles, with one check
 per flag across every subcommand that has it, and the Python API raises a clear ValueError."""
 import numpy as np
 import pytest
@@ -8,15 +8,9 @@ from app.cli import build_parser, main
 from tracer import load_scene, render
 from tracer.integrator import MAX_BOUNCES, Integrator
 from tracer.rng import MAX_SEED
+from cli_checks import one_line_error
 
 HUGE = str(2**80)
-
-
-def one_line_error(capsys) -> str:
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in err
-    return err
 
 
 @pytest.fixture(scope="module")

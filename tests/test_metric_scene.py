@@ -12,6 +12,7 @@ from metric.model import COMPOSITES
 from tracer import load_scene
 from tracer import lobes as L
 from tracer.render import render_gbuffer
+from cli_checks import one_line_error
 
 RES = (24, 24)
 
@@ -53,8 +54,7 @@ def test_pic_metric_scene(capsys, tmp_path):
     assert set(entry["quality"]) == set(COMPOSITES)
     assert read_indicators_csv(csv)[view].x_d == pytest.approx(entry["indicators"]["x_d"])
     assert main(["metric", "--scene", "cornell-glossy", "--view", "nosuch"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "nosuch" in err
+    assert "nosuch" in one_line_error(capsys)
 
 
 def test_pic_stimuli_writes_a_ranking_ready_set(capsys, tmp_path):
@@ -112,7 +112,7 @@ def test_pic_calibrate_from_scene_indicators(capsys, tmp_path):
 
 
 def test_pic_metric_cornell_gives_no_importance_to_absent_components(capsys):
-    # Issue 6 item 5: no glossy or specular material anywhere; eq 12 said IG 21.65, IS 6.64.
+    # Cornell: no glossy or specular material anywhere; eq 12 said IG 21.65, IS 6.64.
     assert main(["metric", "--scene", "cornell", "--res", "16x16", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     (entry,) = doc["views"].values()

@@ -14,16 +14,17 @@ Conventions (binding for the integrator):
 * A smooth dielectric is not flipped: wo.z < 0 arrives from inside.
 * ``bsdf_sample`` returns the lobe-only estimator f_l cos / (p_l pdf_l), so
   that E[weight * 1(lobe == l)] is the lobe-l integral, which is what routing
-  a path by the sampled lobe requires (DESIGN.md section 3).
+  a path by the sampled lobe requires (docs/design.md, section 1).
 """
 from numba import njit
+
+from metric.colour import LUMINANCE_709
 
 from . import lobes as L
 from .bsdfs import ggx, lambert, phong, specular, ward
 
-LUM_R = 0.2126
-LUM_G = 0.7152
-LUM_B = 0.0722
+# As plain floats: numba compiles module-level floats into the kernels as constants.
+LUM_R, LUM_G, LUM_B = (float(c) for c in LUMINANCE_709)
 
 
 @njit(cache=True)

@@ -1,4 +1,4 @@
-"""The environment: the radiance of rays that leave the scene (DESIGN.md section 4, "Lights").
+"""The environment: the radiance of rays that leave the scene (docs/design.md, section 2, "Lights").
 
 Three kinds, one :class:`Environment`:
 
@@ -26,16 +26,18 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from metric.colour import LUMINANCE_709
+
 from . import env_kernels as K
 from .errors import SceneError
 from .scene import MAX_RADIANCE
 
 DEFAULT_ZENITH = 1.0
 DEFAULT_GROUND = 0.25
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 # Bounds of the environment's share of next-event estimation when triangles emit too. The power
 # estimate ignores occlusion, so a sky seen only through a room's window (the kitchen's) is
-# overestimated: the triangles, which the scene's author placed, keep at least half.
+# overestimated: the triangles, which the scene's author placed, keep most of it (at least
+# 1 - MAX_SELECT), and BSDF sampling (MIS) finds a broad sky well on its own.
 MIN_SELECT, MAX_SELECT = 0.02, 0.1
 ENV_MAP_SUFFIXES = (".hdr", ".pic", ".exr")
 
@@ -123,12 +125,12 @@ class Environment:
     def integral_luminance(self) -> float:
         """Integral of the luminance over the sphere of directions (sr)."""
         if self.kind == "constant":
-            return 4.0 * math.pi * float(self.radiance @ LUMINANCE)
+            return 4.0 * math.pi * float(self.radiance @ LUMINANCE_709)
         if self.kind == "sky":
-            return 2.0 * math.pi * float((self.zenith + self.ground) @ LUMINANCE)
+            return 2.0 * math.pi * float((self.zenith + self.ground) @ LUMINANCE_709)
         h, w = self.texels.shape[:2]
         theta = (np.arange(h) + 0.5) / h * math.pi
-        lum = np.clip(self.texels @ LUMINANCE, 0.0, None)
+        lum = np.clip(self.texels @ LUMINANCE_709, 0.0, None)
         return float((lum.sum(axis=1) * np.sin(theta)).sum() * (2.0 * math.pi / w) * (math.pi / h))
 
     def radiance_of(self, directions: np.ndarray) -> np.ndarray:
@@ -160,7 +162,7 @@ class Environment:
     # ---------------------------------------------------------------- kernels
     def sampling_weights(self) -> np.ndarray:
         """(h, w) weights of the map's piecewise-constant sampling distribution."""
-        lum = np.clip(self.texels @ LUMINANCE, 0.0, None)
+        lum = np.clip(self.texels @ LUMINANCE_709, 0.0, None)
         h, w = lum.shape
         # Brightest of the 3 x 3 neighbourhood (wrapping in u, clamped in v): the bilinear lookup
         # spreads a texel's light half a texel into its neighbours, which must have density too.
@@ -226,12 +228,9 @@ def selection_probability(env: Environment, triangle_power: float, radius: float
 
     By estimated power: a triangle emits pi L A (one side), the environment pi r^2 times the
     integral of its luminance over the sphere (the flux through the scene's bounding sphere of
-    radius r); clamped to [0.02, 0.1] when both kinds of light exist.  The estimate ignores
-    occlusion, so a sky seen through a window is overestimated: measured on kitchen (full
-    tracer, 128x128, 4 s, HDR-FLIP), an environment share of 0.5 gave 0.160 on view 2 and 0.19
-    on view 3, 0.1 gave 0.134 and 0.151, and 0.05 gave 0.138.  BSDF sampling (MIS) finds a
-    broad sky well on its own.  Any positive split is
-    unbiased; MIS uses the same one.
+    radius r); clamped to [MIN_SELECT, MAX_SELECT] when both kinds of light exist, because the
+    estimate ignores occlusion (see there).  Any positive split is unbiased; MIS uses the same
+    one.
     """
     if env.is_black:
         return 0.0

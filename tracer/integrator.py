@@ -1,4 +1,5 @@
-"""The wavefront loop: runs one estimator over a list of (pixel, sample) paths.
+"""The integrator: runs one estimator over a list of (pixel, sample) paths, path by path in
+the megakernel or a stage at a time in the wavefront loop.
 
 Buffers are allocated once per batch size and reused, so a progressive
 session can call :meth:`Integrator.trace` every frame without allocating.
@@ -20,7 +21,7 @@ from .estimators import LOBE_OF_COMPONENT, Estimator
 from .film import Film
 from .film_kernels import flush_film, flush_replica
 from .megakernel import COUNT_ARRIVALS, COUNT_HYBRID_FROM, COUNT_RAYS, COUNT_TOTALS, SLOT_STRIDE, trace_paths
-from .path_classes import CLASS_NAMES, N_CLASSES
+from .path_classes import COMPONENTS, N_CLASSES
 from .rng import check_seed, path_keys, replicate_samples
 from .scene import Scene
 from .wavefront import compact_rays, compact_shadows, resolve_shadows, shade
@@ -30,11 +31,8 @@ PRIMARY_STREAM = 6  # RNG stream of camera rays shared by several estimators (th
 LOOPS = ("megakernel", "wavefront")
 SAMPLERS = ("sobol", "independent")
 # Path vertices whose light and BSDF samples come from the stratified sampler; deeper ones
-# hash independent numbers.  Measured, relMSE x spp at 64 spp for 1 / 2 / 3 vertices
-# (independent sampler in brackets): cornell 0.130 / 0.128 / 0.127 (0.256), cornell-glossy
-# 1.68 / 1.65 / 1.63 (2.06); 128x128 kitchen 2.19 / 2.29 and office 0.732 / 0.735 for 1 / 2
-# (2.39, 0.832); time per path +5 / 6 / 12 % on cornell, +6 / 9 / 13 % on cornell-glossy
-# (one thread, medians of 11): 1 is as efficient as 2 and cheaper.
+# hash independent numbers.  Stratifying a second or third vertex too lowered the error less
+# than it added to the time per path (docs/design.md, section 2, "The sampler").
 SOBOL_VERTICES = 1
 # Indirect bounces a path may take.  The kernels count vertices in int32; beyond a few thousand
 # bounces Russian roulette has ended all but a vanishing share of paths in any scene.
@@ -148,7 +146,7 @@ class ClassCounts:
 
 
 class Integrator:
-    """Wavefront path tracer over one scene.
+    """Path tracer over one scene.
 
     max_bounces : indirect bounces (Cycles' convention: at most 1 + max_bounces
     scattering vertices; Mitsuba's max_depth = max_bounces + 2).
@@ -363,13 +361,13 @@ class Integrator:
         if keep.shape != (N_CLASSES,) or not np.all((keep >= 0.0) & (keep <= 1.0)):
             raise ValueError(f"class_keep must be {N_CLASSES} probabilities in [0, 1], got {keep}")
         for c in estimator.records:
-            if keep[CLASS_NAMES.index(c)] <= 0.0 and c != "D":
+            if keep[COMPONENTS.index(c)] <= 0.0 and c != "D":
                 raise ValueError(f"class {c} is recorded with survival probability 0 (biased)")
         if "H" in estimator.records and not self.first_lobe:
             present = self.scene.lobes_present()
             for c in ("ID", "IG", "IS"):  # their paths are H's too: none may be cut for good
                 # A class whose lobe no material has never occurs: its probability is moot.
-                if keep[CLASS_NAMES.index(c)] <= 0.0 and present & LOBE_OF_COMPONENT[c]:
+                if keep[COMPONENTS.index(c)] <= 0.0 and present & LOBE_OF_COMPONENT[c]:
                     raise ValueError(f"class {c} has survival probability 0 while H is recorded (H biased)")
         cw = np.ones(N_CLASSES) if class_weight is None else np.ascontiguousarray(class_weight, np.float64)
         if cw.shape != (N_CLASSES,) or not np.all(np.isfinite(cw) & (cw > 0.0)):
@@ -524,5 +522,5 @@ def film_slots(estimator: Estimator, film: Film) -> np.ndarray:
     """(5,) int32 slot in ``film`` of each class ``estimator`` records, -1 for the others."""
     slots = np.full(N_CLASSES, -1, np.int32)
     for c in estimator.records:
-        slots[CLASS_NAMES.index(c)] = film.slot(c)
+        slots[COMPONENTS.index(c)] = film.slot(c)
     return slots
