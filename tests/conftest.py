@@ -117,11 +117,12 @@ def xvfb_display():
 def gl_display(xvfb_display):
     """The Xvfb display, checked once to give glfw an OpenGL 3.3 core window (else skip, or
     fail with PIC_REQUIRE_GL=1)."""
-    from app.viewer.window import NoDisplay, open_window
+    from app.errors import GLUnavailable
+    from app.viewer.platform import open_window
 
     try:
         window = open_window(64, 64, "pic test probe", visible=False)
-    except NoDisplay as exc:
+    except GLUnavailable as exc:
         _skip_or_fail(f"no OpenGL 3.3 window on {xvfb_display}: {exc}")
     import glfw
 

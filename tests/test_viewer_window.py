@@ -54,7 +54,7 @@ class Input:
         import glfw
         from imgui_bundle import imgui
 
-        self.v, self.glfw, self.b, self.addr = v, glfw, imgui.backends, v._addr
+        self.v, self.glfw, self.b, self.addr = v, glfw, imgui.backends, v.platform.addr
 
     def key(self, key, frames=1, chars=""):
         self.b.glfw_key_callback(self.addr, key, 0, self.glfw.PRESS, 0)
@@ -280,7 +280,7 @@ def test_mouse_drag_looks_scroll_changes_speed_and_imgui_keeps_its_mouse(viewer)
     assert v.camera.yaw == yaw
     speed = v.camera.speed
     inp.move(*FREE_SPOT)
-    Input(v).b.glfw_scroll_callback(v._addr, 0.0, 2.0)
+    Input(v).b.glfw_scroll_callback(v.platform.addr, 0.0, 2.0)
     v.step()
     assert v.camera.speed == pytest.approx(speed * 1.25 ** 2)
 
@@ -372,8 +372,8 @@ def test_switching_scenes_quickly_many_times(viewer):
     for name in order:
         v.apply(ui.Action("scene", (name, None)))
         v.step()
-    assert v.wait_for(lambda: v.state.loading is None and v.scene.name == "cornell-glossy" and v._switch is None,
-                      timeout=30)
+    assert v.wait_for(lambda: v.state.loading is None and v.scene.name == "cornell-glossy"
+                      and not v.controller.switching, timeout=30)
     assert v.state.error is None
     assert v.wait_for(lambda: v.shown.frame >= 2, timeout=20)
     assert v.label == "cornell-glossy" and v.state.views == ["main"]
@@ -387,7 +387,7 @@ def test_switching_scenes_quickly_many_times(viewer):
     assert snap.view.name == "main" and all(np.isfinite(snap.mean[c]).all() for c in snap.components)
     # back to the office for the remaining tests, by its view picker
     v.apply(ui.Action("scene", ("office", "3")))
-    assert v.wait_for(lambda: v.scene.name == "office" and v._switch is None and v.state.loading is None,
+    assert v.wait_for(lambda: v.scene.name == "office" and not v.controller.switching and v.state.loading is None,
                       timeout=30)
     assert v.state.view == "3"
 
@@ -415,7 +415,7 @@ def test_closing_while_tracing_stops_every_thread(gl_display, office, tmp_path):
     v.request_scene("kitchen")  # a load in flight as well
     v.step()
     session, worker = v.session, v.worker
-    Input(v).b.glfw_key_callback(v._addr, glfw.KEY_ESCAPE, 0, glfw.PRESS, 0)
+    Input(v).b.glfw_key_callback(v.platform.addr, glfw.KEY_ESCAPE, 0, glfw.PRESS, 0)
     v.step()  # the frame that reads the key asks the window to close ...
     assert v.step() is False  # ... and the loop ends
     assert v.close() is None
@@ -665,7 +665,7 @@ def test_a_bare_model_stands_on_a_ground_plane_and_the_camera_orbits_it(gl_displ
         assert v.wait_for(lambda: np.allclose(v.shown.view.eye, v.camera.eye()), timeout=10)
         # the wheel dollies in
         inp.move(*centre)
-        inp.b.glfw_scroll_callback(v._addr, 0.0, 1.0)
+        inp.b.glfw_scroll_callback(v.platform.addr, 0.0, 1.0)
         v.step()
         assert np.linalg.norm(v.camera.eye() - target) < distance
         # O: fly from the same place; the view does not change
@@ -677,7 +677,7 @@ def test_a_bare_model_stands_on_a_ground_plane_and_the_camera_orbits_it(gl_displ
         assert v.state.camera_mode == "orbit"
         # the ground plane toggles off and on again
         v.apply(ui.Action("ground", False))
-        assert v.wait_for(lambda: v.state.loading is None and not has_ground(v.scene) and v._switch is None,
+        assert v.wait_for(lambda: v.state.loading is None and not has_ground(v.scene) and not v.controller.switching,
                           timeout=30), v.state.error
         assert v.wait_for(lambda: v.shown.view.eye is not None and v.shown.frame >= 2, timeout=20)
         assert not v.state.ground

@@ -1,8 +1,17 @@
-"""The desktop viewer behind `pic view` (DESIGN.md section 1).
+"""The desktop viewer behind `pic view` (docs/viewer.md; its place among the rooms:
+docs/design.md, section 8).
 
+* :mod:`.window` - the frame loop: poll events, read the input from imgui, draw the panels,
+  hand the actions to the controller, upload the snapshot, composite, swap;
+* :mod:`.platform` - the glfw window with its OpenGL and imgui contexts, set up and torn
+  down, and the X error handling that notices a window destroyed from outside;
+* :mod:`.controller` - plain Python: the scene and the session (loading, switching,
+  starting and restarting the tracer), the panels' actions and the frame's keys and mouse
+  turned into camera and session changes, the recording, the screenshots' paths;
 * :mod:`.camera` - the fly and orbit cameras (pure math: WASD/Q/E, mouse look or orbit, scroll
   speed or dolly);
 * :mod:`.ground` - the ground plane under a bare model;
+* :mod:`.worker` - the loader thread for the slow jobs, and their progress;
 * :mod:`.warm` - the helper process that compiles the kernels on a first run;
 * :mod:`.pie` - the allocation pie chart (slice geometry, drawing with implot, measuring a
   screenshot's slices);
@@ -11,10 +20,8 @@
 * :mod:`.screenshot` and :mod:`.record` - the files a viewer writes (window PNG, component
   EXRs, per-frame CSV);
 * :mod:`.composite` - the composite of the component images (display weights, exposure, tone
-  map, sRGB) in one shader, shared with `pic bench`, and its numpy twin;
-* :mod:`.window` - the glfw window, the moderngl context, the frame loop, and the session
-  that traces in its background thread.
+  map, sRGB) in one shader, shared with `pic bench`, and its numpy twin.
 
-Only :mod:`.window` imports glfw, and only it and :mod:`.composite` import moderngl (when they
-draw); the other modules are importable (and testable) without a display.
+Only :mod:`.platform` and :mod:`.window` use glfw, and only they and :mod:`.composite`
+moderngl (when they draw); the other modules are importable (and testable) without a display.
 """

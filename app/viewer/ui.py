@@ -1,6 +1,6 @@
 """The viewer's imgui panels: functions that take the UI state and the latest snapshot and
 return :class:`Action` s. They make imgui calls only (no GL drawing, no session calls); the
-window applies the actions (:meth:`app.viewer.window.Viewer.apply`). The text of the
+controller applies the actions (:meth:`app.viewer.controller.Controller.apply`). The text of the
 readouts comes from the pure functions :func:`metric_lines` and :func:`stats_rows`.
 """
 from __future__ import annotations
