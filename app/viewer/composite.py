@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tracer.estimators import COMPONENTS
+from tracer.path_classes import COMPONENTS
 
 from ..errors import GLUnavailable
 from ..files.imageio import tonemap as _png_tonemap

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-COMPONENTS = ("D", "ID", "IG", "IS", "H")
+from tracer.path_classes import COMPONENTS
+
 COLOURS = {  # sRGB 8-bit, far apart so that a screenshot's pixels classify unambiguously
     "D": (242, 191, 51),    # direct: warm yellow
     "ID": (217, 77, 64),    # indirect diffuse: red

@@ -18,8 +18,9 @@ import csv
 import io
 from pathlib import Path
 
+from tracer.path_classes import COMPONENTS
+
 from ..files.outputs import check_output_file, signature_line, write_output_file
-from .pie import COMPONENTS
 
 BASE_COLUMNS = ("window_frame", "wall_s", "session_frame", "elapsed_s", "frame_ms", "trace_ms", "metric_ms",
                 "ui_ms", "rays_per_second", "quality", "predicted_quality", "converged")

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from tracer.path_classes import COMPONENTS
+
 from . import pie
 
 POLICIES = ("perceptual", "balanced", "uniform", "full")  # 'oracle' needs a reference: bench only
@@ -159,7 +161,7 @@ def metric_lines(snap) -> list[tuple[str, bool]]:
     if w.importance:
         lines.append(("importance " + "  ".join(f"{c} {_fmt(w.importance.get(c))}"
                                                 for c in ("ID", "IG", "IS")), False))
-    lines.append(("weights " + "  ".join(f"{c} {_fmt(w.weight.get(c, 0.0))}" for c in pie.COMPONENTS), False))
+    lines.append(("weights " + "  ".join(f"{c} {_fmt(w.weight.get(c, 0.0))}" for c in COMPONENTS), False))
     lines += quality_lines(snap)
     if snap.converged:
         lines.append((f"target {snap.settings.target:g} reached: refinement stopped", False))
@@ -180,7 +182,7 @@ def quality_lines(snap) -> list[tuple[str, bool]]:
     that look contradictory."""
     conv = snap.convergence or {}
     weight = snap.weights.weight
-    shown = [c for c in pie.COMPONENTS if c in snap.components]
+    shown = [c for c in COMPONENTS if c in snap.components]
     present = [c for c in shown if weight.get(c, 0.0) > 0.0] or ["D"]
     lines = [("convergence " + "  ".join(f"{c} {conv.get(c, 0.0):.2f}" for c in shown), False)]
     lines.append((f"quality fraction {snap.quality:.3f}: weights x convergence over {', '.join(present)}", False))
