@@ -25,8 +25,9 @@ uniform float u_weights[5];     // D, ID, IG, IS, H
 uniform float u_scale;          // 2^exposure_stops, float32
 uniform int u_tonemap;          // 0 clip, 1 reinhard, 2 aces
 uniform int u_mode;             // 0 display, 1 linear
+uniform vec3 u_luminance;       // Rec. 709 luminance weights (metric/colour.py), float32
 // u_srgb_thresholds[k] (k = 1..255): the smallest float32 x in [0, 1] whose
-// 8-bit sRGB code is >= k under app/imageio.py's tonemap(); entry 0 is unused.
+// 8-bit sRGB code is >= k under app/files/imageio.py's tonemap(); entry 0 is unused.
 uniform float u_srgb_thresholds[256];
 
 in vec2 v_uv;
@@ -82,7 +83,7 @@ void main() {
         // Reinhard (2002) global operator on Rec.709 luminance L:
         // c / (1 + L), so L maps to L / (1 + L) and hue is kept.
         vec3 c = clamp(x, 0.0, 1e30);
-        float lum = 0.2126 * c.r + 0.7152 * c.g + 0.0722 * c.b;
+        float lum = u_luminance.r * c.r + u_luminance.g * c.g + u_luminance.b * c.b;
         num = c;
         den = vec3(1.0 + lum);
     } else if (u_tonemap == 2) {
@@ -92,7 +93,7 @@ void main() {
         num = c * (2.51 * c + 0.03);
         den = c * (2.43 * c + 0.59) + 0.14;
     } else {
-        // clip: the PNG writer's mapping (app/imageio.py tonemap).
+        // clip: the PNG writer's mapping (app/files/imageio.py tonemap).
         num = x;
         den = vec3(1.0);
     }

@@ -121,7 +121,7 @@ ROOMS = {
     "app.files": ("app.errors",),
     "app.kernels": ("tracer",),
     "app.interactive": ("app.errors", "app.files", "tracer", "metric"),
-    "app.viewer": ("app.errors", "app.files", "app.interactive", "tracer"),
+    "app.viewer": ("app.errors", "app.files", "app.interactive", "tracer", "metric.colour"),
     "app.measure": ("app.errors", "app.files", "app.interactive", "app.viewer.composite", "tracer", "metric"),
     "app.observe": ("app.errors", "app.files", "app.kernels", "app.measure.bench", "tracer", "metric"),
     "app.session": ("app.interactive.session",),

@@ -21,8 +21,9 @@ Per pixel and channel (float32 throughout):
      ``round(255 v)``), for every float32 ``x``.
    - ``reinhard``: Reinhard et al. (2002) global operator on Rec. 709
      luminance, ``c / (1 + L)`` with ``c = clamp(x, 0, 1e30)`` and
-     ``L = 0.2126 c_r + 0.7152 c_g + 0.0722 c_b``: luminance ``L`` maps to
-     ``L / (1 + L)``, hue is kept, and saturated colours may still clip.
+     ``L = Y_r c_r + Y_g c_g + Y_b c_b``, the weights ``metric.colour.LUMINANCE_709``
+     as float32: luminance ``L`` maps to ``L / (1 + L)``, hue is kept, and saturated
+     colours may still clip.
    - ``aces``: Narkowicz's (2015) fit of the ACES filmic curve, per channel,
      ``c (2.51 c + 0.03) / (c (2.43 c + 0.59) + 0.14)`` with
      ``c = clamp(x, 0, 64)`` (the curve reaches 1 at c ~ 7.2); without the
@@ -48,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from metric.colour import LUMINANCE_709
 from tracer.path_classes import COMPONENTS
 
 from ..errors import GLUnavailable
@@ -71,7 +73,7 @@ shaders/ next to app/ in site-packages (pyproject.toml, [tool.setuptools.package
 _F32 = np.float32
 _FLT_MIN = _F32(np.finfo(np.float32).tiny)
 _FLT_MAX = _F32(np.finfo(np.float32).max)
-_REC709 = (_F32(0.2126), _F32(0.7152), _F32(0.0722))
+_LUMINANCE = LUMINANCE_709.astype(np.float32)  # the weights in float32, as the shader gets them (u_luminance)
 
 
 # ---------------------------------------------------------------- parameters
@@ -207,8 +209,8 @@ def composite_reference(images: dict[str, np.ndarray], weights: dict[str, float]
 
     if tonemap_index == 1:  # reinhard
         c = np.clip(x, _F32(0.0), _F32(1e30)).astype(np.float32)
-        lum = _add(_add(_mul(_REC709[0], c[..., 0]), _mul(_REC709[1], c[..., 1])),
-                   _mul(_REC709[2], c[..., 2]))
+        lum = _add(_add(_mul(_LUMINANCE[0], c[..., 0]), _mul(_LUMINANCE[1], c[..., 1])),
+                   _mul(_LUMINANCE[2], c[..., 2]))
         num, den = c, np.repeat(_add(_F32(1.0), lum)[..., None], 3, axis=-1)
     elif tonemap_index == 2:  # aces
         c = np.clip(x, _F32(0.0), _F32(64.0)).astype(np.float32)
@@ -294,6 +296,7 @@ class Compositor:
         self.program = ctx.program(vertex_shader=shader_source("fullscreen.vert"),
                                    fragment_shader=shader_source("composite.frag"))
         self.program["u_srgb_thresholds"].write(srgb_thresholds().tobytes())
+        self.program["u_luminance"].write(_LUMINANCE.tobytes())
         for unit, name in enumerate(COMPONENTS):
             self.program[f"u_{name}"].value = unit
         self.vao = ctx.vertex_array(self.program, [])
