@@ -2,8 +2,8 @@
 process of its own.
 
 numba's compiler holds Python's GIL for seconds at a time, so a first run that compiles in
-one of the viewer's threads stalls its window (measured: up to 3.7 s at once). The viewer
-runs this instead while it keeps drawing, then loads the cached kernels (about a second).
+one of the viewer's threads stalls its window (docs/viewer.md, "Measured here"). The viewer
+runs this instead while it keeps drawing, then loads the cached kernels.
 The kernels' types do not depend on the scene (every loader gives the same array types),
 so a small shipped scene compiles what any scene needs; should one still miss, the viewer
 compiles it itself, only slower to the eye.
