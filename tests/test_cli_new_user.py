@@ -212,6 +212,18 @@ def test_version_scenes_and_defaults_in_help(capsys):
     assert "[default: 0]" in capsys.readouterr().out  # --seed
 
 
+def test_help_loads_neither_the_tracer_nor_numba():
+    """`pic --help` (every command's parser built) stays quick: numba and the tracer load only
+    when a command runs."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from app.cli import build_parser; build_parser().format_help(); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'tracer', 'numba', 'scipy'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
 # ------------------------------------------------------------------ one documented spp default
 def test_spp_dict_gives_every_left_out_component_the_default():
     from tracer import load_scene

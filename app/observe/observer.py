@@ -9,8 +9,9 @@ them by quality.  The machine observer does the same from an image-difference me
    ``pic stimuli``'s rule (:func:`metric.stimuli.display_exposure`: a gold's 99th-percentile
    luminance -> 0.9), applied to the reference's gold (``exposure="reference"``, the default)
    or to the subject's own gold (``"subject"``, literally as ``pic stimuli`` does; at a few
-   samples per pixel that gold's fireflies lower the exposure by up to a third, and the
-   brightness difference then dominates every score, gold's included);
+   samples per pixel that gold's fireflies lower the exposure, and the brightness difference
+   then dominates every score, gold's included: docs/observe.md, "The observer and its
+   assumptions");
 2. each is compared with the *reference*, the gold of an independent high-sample render of the
    same view, shown by the same rule (its own gold's 99th percentile -> 0.9);
 3. the score is the mean FLIP error (``flip-evaluator``, NVIDIA's reference code) at ``ppd``
@@ -41,11 +42,6 @@ from __future__ import annotations
 
 import numpy as np
 
-# tracer sets OMP_WAIT_POLICY=PASSIVE on import; flip-evaluator's OpenMP runtime reads it when it
-# loads, so tracer comes first: spinning FLIP threads beside numba's cost 10-100x per FLIP on a
-# busy machine (measured on 2 cores: 0.3 s instead of 0.003 s for a 24x24 HDR-FLIP).
-import tracer  # noqa: E402,F401  (for its environment settings)
-
 # name -> one-line description (written into observations.json).
 OBSERVERS = {
     "hdr-flip": "HDR-FLIP (flip-evaluator) between the exposed linear stimulus and the exposed linear "
@@ -60,13 +56,12 @@ EXPOSURES = ("subject", "reference")
 DEFAULT_EXPOSURE = "reference"
 DEFAULT_PPD = 67.0  # FLIP's standard: 0.7 m from a 0.7 m wide, 3840 pixel wide display
 
-# Case V judgement noise (FLIP units).  Measured (office and kitchen views 1 and 3, 96x96, 16 spp,
-# reference 128 spp, HDR-FLIP): the nine mean FLIPs of a set span 0.16-0.22, adjacent ones are a
-# median 0.014 apart (quartiles 0.004 and 0.029), and independent renders move one image's FLIP
-# by ~0.003 (sd).  sigma = 0.01 (about 5 % of a set's span) makes a 0.01 difference a 76 / 24 %
-# preference and a 0.04 one 99.8 %: close pairs keep graded proportions, clear ones stay nearly
-# unanimous.  A fixed value in FLIP units (not a fraction of each set's spread) keeps Case V's
-# one dispersion for all sets, so scale values stay comparable between views (eqs 13 and 12).
+# Case V judgement noise (FLIP units): small against the spread of a set's nine FLIPs and
+# larger than the render noise of one image's FLIP, so that close pairs keep graded
+# proportions and clear ones stay nearly unanimous (the measurements: docs/observe.md, "The
+# observer and its assumptions").  A fixed value in FLIP units (not a fraction of each set's
+# spread) keeps Case V's one dispersion for all sets, so scale values stay comparable between
+# views (eqs 13 and 12).
 DEFAULT_NOISE = 0.01
 
 
@@ -87,11 +82,21 @@ def display_input(image, exposure: float, observer: str) -> np.ndarray:
     return np.ascontiguousarray(np.maximum(x, 0.0), dtype=np.float32)
 
 
+def _flip_evaluator():
+    """flip-evaluator, imported after tracer: tracer sets OMP_WAIT_POLICY=PASSIVE on import and
+    flip-evaluator's OpenMP runtime reads it when it loads; FLIP's threads spinning beside
+    numba's slow every FLIP down many times over (docs/speed.md, section 9)."""
+    import tracer  # noqa: F401  (for its environment settings)
+
+    import flip_evaluator
+
+    return flip_evaluator
+
+
 def flip_parameters(reference_input: np.ndarray, observer: str, ppd: float) -> dict:
     """FLIP's parameters for every comparison against this reference (HDR: the exposure range
     flip-evaluator computes from the reference, made explicit)."""
-    import flip_evaluator
-
+    flip_evaluator = _flip_evaluator()
     params = {"ppd": float(ppd)}
     if observer == "hdr-flip":
         ref = np.ascontiguousarray(reference_input, np.float32)
@@ -103,7 +108,7 @@ def flip_parameters(reference_input: np.ndarray, observer: str, ppd: float) -> d
 
 def flip_mean(test_input: np.ndarray, reference_input: np.ndarray, observer: str, params: dict) -> float:
     """Mean FLIP error of one displayed stimulus against the displayed reference."""
-    import flip_evaluator
+    flip_evaluator = _flip_evaluator()
 
     mode = "HDR" if observer == "hdr-flip" else "LDR"
     _, mean, _ = flip_evaluator.evaluate(np.ascontiguousarray(reference_input, np.float32),
@@ -159,11 +164,13 @@ def judge_stimuli(components: dict, albedo, reference_gold, *, observer: str = D
     exposure), ``reference_exposure``, ``flip_parameters`` and ``equalisation`` (per image:
     albedo scale, whether the target contrast was reached).
     """
+    from tracer.path_classes import COMPONENTS
+
     from metric.model import COMPOSITES
     from metric.stimuli import build_stimuli, display_exposure
 
-    comps = {c: np.asarray(components[c], dtype=np.float64) for c in ("D", "ID", "IG", "IS", "H")}
-    comps["gold"] = comps["D"] + comps["ID"] + comps["IG"] + comps["IS"] + comps["H"]
+    comps = {c: np.asarray(components[c], dtype=np.float64) for c in COMPONENTS}
+    comps["gold"] = sum(comps[c] for c in COMPONENTS)
     images, info = build_stimuli(comps, np.asarray(albedo, dtype=np.float64))
     if exposure not in EXPOSURES:
         raise ValueError(f"exposure must be one of {', '.join(EXPOSURES)}, got {exposure!r}")
