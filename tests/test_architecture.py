@@ -118,7 +118,7 @@ def test_only_the_cli_imports_the_cli(graph):
 # (app.cli, with its commands) sits on top and may import every room.
 ROOMS = {
     "app.errors": ("tracer.errors", "metric.errors"),
-    "app.files": ("app.errors",),
+    "app.files": ("app.errors", "metric.colour"),
     "app.kernels": ("tracer",),
     "app.interactive": ("app.errors", "app.files", "tracer", "metric"),
     "app.viewer": ("app.errors", "app.files", "app.interactive", "tracer"),

@@ -8,7 +8,8 @@ from PIL import Image
 
 from app.cli import main
 from app.cli.commands.render import write_previews
-from app.files.imageio import REC709, preview_exposure, tonemap
+from app.files.imageio import preview_exposure, tonemap
+from metric.colour import LUMINANCE_709
 
 COMPONENTS = ("D", "ID", "IG", "IS", "H")
 
@@ -22,7 +23,7 @@ def rendered(tmp_path_factory):
 
 
 def png_luminance(path):
-    return np.asarray(Image.open(path), np.float64) @ REC709
+    return np.asarray(Image.open(path), np.float64) @ LUMINANCE_709
 
 
 def lit_p97(lum):

@@ -7,7 +7,8 @@ import numpy as np
 import OpenEXR
 from PIL import Image
 
-REC709 = np.array([0.2126, 0.7152, 0.0722])
+from metric.colour import LUMINANCE_709
+
 # Display exposures in stops: 2^64 (1.8e19) is far beyond any scene's range, and 2^x stays finite.
 MAX_EXPOSURE_STOPS = 64.0
 
@@ -35,7 +36,7 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 
 def auto_exposure(image: np.ndarray, percentile: float = 97.0, target: float = 0.85) -> float:
     """Scale that maps the ``percentile`` luminance of ``image`` to ``target`` (1 for a black image)."""
-    lum = np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0) @ REC709
+    lum = np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0) @ LUMINANCE_709
     ref = float(np.percentile(lum, percentile)) if lum.size else 0.0
     return target / ref if ref > 0.0 else 1.0
 
@@ -46,7 +47,7 @@ def preview_exposure(image: np.ndarray, percentile: float = 97.0, target: float 
     lights a few pixels (a small mirror, a caustic) is exposed for them, not left black by a
     percentile that falls on the unlit rest; the percentile, not the maximum, keeps a few
     fireflies from darkening the rest.  None when no pixel is lit (an all-zero image)."""
-    lum = np.nan_to_num(np.asarray(image, np.float64), nan=0.0, posinf=0.0, neginf=0.0) @ REC709
+    lum = np.nan_to_num(np.asarray(image, np.float64), nan=0.0, posinf=0.0, neginf=0.0) @ LUMINANCE_709
     lit = lum[lum > 0.0]
     if lit.size == 0:
         return None

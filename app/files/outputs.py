@@ -51,14 +51,31 @@ def _umask_mode(mode: int = 0o777) -> int:
     return mode & ~mask
 
 
-def pic_version() -> str:
-    """The installed pic version, or "unknown" in a source tree that is not installed."""
+def installed_version(distribution: str) -> str:
+    """The installed version of a Python distribution, or "unknown" when it is not installed
+    (pic itself, run from a source tree that is not installed)."""
     try:
         from importlib.metadata import version
 
-        return version("perceptual-components")
-    except Exception:  # noqa: BLE001 - not installed (running from a source tree)
+        return version(distribution)
+    except Exception:  # noqa: BLE001 - not installed, or metadata unreadable
         return "unknown"
+
+
+def pic_version() -> str:
+    """The installed pic version, or "unknown" in a source tree that is not installed."""
+    return installed_version("perceptual-components")
+
+
+def cache_dir(name: str, *, env_subfolder: bool = True) -> Path:
+    """The folder of pic's cache ``name`` (``references``, ``observe``): $PIC_CACHE_DIR/name
+    ($PIC_CACHE_DIR itself when ``env_subfolder`` is False: where ``pic bench`` and ``pic speed``
+    keep their references), else $XDG_CACHE_HOME/pic/name, else ~/.cache/pic/name."""
+    if os.environ.get("PIC_CACHE_DIR"):
+        root = Path(os.environ["PIC_CACHE_DIR"])
+        return root / name if env_subfolder else root
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "pic" / name
 
 
 # ------------------------------------------------------------------ the marker
@@ -607,6 +624,22 @@ def write_output_file(path: Path, text: str, *, flag: str = "--out", force: bool
     """Write ``text`` to ``path`` atomically (checked first: :func:`check_output_file`)."""
     check_output_file(path, flag=flag, force=force, inputs=inputs)
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+def json_default(o):
+    """``json.dumps``' ``default`` for what pic's JSON files hold besides plain Python values:
+    numpy scalars and arrays, paths and sets."""
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, (set, frozenset)):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def signature_line(command: str) -> str:

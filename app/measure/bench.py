@@ -1,4 +1,4 @@
-"""Error against run time (DESIGN.md section 7): ``pic bench``'s machinery.
+"""Error against run time (docs/design.md, section 6): ``pic bench``'s machinery.
 
 A converged reference of the view is rendered once with the plain full tracer and cached
 (``reference_path``): two independent halves (seeds A and B, ``spp / 2`` each), so the
@@ -22,13 +22,16 @@ import hashlib
 import io
 import json
 import math
-import os
 import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from tracer.path_classes import COMPONENTS
+
+from ..files.outputs import atomic_write, cache_dir, json_default
 
 REFERENCE_VERSION = 1
 RELMSE_EPS = 0.01
@@ -37,12 +40,10 @@ MIN_CHECKPOINT = 0.05  # seconds
 MAX_EXTRAPOLATION = 10.0  # times the budget: beyond it, "not within reach"
 
 
-def cache_dir() -> Path:
-    """Where references are cached: $PIC_CACHE_DIR, else $XDG_CACHE_HOME/pic, else ~/.cache/pic."""
-    if os.environ.get("PIC_CACHE_DIR"):
-        return Path(os.environ["PIC_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "pic" / "references"
+def reference_cache_dir() -> Path:
+    """Where references are cached: $PIC_CACHE_DIR, else $XDG_CACHE_HOME/pic/references, else
+    ~/.cache/pic/references."""
+    return cache_dir("references", env_subfolder=False)
 
 
 def scene_digest(scene, view, *, spp: int, max_bounces: int, classification: str) -> str:
@@ -89,14 +90,14 @@ class Reference:
 
 def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classification: str = "pure",
                      progress=None, cache: Path | None = None) -> Reference:
-    """The converged reference (cached under ``cache``, default :func:`cache_dir`)."""
+    """The converged reference (cached under ``cache``, default :func:`reference_cache_dir`)."""
     from tracer.camera import camera_basis
     from tracer.estimators import make_estimator, scene_components
     from tracer.film import Film
     from tracer.integrator import Integrator
     from tracer.render import sample_batches, warm_up
 
-    cache = cache_dir() if cache is None else Path(cache)
+    cache = reference_cache_dir() if cache is None else Path(cache)
     key = scene_digest(scene, view, spp=spp, max_bounces=max_bounces, classification=classification)
     path = cache / f"{scene.name}-{view.name}-{view.width}x{view.height}-{spp}spp-{key}.npz"
     if path.is_file():
@@ -123,7 +124,6 @@ def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classificat
         halves.append({c: film.mean(c).astype(np.float32) for c in comps})
     seconds = time.perf_counter() - t0
     ref = Reference(halves[0], halves[1], spp, path, seconds, False)
-    from ..files.outputs import atomic_write
 
     def save(tmp) -> None:
         with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name
@@ -139,7 +139,7 @@ def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classificat
 
 # ---------------------------------------------------------------------- scoring
 class Scorer:
-    """Scores composites against a reference (error measures of DESIGN.md section 7)."""
+    """Scores composites against a reference (the error measures of docs/design.md, section 6)."""
 
     def __init__(self, reference: Reference, *, use_gl: bool = True):
         self.ref = reference
@@ -210,8 +210,7 @@ def checkpoints(budget: float) -> list[float]:
 # ---------------------------------------------------------------------- runs
 ROW_FIELDS = ("scene", "view", "policy", "repeat", "checkpoint", "seconds", "flip", "rmse", "relmse",
               "rmse_raw", "relmse_raw", "quality", "predicted_q", "frames", "rays_per_s",
-              "spp_D", "spp_ID", "spp_IG", "spp_IS", "spp_H",
-              "sec_D", "sec_ID", "sec_IG", "sec_IS", "sec_H", "flags")
+              *(f"spp_{c}" for c in COMPONENTS), *(f"sec_{c}" for c in COMPONENTS), "flags")
 
 
 def warm_kernels(scene, view, integrator, *, max_bounces: int, classification: str) -> float:
@@ -261,7 +260,7 @@ def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Sco
                "quality": round(snap.quality, 6), "predicted_q": round(snap.predicted_quality, 6),
                "frames": snap.frame, "rays_per_s": round(snap.rays_per_second, 1),
                "flags": " ".join(snap.weights.flags)}
-        for c in ("D", "ID", "IG", "IS", "H"):
+        for c in COMPONENTS:
             row[f"spp_{c}"] = round(snap.spp.get(c, 0.0), 4)
             row[f"sec_{c}"] = round(snap.seconds.get(c, 0.0), 5)
         rows.append(row)
@@ -429,12 +428,4 @@ def frame_rate_run(scene, view, *, fps: float, seconds: float, policy: str, impo
 
 
 def write_json(path: Path, doc: dict) -> None:
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False, default=_json_default) + "\n", encoding="utf-8")
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False, default=json_default) + "\n", encoding="utf-8")

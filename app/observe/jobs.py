@@ -30,9 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..files.outputs import pic_version
+from tracer.path_classes import COMPONENTS
 
-COMPONENT_NAMES = ("D", "ID", "IG", "IS", "H")
+from ..files.outputs import atomic_write, cache_dir, installed_version, pic_version
+
 GBUFFER_FIELDS = ("rho_d", "rho_hg", "rho_lg", "rho_s", "material_id")
 JOB_VERSION = 1  # bump when what a job returns changes
 RETRIES = 3  # dask retries of a failed task (a lost worker's tasks are rescheduled anyway)
@@ -93,12 +94,8 @@ def judge_source_hash() -> str:
 
 @lru_cache(maxsize=None)
 def flip_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("flip-evaluator")
-    except Exception:  # noqa: BLE001
-        return "unknown"
+    """flip-evaluator's version (every judgement depends on it)."""
+    return installed_version("flip-evaluator")
 
 
 def file_digest(path) -> str:
@@ -161,9 +158,9 @@ def render_job(spec: RenderSpec) -> dict:
 
     scene = worker_scene(spec.scene_source, spec.variant, spec.variant_seed)
     t0 = time.perf_counter()
-    result = render(scene, spec.view, spp=spec.spp, components=COMPONENT_NAMES, seed=spec.seed,
+    result = render(scene, spec.view, spp=spec.spp, components=COMPONENTS, seed=spec.seed,
                     resolution=tuple(spec.res))
-    out = {c: np.ascontiguousarray(result.image(c), dtype=np.float32) for c in COMPONENT_NAMES}
+    out = {c: np.ascontiguousarray(result.image(c), dtype=np.float32) for c in COMPONENTS}
     gb = result.gbuffer
     for name in GBUFFER_FIELDS[:4]:
         out[name] = np.ascontiguousarray(getattr(gb, name), dtype=np.float32)
@@ -174,7 +171,7 @@ def render_job(spec: RenderSpec) -> dict:
 
 def gold_of(data: dict) -> np.ndarray:
     """gold = D + ID + IG + IS + H of a render job's result (float64)."""
-    return sum(np.asarray(data[c], dtype=np.float64) for c in COMPONENT_NAMES)
+    return sum(np.asarray(data[c], dtype=np.float64) for c in COMPONENTS)
 
 
 def judge_job(reference: dict, subject: dict, observer: str, ppd: float, exposure: str) -> dict:
@@ -182,7 +179,7 @@ def judge_job(reference: dict, subject: dict, observer: str, ppd: float, exposur
     from .observer import judge_stimuli
 
     t0 = time.perf_counter()
-    out = judge_stimuli({c: subject[c] for c in COMPONENT_NAMES}, subject["rho_d"], gold_of(reference),
+    out = judge_stimuli({c: subject[c] for c in COMPONENTS}, subject["rho_d"], gold_of(reference),
                         observer=observer, ppd=ppd, exposure=exposure)
     out["seconds"] = float(time.perf_counter() - t0)
     return out
@@ -199,10 +196,7 @@ def warm_worker() -> float:
 def default_cache_dir() -> Path:
     """$PIC_CACHE_DIR/observe, else $XDG_CACHE_HOME/pic/observe, else ~/.cache/pic/observe
     (beside ``pic bench``'s references)."""
-    if os.environ.get("PIC_CACHE_DIR"):
-        return Path(os.environ["PIC_CACHE_DIR"]) / "observe"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "pic" / "observe"
+    return cache_dir("observe")
 
 
 class JobCache:
@@ -226,7 +220,7 @@ class JobCache:
             return None
         try:
             with np.load(path) as z:
-                out = {c: z[c] for c in COMPONENT_NAMES + GBUFFER_FIELDS}
+                out = {c: z[c] for c in COMPONENTS + GBUFFER_FIELDS}
                 out["seconds"] = float(z["seconds"])
             return out
         except (OSError, KeyError, ValueError, EOFError):
@@ -253,8 +247,6 @@ class JobCache:
         self._write(self._judgement_path(key), lambda f: f.write(text))
 
     def _write(self, path: Path, write) -> None:
-        from ..files.outputs import atomic_write
-
         def to_file(tmp):
             with open(tmp, "wb") as f:
                 write(f)

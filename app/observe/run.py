@@ -14,7 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .jobs import (COMPONENT_NAMES, JobCache, RenderSpec, gold_of, job_seed, judge_job, judgement_key,
+from tracer.path_classes import COMPONENTS
+
+from ..files.outputs import json_default
+from .jobs import (GBUFFER_FIELDS, JobCache, RenderSpec, gold_of, job_seed, judge_job, judgement_key,
                    remember_scene, render_job, render_key)
 
 RANK_HEADER = ("subject", "set", "image", "rank")
@@ -86,10 +89,10 @@ def reference_summary(data: dict) -> dict:
     from metric import gbuffer_indicators
     from metric.equalize import luminance
 
-    ind = gbuffer_indicators({k: data[k] for k in ("rho_d", "rho_hg", "rho_lg", "rho_s", "material_id")})
+    ind = gbuffer_indicators({k: data[k] for k in GBUFFER_FIELDS})
     gold = float(np.mean(luminance(gold_of(data))))
     shares = {c: (float(np.mean(luminance(np.asarray(data[c], np.float64)))) / gold if gold > 0 else None)
-              for c in COMPONENT_NAMES}
+              for c in COMPONENTS}
     return {"indicators": ind, "luminance_share": shares, "seconds": float(data.get("seconds", 0.0))}
 
 
@@ -216,7 +219,7 @@ def ranks_csv_text(ranks: dict) -> str:
 
 def observations(plans: list[SetPlan], ranks: dict, opt: Options, provenance: dict) -> dict:
     from metric.indicators import LOBE_NAMES
-    from metric.model import COMPOSITES
+    from metric.model import COMPOSITES, INDIRECT_COMPONENTS
 
     from .observer import OBSERVERS
 
@@ -238,7 +241,7 @@ def observations(plans: list[SetPlan], ranks: dict, opt: Options, provenance: di
             "metric_params": plan.metric_params,
             "indicators": ind.as_dict(),
             "lobes": dict(zip(LOBE_NAMES, ind.lobes_present())),
-            "components_present": dict(zip(("ID", "IG", "IS"), ind.present())),
+            "components_present": dict(zip(INDIRECT_COMPONENTS, ind.present())),
             "luminance_share": ref["luminance_share"],
             "reference": {"seed": plan.reference.seed, "spp": plan.reference.spp,
                           "exposure": first["reference_exposure"], "flip_parameters": first["flip_parameters"]},
@@ -272,16 +275,6 @@ def provenance(scene_views: dict[str, list[str]], opt: Options) -> dict:
 
 def indicators_rows(plans: list[SetPlan]) -> dict:
     return {plan.name: plan.reference_summary["indicators"] for plan in plans}
-
-
-def json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (set, tuple)):
-        return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def dumps(doc: dict) -> str:

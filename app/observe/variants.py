@@ -31,6 +31,8 @@ import numpy as np
 from tracer import lobes as L
 from tracer.scene import Scene
 
+from ..errors import UsageError
+
 # Per-channel bound on rho_d + rho_g + rho_s of a changed material (1 is the physical
 # limit; the margin keeps variants away from the furnace-test edge).
 ENERGY_BOUND = 0.95
@@ -58,15 +60,9 @@ class Variant:
     params: dict  # the drawn parameters, JSON-serialisable
 
 
-def _usage_error(message: str) -> Exception:
-    from app.errors import UsageError
-
-    return UsageError(message)
-
-
 def _check_int(value, what: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise _usage_error(f"variants: {what} must be an integer >= {minimum}, got {value!r}")
+        raise UsageError(f"variants: {what} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 

@@ -135,7 +135,7 @@ def run_baseline(args) -> int:
     """``pic speed --baseline REV``."""
     from tracer.estimators import ESTIMATORS
 
-    from ...measure.bench import cache_dir
+    from ...measure.bench import reference_cache_dir
     from ...files.outputs import check_output_file, write_output_file
     from ..scene_args import parse_resolution
     from ...measure.speed_baseline import compare, extract_baseline, format_rows, resolve_revision
@@ -155,7 +155,7 @@ def run_baseline(args) -> int:
     if args.json:
         check_output_file(args.json, flag="--json", force=args.force)
     sha = resolve_revision(args.baseline)
-    folder = extract_baseline(sha, args.cache or cache_dir())
+    folder = extract_baseline(sha, args.cache or reference_cache_dir())
     import numba
 
     print(f"threads: numba {numba.get_num_threads()}; baseline {args.baseline} = {sha[:12]} in {folder}")
@@ -188,7 +188,7 @@ def run_compare(args) -> int:
                          f"choose from {','.join(PIC_RENDERERS)}")
     resolutions = [parse_resolution(r) for r in (args.res or "256x256").split(",") if r]
     names = [n for n in (args.scenes or ",".join(COMPARE_SCENES)).split(",") if n]
-    from ...files.outputs import check_output_file, write_output_file
+    from ...files.outputs import check_output_file, json_default, write_output_file
 
     if args.json:
         check_output_file(args.json, flag="--json", force=args.force)
@@ -234,9 +234,7 @@ def run_compare(args) -> int:
           "channels of (x - r)^2 / (r^2 + 0.01), the reference's own noise subtracted; ratio = efficiency / "
           "Mitsuba's; x time = time to reach Mitsuba's relMSE at T, / T)")
     if args.json:
-        from ...measure.bench import _json_default
-
         doc = {"written_by": "pic speed --compare mitsuba", "rows": [r.as_dict() for r in rows]}
-        write_output_file(args.json, json.dumps(doc, indent=2, default=_json_default) + "\n", flag="--json",
+        write_output_file(args.json, json.dumps(doc, indent=2, default=json_default) + "\n", flag="--json",
                           force=args.force)
     return 0
