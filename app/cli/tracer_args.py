@@ -57,3 +57,15 @@ def check_seed(args) -> None:
 def check_path_arguments(args) -> None:
     """UsageError (one line, exit 2) for values argparse lets through."""
     check_max_bounces(args)
+
+
+def print_compile_notice(args) -> None:
+    """One line on stderr, unless --quiet, before a trace that compiles the kernels (numba's
+    disk cache holds none for these sources), so that a first run's wait is explained."""
+    import sys
+
+    from tracer.render import kernels_cached
+
+    if not getattr(args, "quiet", False) and kernels_cached() is False:
+        print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
+              file=sys.stderr)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ...errors import UsageError
 from ..scene_args import add_scene_arguments, load_with_inputs, parse_resolution
-from ..tracer_args import add_path_arguments, check_path_arguments
+from ..tracer_args import add_path_arguments, check_path_arguments, print_compile_notice
 
 ALL_SCENES = ("office", "kitchen")
 DEFAULT_POLICIES = "perceptual,paper,pooled,balanced,uniform,full,oracle"
@@ -206,7 +206,6 @@ class StageBar:
 
 def _error_vs_time(args, views, policies, levels, out) -> int:
     from tracer.integrator import Integrator
-    from tracer.render import kernels_cached
 
     from ...measure import bench
 
@@ -231,9 +230,7 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
                                "gl_error": scorer.gl_error}
             integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification,
                                sampler=args.sampler)
-            if not args.quiet and kernels_cached() is False:
-                print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
-                      file=sys.stderr)
+            print_compile_notice(args)
             bench.warm_kernels(scene, view, integ, max_bounces=args.max_bounces,
                                classification=args.classification)
             view_rows = []

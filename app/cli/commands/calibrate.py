@@ -66,6 +66,8 @@ def register(sub) -> None:
 
 
 def _summary(report: dict, out: Path) -> str:
+    from metric.model import INDIRECT_COMPONENTS
+
     lines = [f"views {', '.join(report['views'])}" + (f"  (excluded {', '.join(report['excluded'])})"
                                                        if report["excluded"] else "")]
     lines.append(f"  {'view':<8}{'a_i':>9}{'a_ID':>9}{'a_IG':>9}{'a_IS':>9}{'r2':>8}{'r2_hat':>9}")
@@ -78,7 +80,7 @@ def _summary(report: dict, out: Path) -> str:
     if undefined:
         lines.append(f"  r2 undefined for {', '.join(undefined)}: every scale value of the view is equal "
                      "(SS_tot = 0)")
-    fits = [("eq 13", report["eq13"])] + [(f"eq 12 {c}", report["eq12"][c]) for c in ("ID", "IG", "IS")]
+    fits = [("eq 13", report["eq13"])] + [(f"eq 12 {c}", report["eq12"][c]) for c in INDIRECT_COMPONENTS]
     for label, fit in fits:
         coef = "  ".join(f"{k} {v:.6g}" for k, v in fit["coef"].items())
         if "rank" not in fit:
@@ -249,7 +251,7 @@ def run_pool(args) -> int:
                               for k in keys if k in prov)
         texts["--out"] = params_to_toml(cal.params, comments=[
             signature_line("calibrate").removeprefix("# "),
-            f"Pooled calibration (issue 9) from {args.pool}: {len(data.sets)} image sets of scenes "
+            f"Pooled calibration from {args.pool}: {len(data.sets)} image sets of scenes "
             f"{', '.join(data.scenes)}.",
             f"Observations: {described or 'no provenance recorded'}.",
             f"Ridge lambda {cal.lam:g} ({'leave-one-scene-out' if ridge == 'auto' else 'fixed'}; columns "

@@ -132,7 +132,7 @@ def relay_metric_warnings(command: str):
 def format_table(view: str, result, a_i: float = 0.0, h=None) -> str:
     """The readout of one view; ``h`` the H result of a set with an H row (metric.evaluate_h):
     its line, and gold's quality with a_H (gold is the only composite with the hybrid paths)."""
-    from metric.model import COMPONENTS
+    from metric.model import INDIRECT_COMPONENTS
 
     x = result.indicators
     lines = [
@@ -143,7 +143,7 @@ def format_table(view: str, result, a_i: float = 0.0, h=None) -> str:
         f"  {'component':<10}{'importance':>12}{'eq 12 raw':>12}{'d/dx_d':>12}{'d/dx_hg':>12}{'d/dx_lg':>12}",
     ]
     present = x.present()
-    for j, comp in enumerate(COMPONENTS):
+    for j, comp in enumerate(INDIRECT_COMPONENTS):
         g = result.gradient
         lines.append(f"  {comp:<10}{result.importance[j]:>12.6f}{result.importance_raw[j]:>12.6f}"
                      f"{g[j, 0]:>12.4g}{g[j, 1]:>12.4g}{g[j, 2]:>12.4g}"

@@ -12,9 +12,9 @@ import numpy as np
 from ...errors import UsageError
 from ...files.imageio import MAX_EXPOSURE_STOPS, auto_exposure, preview_exposure, write_exr, write_png
 from ..scene_args import add_scene_arguments, load_with_inputs, resolution_origin
-from ..tracer_args import add_path_arguments, add_seed_argument, check_path_arguments, check_seed
+from ..tracer_args import (add_path_arguments, add_seed_argument, check_path_arguments, check_seed,
+                           print_compile_notice)
 
-COMPONENT_CHOICES = ("D", "ID", "IG", "IS", "H")
 PREVIEW_DIR = "preview"  # each component's PNG exposed on its own (the top-level PNGs share one)
 
 
@@ -49,18 +49,21 @@ def register(sub) -> None:
 
 
 def parse_components(values) -> tuple[str, ...] | None:
+    from tracer.path_classes import COMPONENTS  # here, not at the top: `pic --help` loads no numba
+
     if not values:
         return None
     comps = [c.strip() for v in values for c in v.split(",") if c.strip()]
-    bad = [c for c in comps if c not in COMPONENT_CHOICES]
+    bad = [c for c in comps if c not in COMPONENTS]
     if bad:
-        raise UsageError(f"--component: unknown {', '.join(bad)} (choose from {', '.join(COMPONENT_CHOICES)})")
+        raise UsageError(f"--component: unknown {', '.join(bad)} (choose from {', '.join(COMPONENTS)})")
     return tuple(dict.fromkeys(comps))
 
 
 def parse_spp(values) -> dict[str, int]:
     """``--spp`` (one string or a list from repeated flags): 'N' or comma-separated 'C=N' items,
     with at most one bare N (the default for the components not named)."""
+    from tracer.path_classes import COMPONENTS
     from tracer.render import DEFAULT_SPP
 
     if values is None:
@@ -82,14 +85,14 @@ def parse_spp(values) -> dict[str, int]:
                 raise UsageError(f"--spp: two defaults ({default} and {n}); give one bare N and C=N for "
                                  "the rest, e.g. 8,IS=128")
             default = n
-        elif name not in COMPONENT_CHOICES:
-            raise UsageError(f"--spp: unknown component {name!r} (choose from {', '.join(COMPONENT_CHOICES)})")
+        elif name not in COMPONENTS:
+            raise UsageError(f"--spp: unknown component {name!r} (choose from {', '.join(COMPONENTS)})")
         elif name in per and per[name] != n:
             raise UsageError(f"--spp: {name} given twice ({per[name]} and {n})")
         else:
             per[name] = n
     default = DEFAULT_SPP if default is None else default
-    return {c: per.get(c, default) for c in COMPONENT_CHOICES}
+    return {c: per.get(c, default) for c in COMPONENTS}
 
 
 def check_memory(view, components, flag: str = "--res") -> None:
@@ -107,7 +110,7 @@ def check_memory(view, components, flag: str = "--res") -> None:
 
 def run(args) -> int:
     from tracer.estimators import scene_components
-    from tracer.render import kernels_cached, render
+    from tracer.render import render
 
     from ...files.outputs import OutputDir
 
@@ -131,9 +134,7 @@ def run(args) -> int:
                   file=sys.stderr)
     check_memory(view, comps, resolution_origin(args, scene, view))
     with OutputDir(args.out, "render", force=args.force, inputs=inputs) as out:
-        if not args.quiet and kernels_cached() is False:
-            print("compiling kernels (first run only: under a minute on two cores; cached for later runs) ...",
-                  file=sys.stderr)
+        print_compile_notice(args)
         t0 = time.perf_counter()
         result = render(scene, view, spp=spp, components=comps, seed=args.seed,
                         classification=args.classification, max_bounces=args.max_bounces,

@@ -49,6 +49,7 @@ def run(args) -> int:
     # leaving the block without commit() removes the staging folder.
     with OutputDir(args.out, "stimuli", force=args.force) as out_dir:
         from tracer import load_scene
+        from tracer.path_classes import COMPONENTS
         from tracer.render import render
 
         from ...files.outputs import recording_reads, scene_inputs
@@ -68,9 +69,9 @@ def run(args) -> int:
         indicators = {}
         for view in views:
             t0 = time.perf_counter()
-            result = render(scene, view, spp=args.spp, components=("D", "ID", "IG", "IS", "H"), seed=args.seed,
+            result = render(scene, view, spp=args.spp, components=COMPONENTS, seed=args.seed,
                             resolution=resolution, progress=not args.quiet)
-            comps = {c: result.image(c) for c in ("D", "ID", "IG", "IS", "H")}
+            comps = {c: result.image(c) for c in COMPONENTS}
             comps["gold"] = result.image("gold")
             albedo = result.gbuffer.rho_d
             images, info = build_stimuli(comps, albedo, equalise_contrast=args.equalise,
