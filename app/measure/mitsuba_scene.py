@@ -1,4 +1,4 @@
-"""Our scenes as Mitsuba 3 scenes that agree with our gold (DESIGN.md section 3).
+"""Our scenes as Mitsuba 3 scenes that agree with our gold (docs/design.md, section 1).
 
 The independent oracle of ``tests/test_oracle_mitsuba.py`` and ``pic speed --compare mitsuba``
 both use this conversion.  ``mitsuba_scene_dict(scene, view)`` converts a :class:`tracer.scene.Scene` into a

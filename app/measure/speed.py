@@ -9,8 +9,8 @@ call (every closest-hit and shadow ray, recorded once) through the same Embree
 calls, over the same numba threads, with no shading, in the order the megakernel
 casts them (path after path), so the ratio is the fraction of pure intersection
 speed the whole tracer keeps.  The "batched" column is the same rays joined into
-one closest-hit and one shadow call (the ceiling of an earlier version: slower on
-two threads, so it flattered the ratio).
+one closest-hit and one shadow call: slower than the megakernel's order, so not the
+ceiling (a ratio against it would flatter the tracer; docs/speed.md, section 2).
 
 ``pic speed --compare mitsuba`` compares at equal time against Mitsuba 3's path tracer,
 ``llvm_ad_rgb`` (or ``scalar_rgb`` with ``--mitsuba-variant``).  For one scene at one
@@ -57,8 +57,8 @@ class SpeedRow:
 
 def _timed(call, runs: int) -> float:
     """Median seconds of ``runs`` calls after one untimed one: numba's threads go to sleep after
-    a few milliseconds without work, and waking them on this machine's virtual CPUs took up to
-    6 ms, which a first call would charge to Embree."""
+    a few milliseconds without work, and waking them takes milliseconds on virtual CPUs, which
+    a first call would charge to Embree (docs/speed.md, section 2)."""
     call()
     times = []
     for _ in range(runs):
@@ -76,8 +76,8 @@ def replay_rates(bvh, log, runs: int = 3) -> tuple[float, float]:
     * batched: every closest-hit batch joined into one call and every shadow batch into
       another, as the wavefront loop would trace them with no small batches at its end.
 
-    The ceiling is the batched rate where Embree is not called natively.  On the rays of a
-    cornell 256x256 pass the order was the faster of the two (36 against 29-34 M rays/s)."""
+    The ceiling is the batched rate where Embree is not called natively; where it is, the
+    megakernel's order is the faster of the two (docs/speed.md, section 2)."""
     from tracer import embree_native
     from tracer.integrator import path_order
 
@@ -400,9 +400,8 @@ class MitsubaPath:
 
 
 _SETTLE_SECONDS = 0.15
-# After scoring a checkpoint, before timing the next: the scoring's threads (HDR-FLIP, numpy)
-# still ran into the next timed pass.  pic's full tracer in this harness on cornell 256x256,
-# 4 alternating rounds: 2.21 M samples/s scored, 2.35 with this pause, 2.32 unscored.
+# After scoring a checkpoint, before timing the next: without it the scoring's threads
+# (HDR-FLIP, numpy) still run into the next timed pass and slow it (docs/speed.md, section 9).
 _CHECKPOINT_SETTLE_SECONDS = 0.06
 
 
@@ -528,8 +527,9 @@ def compare_mitsuba(scene, view, *, seconds: float, repeats: int, reference_spp:
         warm[rnd.label] = rnd.warm()
     for rep in range(repeats):
         for rnd, _ in renderers:  # interleaved, so slow phases of the shared machine hit all alike
-            # numba's workers spin for about 50 ms after a kernel (tracer/__init__.py): let them
-            # sleep before the next renderer starts, so that they take no core from it.
+            # numba's workers spin for some tens of milliseconds after a kernel (tracer/__init__.py,
+            # docs/speed.md, section 6): let them sleep before the next renderer starts, so that
+            # they take no core from it.
             time.sleep(_SETTLE_SECONDS)
             pts = progressive_run(rnd, seconds, 1 + rep, score)
             runs.setdefault(rnd.label, []).append(summarise_run(pts, seconds, npix))

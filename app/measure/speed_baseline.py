@@ -1,13 +1,14 @@
 """`pic speed --baseline REV`: this checkout's tracer against the tracer of a git revision,
-both in one process and traced alternately, so that the drift of a shared machine (runs on
-different days differ by 20-40 %) hits both alike and a few percent can be told apart.
+both in one process and traced alternately, so that the drift of a shared machine (larger
+between runs than the changes to be measured) hits both alike and a few percent can be told
+apart.
 
 The revision's ``tracer`` package is extracted (``git archive``) into the cache folder as
 package ``tracer_baseline``, once per commit; its kernels compile into numba's cache there
 on the first run.  Each pair of calls traces the same spp of the same estimator with both
 trees (the order alternating), and the ratio of their paths/s is taken per pair: the
-median of those ratios, with its quartiles, is the comparison.  Two copies of one tree give
-0.999 (quartiles 0.99-1.04) this way on cornell at 256x256.
+median of those ratios, with its quartiles, is the comparison (docs/speed.md, section 1,
+has the method and what two copies of one tree give).
 """
 from __future__ import annotations
 
