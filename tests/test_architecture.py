@@ -254,3 +254,25 @@ def test_app_imports_each_name_from_where_it_is_defined(graph):
     assert not relayed, "\n".join(relayed)
     found = offending(graph, "app", FACADES)
     assert not found, "\n".join(found)
+
+
+def test_the_camera_path_is_plain_python(graph):
+    """tracer/camera_path.py (read by the viewer, ``pic bench --camera-path`` and users' scripts)
+    and what importing it runs use numpy and the standard library only: no kernels (numba), no
+    GL, nothing of app/.  (The modules it imports are followed through their module-level
+    imports; the package's ``__init__`` is the tracer's, which loads the kernels anyway.)"""
+    seen, todo, outside = set(), ["tracer.camera_path"], set()
+    while todo:
+        module = todo.pop()
+        if module in seen:
+            continue
+        seen.add(module)
+        for i in graph[module]:
+            if i.deferred and module != "tracer.camera_path":
+                continue
+            if i.target in graph:
+                todo.append(i.target)
+            else:
+                outside.add(i.target.split(".")[0])
+    assert not [m for m in seen if in_package(m, "app")], sorted(seen)
+    assert not outside & {"numba", "embreex", *GL}, sorted(outside)
