@@ -1,17 +1,24 @@
 """Camera paths (tracer/camera_path.py): the CSV format, interpolation, still and moving,
-bad input."""
+bad input, and the shipped paths of assets/camera_paths/ with their generator."""
 from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+import trimesh
 
+from tracer import lobes as L
+from tracer.bvh import Bvh
 from tracer.camera import camera_basis
 from tracer.camera_path import COLUMNS, HEADER, CameraPath
 from tracer.errors import SceneError
+from tracer.scene_file import ASSETS, load_scene
 
+PATHS = ASSETS / "camera_paths"
 UP = [0.0, 1.0, 0.0]
 
 
@@ -82,6 +89,13 @@ def test_a_utf8_byte_order_mark_is_skipped(tmp_path):
     file = tmp_path / "bom.csv"
     file.write_bytes(b"\xef\xbb\xbf" + (HEADER + "\n0,0,0,0,0,0,1,0,1,0,50\n").encode())
     assert CameraPath.read(file).fov_deg[0] == 50.0
+
+
+def test_the_readme_example_reads():
+    readme = (ASSETS / "README.md").read_text(encoding="utf-8")
+    example = readme.split("## Camera paths", 1)[1].split("```csv\n", 1)[1].split("```", 1)[0]
+    path = CameraPath.from_csv(example, source="assets/README.md")
+    assert len(path) == 2 and path.stops() == [(0.0, 2.0)]
 
 
 # ---------------------------------------------------------------------- interpolation
@@ -285,3 +299,115 @@ def test_a_path_made_in_memory_numbers_its_poses():
 def test_the_arrays_cannot_be_changed_after_the_checks(walk):
     with pytest.raises(ValueError):
         walk.eye[0, 0] = np.nan
+
+
+# ---------------------------------------------------------------------- the shipped paths
+SHIPPED = ("office", "kitchen")
+MARGIN = 0.25  # metres: the least distance from an eye to any surface (the shipped views keep 0.3)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return {name: (CameraPath.read(PATHS / f"{name}.csv"), load_scene(name)) for name in SHIPPED}
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_paths_move_turn_stop_and_end_with_a_long_stop(shipped, name):
+    path, scene = shipped[name]
+    assert 10.0 <= path.duration <= 20.0
+    stops = path.stops()
+    assert stops[-1][1] == path.duration and stops[-1][1] - stops[-1][0] >= 4.0
+    assert len(stops) >= 3 and all(end - start >= 2.0 for start, end in stops)
+    eye_moves = np.linalg.norm(np.diff(path.eye, axis=0), axis=1) > 0
+    forward = path.look_at - path.eye
+    forward /= np.linalg.norm(forward, axis=1, keepdims=True)
+    turns = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", forward[:-1], forward[1:]), -1, 1))) > 1e-6
+    assert np.any(eye_moves) and np.any(turns & ~eye_moves), "a move and a turn in place"
+    start = path.pose(0.0)
+    assert any(np.array_equal(start.eye, v.eye) and np.array_equal(start.look_at, v.look_at)
+               for v in scene.views.values()), "the path starts at one of the scene's views"
+    for t in path.frames(10):
+        basis = camera_basis(path.view(t, 64, 64))
+        assert np.all(np.isfinite(basis.right)) and np.all(np.isfinite(basis.up))
+
+
+def _closest_distance(p: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    closest = trimesh.triangles.closest_point(triangles, np.repeat(p[None], len(triangles), axis=0))
+    return np.linalg.norm(closest - p, axis=1)
+
+
+def _distance_to_surfaces(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Each point's exact distance to the nearest triangle.  A triangle's bounding box is no
+    farther than the triangle, so only triangles whose boxes lie within the distance to the
+    triangle of the nearest box can be nearer: the others are skipped."""
+    lo, hi = triangles.min(axis=1), triangles.max(axis=1)
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        box = np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi)), axis=1)
+        bound = _closest_distance(p, triangles[[int(box.argmin())]])[0]
+        out[i] = _closest_distance(p, triangles[box <= bound]).min()
+    return out
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_paths_stay_inside_the_room_and_away_from_every_surface(shipped, name):
+    path, scene = shipped[name]
+    times = path.frames(50)
+    eyes = np.array([path.pose(t).eye for t in times])
+    corners = scene.tri_vertices.reshape(-1, 3)
+    assert np.all(eyes > corners.min(axis=0) + MARGIN) and np.all(eyes < corners.max(axis=0) - MARGIN)
+    distance = _distance_to_surfaces(eyes, scene.tri_vertices)
+    # The distance changes no faster than the eye moves: between two samples it can dip by at
+    # most half the step below the smaller of the two.
+    step = np.linalg.norm(np.diff(eyes, axis=0), axis=1).max()
+    worst = int(distance.argmin())
+    assert distance[worst] - step / 2 >= MARGIN, f"t = {times[worst]:.2f} s: {distance[worst]:.3f} m from a surface"
+
+
+def test_the_surface_distance_is_exact():
+    """_distance_to_surfaces on a box room, and its pruning against every triangle of a soup."""
+    box = trimesh.creation.box(extents=(4, 3, 5))
+    triangles = box.vertices[box.faces]
+    points = np.array([[0.0, 0.0, 0.0], [1.9, 1.4, 2.4], [1.0, -1.3, 0.5]])
+    expected = [1.5, 0.1, 0.2]
+    np.testing.assert_allclose(_distance_to_surfaces(points, triangles), expected, atol=1e-12)
+    rng = np.random.default_rng(3)
+    soup = rng.normal(size=(300, 3, 3))
+    for p in rng.normal(size=(5, 3)) * 2:
+        assert _distance_to_surfaces(p[None], soup)[0] == _closest_distance(p, soup).min()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_paths_look_at_the_room_not_at_a_wall(shipped, name):
+    """Four times a second: one ray per pixel at 32 x 32 stays in the room (85 % hit), sees at
+    least three non-emissive materials on 2 % of the image each, and no material fills more
+    than three quarters of it."""
+    path, scene = shipped[name]
+    bvh = Bvh(scene.tri_vertices)
+    emissive = np.any(scene.materials[:, L.EMIT:L.EMIT + 3] > 0, axis=1)
+    size = 32
+    s = (np.arange(size) + 0.5) / size * 2 - 1
+    for t in path.frames(4):
+        basis = camera_basis(path.view(t, size, size))
+        dirs = basis.forward + s[None, :, None] * basis.right - s[:, None, None] * basis.up
+        dirs = np.ascontiguousarray((dirs / np.linalg.norm(dirs, axis=2, keepdims=True)).reshape(-1, 3), np.float32)
+        origins = np.ascontiguousarray(np.repeat(basis.eye[None], len(dirs), axis=0), np.float32)
+        hit_t, prim = np.empty(len(dirs), np.float32), np.empty(len(dirs), np.int32)
+        bvh.intersect(origins, dirs, hit_t, prim, np.empty_like(hit_t), np.empty_like(hit_t))
+        hit = prim >= 0
+        material = scene.tri_material[prim[hit]]
+        cover = np.bincount(material, minlength=len(scene.materials)) / len(dirs)
+        where = f"{name} at t = {t:g} s"
+        assert hit.mean() >= 0.85, f"{where} looks out of the room"
+        assert np.count_nonzero((cover >= 0.02) & ~emissive) >= 3, f"{where}: fewer than three materials"
+        assert cover.max() <= 0.75, f"{where}: {scene.material_names[cover.argmax()]} fills the view"
+
+
+def test_the_generator_reproduces_the_committed_paths(tmp_path):
+    script = ASSETS / "generators" / "make_camera_paths.py"
+    subprocess.run([sys.executable, "-W", "error", str(script), str(tmp_path)], check=True, capture_output=True,
+                   timeout=120)
+    produced = sorted(p.name for p in tmp_path.iterdir())
+    assert produced == sorted(p.name for p in PATHS.glob("*.csv")) == [f"{n}.csv" for n in sorted(SHIPPED)]
+    for name in produced:
+        assert (tmp_path / name).read_bytes() == (PATHS / name).read_bytes(), f"{name} differs from the generator"
