@@ -191,11 +191,12 @@ def test_megakernel_equals_wavefront_bit_for_bit(name, estimator, keep, weighted
     results = {}
     for loop in ("wavefront", "megakernel"):
         integ = Integrator(scene, loop=loop, batch_size=1000, sampler=sampler)  # several batches, a short last one
-        integ.class_counts = ClassCounts()
+        counts = ClassCounts()
         film = Film.empty(est.records, view.width, view.height, weighted=weighted)
         cw = np.array([1.0, 2.0, 0.5, 1.5, 1.0]) if weighted else None
-        stats = integ.trace(est, cam, pix, smp, film, seed=7, weight=weight, class_keep=keep, class_weight=cw)
-        results[loop] = (film, stats, integ.class_counts)
+        stats = integ.trace(est, cam, pix, smp, film, seed=7, weight=weight, class_keep=keep, class_weight=cw,
+                            class_counts=counts)
+        results[loop] = (film, stats, counts)
     (fa, sa, ca), (fb, sb, cb) = results["wavefront"], results["megakernel"]
     assert sa.rays > sa.paths and (sa.rays, sa.shadow_rays, sa.paths, sa.discarded) == (
         sb.rays, sb.shadow_rays, sb.paths, sb.discarded)

@@ -189,8 +189,6 @@ class Integrator:
         self.ray_log: list | None = None
         # Set to a dict to accumulate wall seconds per stage of the loop (keys from STAGES).
         self.stage_seconds: dict[str, float] | None = None
-        # Set to a ClassCounts to count rays and first-vertex arrivals per component class.
-        self.class_counts: ClassCounts | None = None
         t = scene.triangle_count
         light_pdf = np.zeros(t)
         if scene.emitter_tri.size:
@@ -248,10 +246,12 @@ class Integrator:
                 env_params, env_texels, env_row_cdf, env_col_cdf, sc.epsilon, *self.light_grid.kernel_arrays())
 
     def _trace_megakernel(self, estimator: Estimator, keep: np.ndarray, m: int, camera: CameraBasis,
-                          pixel: np.ndarray, sample: np.ndarray, seed: int, src: np.ndarray | None = None) -> None:
+                          pixel: np.ndarray, sample: np.ndarray, seed: int, src: np.ndarray | None = None,
+                          class_counts: ClassCounts | None = None) -> None:
         """Paths 0..m-1 to their ends in ``megakernel.trace_paths``, which also sets their state
         (all but throughput), keys and camera rays for ``pixel``, ``sample``; with ``src``, path i
-        continues the shared camera ray src[i] held in ``primary_*`` (pixel[src[i]], ...)."""
+        continues the shared camera ray src[i] held in ``primary_*`` (pixel[src[i]], ...).  The
+        kernel counts every chunk's rays per class; ``class_counts`` receives their sum."""
         counts = np.zeros((_MEGAKERNEL_CHUNKS, 4, N_CLASSES), np.int64)
         s = self._slots
         given = src is not None
@@ -273,13 +273,14 @@ class Integrator:
         total = counts.sum(axis=0)
         self.bvh.rays_traced += int(total[COUNT_TOTALS, 0])
         self.bvh.shadow_rays_traced += int(total[COUNT_TOTALS, 1])
-        if self.class_counts is not None:
-            self.class_counts.add_counts(total)
+        if class_counts is not None:
+            class_counts.add_counts(total)
 
     def _trace_wavefront(self, estimator: Estimator, keep: np.ndarray, m: int, clock: "_StageClock",
-                         first_hit_given: bool = False) -> None:
+                         first_hit_given: bool = False, class_counts: ClassCounts | None = None) -> None:
         """Paths 0..m-1 (camera rays in ``ray_*``, and their hits in ``hit_*`` if
-        ``first_hit_given``) a stage at a time over the whole batch."""
+        ``first_hit_given``) a stage at a time over the whole batch; ``class_counts``, if given,
+        counts the rays traced per class."""
         scene_args = self._scene_args()
         active = self.active
         spare = self.active2
@@ -297,9 +298,9 @@ class Integrator:
                 self.bvh.intersect(self.ray_o32[:k], self.ray_d32[:k], self.hit_t[:k], self.hit_prim[:k],
                                    self.hit_u[:k], self.hit_v[:k])
             clock.mark("intersect")
-            if self.class_counts is not None and traced:
-                self.class_counts.count_hits(self.label, self.emit_class, self.vertex, active[:k],
-                                             self.hit_prim[:k])
+            if class_counts is not None and traced:
+                class_counts.count_hits(self.label, self.emit_class, self.vertex, active[:k],
+                                        self.hit_prim[:k])
             shade(*scene_args, estimator.record_mask, estimator.first_mask, self.max_vertex, self.first_lobe,
                   self.rr_start, self.sobol_vertices, keep,
                   self.key, self.throughput, self.label, self.emit_class, self.prev_pdf,
@@ -313,8 +314,8 @@ class Integrator:
             ns = compact_shadows(self.sh_has[:k], self.sh_o32[:k], self.sh_d32[:k], self.sh_t[:k],
                                  self.sh_slot, self.shc_o32, self.shc_d32, self.shc_t)
             clock.mark("compact_shadows")
-            if self.class_counts is not None and ns:
-                self.class_counts.count_shadows(self.nee_class, self.sh_slot[:ns])
+            if class_counts is not None and ns:
+                class_counts.count_shadows(self.nee_class, self.sh_slot[:ns])
             if ns:
                 if self.ray_log is not None:
                     self.ray_log.append(RayBatch(True, self.shc_o32[:ns].copy(), self.shc_d32[:ns].copy(),
@@ -335,7 +336,8 @@ class Integrator:
 
     def trace(self, estimator: Estimator, camera: CameraBasis, pixel: np.ndarray, sample: np.ndarray,
               film: Film, *, seed: int = 0, progress=None, weight: np.ndarray | None = None,
-              class_keep: np.ndarray | None = None, class_weight: np.ndarray | None = None) -> TraceStats:
+              class_keep: np.ndarray | None = None, class_weight: np.ndarray | None = None,
+              class_counts: ClassCounts | None = None) -> TraceStats:
         """Trace one path per (pixel[i], sample[i]) with ``estimator``; add them to ``film``.
 
         pixel, sample : (n,) int64.  ``film`` must have a slot per recorded class.
@@ -348,6 +350,9 @@ class Integrator:
           are also H's).
         class_weight : (5,) sample weight per class for a weighted ``film`` (``tracer.film``;
           default all 1); it must not depend on the samples of this call.
+        class_counts : optional :class:`ClassCounts` to which this call's rays, first-vertex
+          arrivals and hybrid turns per class are added (the progressive session's cost
+          measure).  The megakernel counts them anyway; the wavefront loop only when asked.
         ``progress`` is called with the number of paths finished after each batch.
         """
         seed = check_seed(seed)
@@ -393,7 +398,7 @@ class Integrator:
             else:
                 self.throughput[:m] = weight[start:start + m, None]
             if self.loop == "megakernel" and self.ray_log is None:
-                self._trace_megakernel(estimator, keep, m, camera, pix, smp, seed)
+                self._trace_megakernel(estimator, keep, m, camera, pix, smp, seed, class_counts=class_counts)
                 clock.mark("paths")
             else:
                 generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, camera.width,
@@ -401,7 +406,7 @@ class Integrator:
                                      self.sobol_vertices > 0,
                                      self.key[:m], self.ray_o32[:m], self.ray_d32[:m], self.ray_d64[:m])
                 self._reset_paths(m)
-                self._trace_wavefront(estimator, keep, m, clock)
+                self._trace_wavefront(estimator, keep, m, clock, class_counts=class_counts)
             d = flush_film(film, pix, self.acc[:m], slots, cw)
             if replica is not None:
                 flush_replica(pix, replica[start:start + m], self.acc[:m], slots, cw, film.rsum, film.rwsum)
@@ -414,7 +419,7 @@ class Integrator:
 
     def trace_shared_primary(self, estimators: list[Estimator], camera: CameraBasis, pixel: np.ndarray,
                              sample: np.ndarray, films: list[Film], *, seed: int = 0,
-                             progress=None) -> list[TraceStats]:
+                             progress=None, class_counts: ClassCounts | None = None) -> list[TraceStats]:
         """One camera ray and first hit per (pixel[i], sample[i]), shared by every estimator.
 
         Each estimator then follows its own path from that hit with its own random numbers
@@ -426,6 +431,8 @@ class Integrator:
         results at one pixel (``tracer.render``'s ``shared-primary`` mode says how much).
 
         Returns one TraceStats per estimator; the camera rays are counted once, in the first.
+        ``class_counts`` as for :meth:`trace`, summed over the estimators (a shared camera ray
+        counted once, in class D).
         """
         seed = check_seed(seed)
         pixel = np.ascontiguousarray(pixel, np.int64)
@@ -447,8 +454,8 @@ class Integrator:
                                  self.key[:m], self.primary_o32[:m], self.primary_d32[:m], self.primary_d64[:m])
             self.bvh.intersect(self.primary_o32[:m], self.primary_d32[:m], self.primary_t[:m],
                                self.primary_prim[:m], self.primary_u[:m], self.primary_v[:m])
-            if self.class_counts is not None:
-                self.class_counts.rays[0] += m  # camera rays belong to every class's base cost
+            if class_counts is not None:
+                class_counts.rays[0] += m  # camera rays belong to every class's base cost
             stats[0].add(TraceStats(0, self.bvh.rays_traced - rays0, 0, 0))
             prim = self.primary_prim[:m]
             lobes_at = np.where(prim >= 0, lobes_of[self.scene.tri_material[np.maximum(prim, 0)]], 0)
@@ -467,7 +474,7 @@ class Integrator:
                 rays0, sh0 = self.bvh.rays_traced, self.bvh.shadow_rays_traced
                 self.throughput[:k] = 1.0
                 if self.loop == "megakernel" and self.ray_log is None:
-                    self._trace_megakernel(est, keep, k, camera, pix, smp, seed, src=sel)
+                    self._trace_megakernel(est, keep, k, camera, pix, smp, seed, src=sel, class_counts=class_counts)
                 else:
                     self.key[:k] = path_keys(seed, est.stream, pix[sel], smp[sel])
                     self.ray_o32[:k] = self.primary_o32[sel]
@@ -478,7 +485,8 @@ class Integrator:
                     self.hit_u[:k] = self.primary_u[sel]
                     self.hit_v[:k] = self.primary_v[sel]
                     self._reset_paths(k)
-                    self._trace_wavefront(est, keep, k, _StageClock(self.stage_seconds), first_hit_given=True)
+                    self._trace_wavefront(est, keep, k, _StageClock(self.stage_seconds), first_hit_given=True,
+                                          class_counts=class_counts)
                 d = flush_film(film, pix[sel], self.acc[:k], film_slots(est, film))
                 film.discarded += d
                 st.add(TraceStats(k, self.bvh.rays_traced - rays0, self.bvh.shadow_rays_traced - sh0, d))

@@ -18,7 +18,6 @@ CLASS_H = 4
 N_CLASSES = 5
 # The components' names in class-index order, defined here only.
 COMPONENTS = ("D", "ID", "IG", "IS", "H")
-CLASS_NAMES = COMPONENTS  # the older name, still imported by app/progressive.py
 
 
 @njit(cache=True, inline="always")

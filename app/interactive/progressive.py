@@ -19,6 +19,13 @@ Two ways to spend samples:
 
 Pixels are visited in a fixed random order (a permutation per view), so a frame that
 traces a fraction of a sample per pixel spreads it over the whole image.
+
+Survival probabilities, sample weights and counts per class are dicts keyed by component
+name everywhere in app/interactive (the allocation, the films, :class:`FrameTrace`, the cost
+model): a view holds only the components its materials have, and a dict says which.  The
+tracer takes (5,) arrays in ``tracer.path_classes.COMPONENTS`` order; they are made in one
+place, :func:`per_class`, at the call into ``Integrator.trace``, and its class counts are
+read back by :func:`by_component`.
 """
 from __future__ import annotations
 
@@ -29,11 +36,11 @@ import numpy as np
 
 from tracer import lobes as L
 from tracer.camera import camera_basis
-from tracer.estimators import COMPONENTS, LOBE_OF_COMPONENT, Estimator, make_estimator, scene_components
+from tracer.estimators import LOBE_OF_COMPONENT, Estimator, make_estimator, scene_components
 from tracer.film import FLOAT32_MAX, Film, film_moments_at, film_stats
 from tracer.gbuffer import render_gbuffer_with
 from tracer.integrator import ClassCounts, Integrator
-from tracer.path_classes import CLASS_NAMES
+from tracer.path_classes import COMPONENTS
 from tracer.rng import check_seed, derived_seed
 
 CHUNK = 1 << 15  # paths per trace call at most
@@ -98,11 +105,10 @@ class ViewFilms:
         # The fixed pixel subset the session measures noise on.  With the stratified sampler
         # its samples alternate between two independent scrambles, so that their variance is
         # estimated without the independent-sample assumption (tracer.film: the sample
-        # variance of a Sobol pixel overstates its noise, four times for D on cornell-glossy
-        # at 16 spp); a replicated pixel is
-        # a little noisier than the rest (each replicate is stratified over half its
-        # samples: 9-11 % more relative MSE on the test boxes), which keeps the measure on
-        # the safe side.  The independent sampler's own estimate is exact and needs none.
+        # variance of a Sobol pixel overstates its noise several times over); a replicated
+        # pixel is a little noisier than the rest (each replicate is stratified over half its
+        # samples), which keeps the measure on the safe side.  The independent sampler's own
+        # estimate is exact and needs none.
         # (sorted: the per-frame reads of these pixels then go through the films in order)
         self.noise_pixels = np.sort(self.order[: min(NOISE_PIXELS, self.n_pix)])
         rep = self.noise_pixels if integrator.sampler == "sobol" else None
@@ -124,6 +130,13 @@ class ViewFilms:
         self.seconds = {c: 0.0 for c in self.components}
         self.rays = {c: 0 for c in self.components}
         self.discarded = 0
+
+    def take_throughput_from(self, previous: "ViewFilms") -> None:
+        """Size the first chunks of each estimator by the paths per second ``previous`` (the
+        films of the view before this one) measured, if it has as many pixels: a similar view
+        traces at a similar rate, and an untimed estimator starts with one small chunk."""
+        if previous.n_pix == self.n_pix:
+            self._throughput.update(previous._throughput)
 
     # ------------------------------------------------------------------ tracing
     def _chunks(self, name: str, n_paths: int, deadline: float | None, interrupt=None):
@@ -159,7 +172,7 @@ class ViewFilms:
         # Every call updates the rate, however few paths it traced: a rate measured too low
         # (a call that compiled a kernel, a stall of the machine) makes the next frames
         # trace one small chunk each, and if those did not count the estimate would never
-        # recover (the session crawled at a few percent of its speed until restarted).
+        # recover, leaving the session at a small fraction of its speed until restarted.
         # Small calls read a little slow (fixed costs per call), which the next, larger
         # chunks correct.
         if done > 0 and elapsed > 0:
@@ -170,11 +183,10 @@ class ViewFilms:
     def _walk(self, start: int, m: int) -> tuple[np.ndarray, np.ndarray]:
         """Steps start .. start + m - 1 of the walk over the pixel order (step i: pixel
         order[i mod n_pix], sample i div n_pix), sorted by pixel: camera rays stay coherent and
-        the film is written in order (a random order cost more than the shading at 512x512).
-        Up to n_pix steps never repeat a pixel, so sorting the pixels is enough and each one's
-        sample follows from its place in the order: 0.4-0.6 ms for 32768 steps against 2.5-2.8
-        for the stable argsort of the pixels, which ran on the session's thread between kernels
-        (9 % of a 30 fps session's time on cornell at 256x256)."""
+        the film is written in order (in a random order the film writes cost more than the
+        shading).  Up to n_pix steps never repeat a pixel, so sorting the pixels is enough and
+        each one's sample follows from its place in the order, several times faster than a
+        stable argsort of the pixels; this runs on the session's thread between kernels."""
         n = self.n_pix
         if m <= n:
             lo = start % n
@@ -194,34 +206,19 @@ class ViewFilms:
         (ID, IG, IS, H; missing = 0: not rendered this frame), stopping early at ``deadline``
         (perf_counter seconds).  ``feed``: the survival of classes that are not rendered but
         whose paths go on for H (default H_FEED_KEEP)."""
-        q = np.zeros(len(CLASS_NAMES))
-        q[0] = 1.0
-        for c, v in keep.items():
-            q[CLASS_NAMES.index(c)] = min(1.0, max(0.0, float(v)))
-        records = tuple(c for c in self.components if c == "D" or q[CLASS_NAMES.index(c)] > 0.0)
-        if "H" in records:
-            # A class not rendered this frame still feeds H: its paths go on, thinned to
-            # H_FEED_KEEP (weighted 1/H_FEED_KEEP), instead of bouncing at full cost for H alone.
-            for c in ("ID", "IG", "IS"):
-                i = CLASS_NAMES.index(c)
-                if q[i] <= 0.0:
-                    q[i] = min(1.0, max(H_FEED_KEEP, float((feed or {}).get(c, 0.0))))
+        q, records = self.survival(keep, feed)
         est = Estimator("full", records, L.ALL_LOBES, 5)
-        weight = self.class_weights(q, records)
+        class_keep, class_weight = per_class(q), per_class(self.class_weights(q, records))
         counts = ClassCounts()
-        self.integrator.class_counts = counts
         t0 = time.perf_counter()
         paths = discarded = 0
-        try:
-            for pix, smp in self._chunks("full", int(n_paths), deadline, interrupt):
-                st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=q,
-                                           class_weight=weight)
-                paths += st.paths
-                discarded += st.discarded
-        finally:
-            self.integrator.class_counts = None
+        for pix, smp in self._chunks("full", int(n_paths), deadline, interrupt):
+            st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=class_keep,
+                                       class_weight=class_weight, class_counts=counts)
+            paths += st.paths
+            discarded += st.discarded
         secs = time.perf_counter() - t0
-        rays = {c: int(counts.rays[CLASS_NAMES.index(c)]) for c in self.components}
+        rays = by_component(counts.rays, self.components)
         if "H" in records:
             # A path of a class that is not recorded this frame goes on only to become
             # hybrid: its rays are H's work.
@@ -229,34 +226,50 @@ class ViewFilms:
                 if c not in records and c != "H":
                     rays["H"] += rays[c]
                     rays[c] = 0
-        ft = FrameTrace(paths, secs, rays,
-                        {c: int(counts.arrivals[CLASS_NAMES.index(c)]) for c in self.components},
-                        {c: float(q[CLASS_NAMES.index(c)]) for c in self.components}, discarded,
-                        {c: int(counts.hybrid_from[CLASS_NAMES.index(c)]) for c in self.components})
+        ft = FrameTrace(paths, secs, rays, by_component(counts.arrivals, self.components),
+                        {c: q[c] for c in self.components}, discarded,
+                        by_component(counts.hybrid_from, self.components))
         self._account(ft, records)
         for c in ("ID", "IG", "IS"):
             if c in self.components and ft.arrivals.get(c, 0) > 0:
                 self._arrivals[c] = float(ft.arrivals[c])
         return ft
 
-    def class_weights(self, q: np.ndarray, records) -> np.ndarray:
+    def survival(self, keep: dict[str, float], feed: dict[str, float] | None = None
+                 ) -> tuple[dict[str, float], tuple[str, ...]]:
+        """The survival probability of every class (``COMPONENTS``) for a frame of shared paths
+        rendering ``keep`` (``trace_shared``), and the components that frame records."""
+        q = {c: 0.0 for c in COMPONENTS}
+        q["D"] = 1.0
+        for c, v in keep.items():
+            if c not in q:
+                raise ValueError(f"survival of an unknown class {c!r} (classes: {', '.join(COMPONENTS)})")
+            q[c] = min(1.0, max(0.0, float(v)))
+        records = tuple(c for c in self.components if c == "D" or q[c] > 0.0)
+        if "H" in records:
+            # A class not rendered this frame still feeds H: its paths go on, thinned to
+            # H_FEED_KEEP (weighted 1/H_FEED_KEEP), instead of bouncing at full cost for H alone.
+            for c in ("ID", "IG", "IS"):
+                if q[c] <= 0.0:
+                    q[c] = min(1.0, max(H_FEED_KEEP, float((feed or {}).get(c, 0.0))))
+        return q, records
+
+    def class_weights(self, q: dict[str, float], records) -> dict[str, float]:
         """Sample weight per class for a frame with survival probabilities ``q``: D 1; ID/IG/IS
         their q; H its q times the mean survival of the first classes it passes through
-        (weighted by the last frame's arrivals).  Fixed
-        before the frame's samples are drawn, so the weighted means stay unbiased."""
-        w = np.ones(len(CLASS_NAMES))
+        (weighted by the last frame's arrivals).  Fixed before the frame's samples are drawn,
+        so the weighted means stay unbiased."""
+        w = {c: 1.0 for c in COMPONENTS}
         through, total = 0.0, 0.0
         for c in ("ID", "IG", "IS"):
             if c in self.components:
-                i = CLASS_NAMES.index(c)
                 if c in records:
-                    w[i] = q[i]
+                    w[c] = q[c]
                 a = max(self._arrivals.get(c, 0.0), 1e-9)
-                through += a * q[i]  # every class's paths are thinned by its q before turning H
+                through += a * q[c]  # every class's paths are thinned by its q before turning H
                 total += a
         if "H" in self.components:
-            i = CLASS_NAMES.index("H")
-            w[i] = max(q[i] * (through / total if total > 0 else 1.0), 1e-6)
+            w["H"] = max(q["H"] * (through / total if total > 0 else 1.0), 1e-6)
         return w
 
     def _account(self, ft: FrameTrace, records) -> None:
@@ -278,7 +291,7 @@ class ViewFilms:
 
             pix = dedicated_pixels(self.gbuffer, L.material_lobes(self.scene.materials),
                                    LOBE_OF_COMPONENT[component])
-            rng = np.random.default_rng(self.seed + 104729 + CLASS_NAMES.index(component))
+            rng = np.random.default_rng(self.seed + 104729 + COMPONENTS.index(component))
             self._dedicated_sets[component] = rng.permutation(pix).astype(np.int64)
             self.cursor[f"ded:{component}"] = 0
         return self._dedicated_sets[component]
@@ -296,7 +309,7 @@ class ViewFilms:
             return ft
         n = max(1, int(round(samples * self.n_pix)))
         est = make_estimator(component, self.components)
-        weight = np.ones(len(CLASS_NAMES))
+        weight = np.ones(len(COMPONENTS))
         key = f"ded:{component}"
         t0 = time.perf_counter()
         done = 0
@@ -426,8 +439,19 @@ class ViewFilms:
         return out
 
 
+def per_class(values: dict[str, float]) -> np.ndarray:
+    """(5,) float64 of ``values`` in the tracer's class order (``COMPONENTS``): the survival
+    probabilities and sample weights ``Integrator.trace`` takes."""
+    return np.array([values[c] for c in COMPONENTS], np.float64)
+
+
+def by_component(per_class_counts: np.ndarray, components) -> dict[str, int]:
+    """One of ``ClassCounts``' (5,) rows as a dict over ``components``."""
+    return {c: int(per_class_counts[COMPONENTS.index(c)]) for c in components}
+
+
 def components_of(scene, classification: str = "pure") -> tuple[str, ...]:
     return scene_components(scene.lobes_present(), classification)
 
 
-__all__ = ["COMPONENTS", "FrameTrace", "ViewFilms", "components_of"]
+__all__ = ["FrameTrace", "ViewFilms", "by_component", "components_of", "per_class"]
