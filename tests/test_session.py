@@ -258,7 +258,7 @@ def test_one_stalled_frame_costs_nothing_for_long(scene, policy):
     # traced 1 ms per frame, 1/20 of its throughput, for 20 s).
     s = Session(scene, view_of(scene, res=(64, 64)), Settings(policy=policy, fps=10))
     s.step(0.5)
-    base = {k: v for k, v in s._cost.items() if v}
+    base = {k: v for k, v in s._controller.costs.measured().items() if v}
     assert base
     films = s.films
     stalled = []
@@ -275,11 +275,12 @@ def test_one_stalled_frame_costs_nothing_for_long(scene, policy):
     films.trace_shared = stall(films.trace_shared)
     films.trace_separate = stall(films.trace_separate)
     s.frame()
-    assert stalled and max(s._cost[k] / v for k, v in base.items()) > 30  # the stall was learned
+    costs = s._controller.costs
+    assert stalled and max(costs.cost(k) / v for k, v in base.items()) > 30  # the stall was learned
     spp0 = s.films.samples["D"]
     s.step(1.5)
     for k, v in base.items():
-        assert s._cost[k] < 3 * v, (k, s._cost[k] / v)
+        assert costs.cost(k) < 3 * v, (k, costs.cost(k) / v)
     assert s.films.samples["D"] - spp0 > 0.2 * (spp0 / 0.5) * 1.5  # a fifth of the normal rate at least
 
 

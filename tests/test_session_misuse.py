@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+import app.interactive.frame_controller as frame_module
 import app.interactive.session as session_module
 from app.interactive.session import Session, Settings
 from tracer import load_scene
@@ -80,14 +81,14 @@ def test_set_scene_checks_its_view(scene):
 def test_a_failed_step_leaves_the_session_on_its_old_view(scene, monkeypatch):
     """A change that fails when it is applied (here: films that cannot be made for the view)
     raises from step(); the next step() renders and labels the old view."""
-    real = session_module.ViewFilms
+    real = frame_module.ViewFilms
 
     def films(scene_, view, *a, **kw):
         if view.name == "doomed":
             raise MemoryError("no memory for the films of view doomed")
         return real(scene_, view, *a, **kw)
 
-    monkeypatch.setattr(session_module, "ViewFilms", films)
+    monkeypatch.setattr(frame_module, "ViewFilms", films)
     s = Session(scene, view_of(scene), Settings(policy="balanced", fps=50))
     first = s.step(0.1)
     s.set_view(view_of(scene, "doomed"))  # a valid view: only applying it fails
@@ -102,14 +103,14 @@ def test_a_failed_step_leaves_the_session_on_its_old_view(scene, monkeypatch):
 def test_a_failed_settings_change_keeps_the_old_settings(scene, monkeypatch):
     s = Session(scene, view_of(scene), Settings(policy="balanced", fps=50))
     s.step(0.05)
-    real = session_module.ImportanceModel
+    real = frame_module.ImportanceModel
 
     def model(name, *a, **kw):
         if name == "paper":
             raise RuntimeError("the model cannot be built")
         return real(name, *a, **kw)
 
-    monkeypatch.setattr(session_module, "ImportanceModel", model)
+    monkeypatch.setattr(frame_module, "ImportanceModel", model)
     s.update(policy="perceptual", importance="paper")
     with pytest.raises(RuntimeError):
         s.step(0.05)
