@@ -1,4 +1,4 @@
-"""Sample allocation across components by water-filling (DESIGN.md section 6).
+"""Sample allocation across components by water-filling (docs/design.md, section 5, "Allocation").
 
 The engine traces *shared* camera paths: every path gives a D sample (next-event
 estimation and the BSDF-sampled ray at the visible point), and a path that arrives at its
@@ -11,8 +11,9 @@ that turns hybrid continues with probability q_H.  So a frame buys
 where r_j is the fraction of paths that reach component j's first vertex (the share of
 lobe j in the visible materials' lobe selection) and q_j = m_j / (r_j n).
 
-Quality model (eq 14 with a convergence measure): c_j(N) = 1 - k_j / sqrt(N + 1) after N
-samples in total (one pseudo-sample keeps c finite at N = 0), so the frame maximises
+Quality model (eq 14 with a convergence measure): c_j(N) = 1 - (k_j / sqrt(N + 1))^p after N
+samples in total (one pseudo-sample keeps c finite at N = 0; p = 1 is the paper's linear form,
+p = 2 the displayed variance, which the session uses), so the frame maximises
 
     G(n, m) = a_D c_D(M_D + n) + sum_j a_j c_j(M_j + m_j)
     subject to   n t_D + sum_j m_j t_j <= T,   0 <= m_j <= r_j n,
@@ -20,7 +21,7 @@ samples in total (one pseudo-sample keeps c finite at N = 0), so the frame maxim
 with M the samples already taken.  G is concave and the constraints linear, so the
 optimum is the KKT point, found exactly (to floating-point tolerance) by water-filling:
 for a price lambda per second each component takes the samples whose marginal gain
-a_j k_j / (2 (M_j + m_j + 1)^1.5) exceeds lambda t_j; the caps m_j <= r_j n couple the
+(p / 2) a_j k_j^p / (M_j + m_j + 1)^(p / 2 + 1) exceeds lambda t_j; the caps m_j <= r_j n couple the
 indirect components to the number of paths, so for each lambda the best n is found on
 the concave profile phi(n) (the root of its derivative), and lambda where the spend meets
 the budget (both by Brent's method).  Components with a_j = 0, k_j = 0 or r_j = 0 get no samples (m_j = 0, q_j = 0);
@@ -35,7 +36,7 @@ from scipy.optimize import brentq
 
 INDIRECT = ("ID", "IG", "IS", "H")
 MIN_COST = 1e-12  # seconds; a zero measured cost is treated as this
-_ITER = 100  # iterations of each root search at most (Brent's method needs ~10)
+_ITER = 100  # iterations of each root search at most (Brent's method needs far fewer)
 
 
 @dataclass
@@ -130,7 +131,7 @@ def _plan_for_price(d: ComponentModel, ind: dict[str, ComponentModel], lam: floa
         n = n_max
     else:
         # dphi is continuous and decreasing in n (phi is concave): Brent's method finds its
-        # root in ~10 evaluations where bisection to the same tolerance took ~40.
+        # root in a fraction of the evaluations bisection needs for the same tolerance.
         n = brentq(dphi, 0.0, n_max, xtol=1e-11, rtol=1e-11, maxiter=_ITER)
     shared, ded = {}, {}
     for j, c in ind.items():

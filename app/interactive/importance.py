@@ -1,4 +1,5 @@
-"""Importance models: the per-component weights the allocator maximises (DESIGN.md 5, 6).
+"""Importance models: the per-component weights the allocator maximises (docs/design.md,
+sections 4 "Importance models" and 5 "Allocation").
 
 * ``auto`` (the default): the scene's own Appendix B set where its flags show no
   extrapolation for the current view, the ``pooled`` set otherwise (``Weights.params``

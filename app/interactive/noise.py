@@ -1,4 +1,5 @@
-"""Convergence of a component as the viewer sees it (DESIGN.md sections 5 and 6).
+"""Convergence of a component as the viewer sees it (docs/design.md, section 3, step 3 of the
+per-frame loop, and section 5 on the noise ratio the allocation uses).
 
 c_j = clamp(1 - noise_j / signal_j, 0, 1), with noise and signal measured on the displayed
 (tone-mapped) image: each pixel's standard error and mean are scaled by the slope of the
