@@ -229,14 +229,19 @@ def test_shared_primary_is_the_same_in_both_loops():
     for loop in ("wavefront", "megakernel"):
         integ = Integrator(scene, loop=loop, batch_size=500)
         films = [Film.empty(e.records, view.width, view.height) for e in ests]
-        stats = integ.trace_shared_primary(ests, cam, pix, smp, films, seed=5)
-        out[loop] = (films, stats)
+        counts = ClassCounts()
+        stats = integ.trace_shared_primary(ests, cam, pix, smp, films, seed=5, class_counts=counts)
+        out[loop] = (films, stats, counts)
     for fa, fb in zip(out["wavefront"][0], out["megakernel"][0]):
         np.testing.assert_array_equal(fa.sum, fb.sum)
         np.testing.assert_array_equal(fa.count, fb.count)
         assert np.all(fa.count == 3)
     assert [(s.paths, s.rays, s.shadow_rays) for s in out["wavefront"][1]] == [
         (s.paths, s.rays, s.shadow_rays) for s in out["megakernel"][1]]
+    ca, cb = out["wavefront"][2], out["megakernel"][2]
+    for field in ("rays", "arrivals", "hybrid_from"):
+        np.testing.assert_array_equal(getattr(ca, field), getattr(cb, field))
+    assert ca.rays.sum() == sum(s.rays + s.shadow_rays for s in out["wavefront"][1])
 
 
 def test_without_native_embree_the_wavefront_loop_on_embreex_gives_the_same_film():
