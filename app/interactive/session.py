@@ -18,7 +18,8 @@ weights), ``oracle`` (equal weights, noise from the true error against a referen
 ``full`` (the plain full path tracer, every class from the same paths: the baseline) and
 ``uniform`` (separate estimators at equal samples per pixel, as ``pic render`` does).
 Modes: ``fps`` (each frame gets 1 / fps seconds) and ``quality`` (frames of
-``QUALITY_FRAME_SECONDS`` until the quality fraction reaches the target, then idle).
+``frame_controller.QUALITY_FRAME_SECONDS`` until the quality fraction reaches the target,
+then idle).
 
 Weights of the allocation come from :mod:`app.interactive.importance` (D and H included); the
 quality fraction is sum_j w_j c_j / sum_j w_j over the components the view has, with c_j the
