@@ -191,11 +191,12 @@ def test_megakernel_equals_wavefront_bit_for_bit(name, estimator, keep, weighted
     results = {}
     for loop in ("wavefront", "megakernel"):
         integ = Integrator(scene, loop=loop, batch_size=1000, sampler=sampler)  # several batches, a short last one
-        integ.class_counts = ClassCounts()
+        counts = ClassCounts()
         film = Film.empty(est.records, view.width, view.height, weighted=weighted)
         cw = np.array([1.0, 2.0, 0.5, 1.5, 1.0]) if weighted else None
-        stats = integ.trace(est, cam, pix, smp, film, seed=7, weight=weight, class_keep=keep, class_weight=cw)
-        results[loop] = (film, stats, integ.class_counts)
+        stats = integ.trace(est, cam, pix, smp, film, seed=7, weight=weight, class_keep=keep, class_weight=cw,
+                            class_counts=counts)
+        results[loop] = (film, stats, counts)
     (fa, sa, ca), (fb, sb, cb) = results["wavefront"], results["megakernel"]
     assert sa.rays > sa.paths and (sa.rays, sa.shadow_rays, sa.paths, sa.discarded) == (
         sb.rays, sb.shadow_rays, sb.paths, sb.discarded)
@@ -228,14 +229,19 @@ def test_shared_primary_is_the_same_in_both_loops():
     for loop in ("wavefront", "megakernel"):
         integ = Integrator(scene, loop=loop, batch_size=500)
         films = [Film.empty(e.records, view.width, view.height) for e in ests]
-        stats = integ.trace_shared_primary(ests, cam, pix, smp, films, seed=5)
-        out[loop] = (films, stats)
+        counts = ClassCounts()
+        stats = integ.trace_shared_primary(ests, cam, pix, smp, films, seed=5, class_counts=counts)
+        out[loop] = (films, stats, counts)
     for fa, fb in zip(out["wavefront"][0], out["megakernel"][0]):
         np.testing.assert_array_equal(fa.sum, fb.sum)
         np.testing.assert_array_equal(fa.count, fb.count)
         assert np.all(fa.count == 3)
     assert [(s.paths, s.rays, s.shadow_rays) for s in out["wavefront"][1]] == [
         (s.paths, s.rays, s.shadow_rays) for s in out["megakernel"][1]]
+    ca, cb = out["wavefront"][2], out["megakernel"][2]
+    for field in ("rays", "arrivals", "hybrid_from"):
+        np.testing.assert_array_equal(getattr(ca, field), getattr(cb, field))
+    assert ca.rays.sum() == sum(s.rays + s.shadow_rays for s in out["wavefront"][1])
 
 
 def test_without_native_embree_the_wavefront_loop_on_embreex_gives_the_same_film():
