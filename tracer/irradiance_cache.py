@@ -53,6 +53,9 @@ over a cell (tests/test_irradiance_cache.py measures both on a plane under a poi
 the table, so that no probe sequence keeps a hole).  An insert that leaves the table fuller
 than ``max_fill`` evicts the cells of the oldest frames until at most half of ``max_fill`` is
 used (cells touched in the current frame are never evicted).
+
+Device functions that take arrays skip numba's reference counting (``_nrt=False``,
+docs/speed.md section 4).
 """
 from __future__ import annotations
 
@@ -110,7 +113,7 @@ def footprint_level(footprint, base_size, pixels_per_cell):
     return min(max(level, LEVEL_MIN), LEVEL_MAX)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def cell_key(x, y, z, cls, level, origin, base_size):
     """(key, level): the key of the cell of (x, y, z) with normal class ``cls`` at ``level``, or
     at the first coarser level whose coordinates fit; key 0 where none fits or the input is
@@ -134,7 +137,7 @@ def cell_key(x, y, z, cls, level, origin, base_size):
     return _NO_KEY, level
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _find_slot(keys, key, max_probes):
     """Slot holding ``key``, or -(1 + first free slot on its probe sequence), or -(capacity + 1)
     when neither lies within ``max_probes`` slots."""
@@ -150,7 +153,7 @@ def _find_slot(keys, key, max_probes):
     return -(keys.shape[0] + 1)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sample_is_valid(values, weights, i):
     w = weights[i]
     if not (w > 0.0 and math.isfinite(w)):
@@ -247,7 +250,7 @@ def _insert_serial(keys, values, weights, frame, table_keys, max_probes,
     return dropped
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _cell_moments(c_sum, c_sumsq, c_wsum, c_w2sum, c_count, slot, c):
     """(mean, variance of the mean) of channel ``c`` of a cell, as ``tracer.film`` reads a pixel."""
     w1 = c_wsum[slot]
@@ -263,7 +266,7 @@ def _cell_moments(c_sum, c_sumsq, c_wsum, c_w2sum, c_count, slot, c):
     return m, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _find_cell(table_keys, x, y, z, cls, level, coarser_levels, origin, base_size, max_probes):
     """Slot of the first filled cell of (x, y, z) from ``level`` up to ``coarser_levels`` coarser; -1 if none."""
     for extra in range(coarser_levels + 1):

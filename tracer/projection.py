@@ -8,6 +8,10 @@ and ``up`` are mutually orthogonal, so a direction d gives back sx = (d . right)
 
 Also here: the first-hit points of a G-buffer's pixel-centre rays (the G-buffer stores the
 distance along the ray, ``tracer.gbuffer``) and the pixel footprint at a distance.
+
+The device functions that take arrays skip numba's reference counting (``_nrt=False``,
+docs/speed.md section 4) and are inlined: they only read their arrays, so numba's lost writes
+through inlined functions in parallel loops (docs/design.md section 2) cannot touch them.
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from numba import njit, prange
 from .camera import CameraBasis, _camera_dir
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline="always")
 def project_direction(fwd, right, up, width, height, dx, dy, dz):
     """(fx, fy, in_front): the film position in pixels of direction (dx, dy, dz) from the eye;
     ``in_front`` False (and fx = fy = -1) where it does not point into the camera's half space."""
@@ -37,13 +41,13 @@ def project_direction(fwd, right, up, width, height, dx, dy, dz):
     return fx, fy, True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def project_point(eye, fwd, right, up, width, height, x, y, z):
     """(fx, fy, in_front) of world point (x, y, z): ``project_direction`` of the point seen from ``eye``."""
     return project_direction(fwd, right, up, width, height, x - eye[0], y - eye[1], z - eye[2])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline="always")
 def pixel_centre_direction(fwd, right, up, width, height, p):
     """Unit direction of the ray through the centre of pixel ``p`` (row-major), as the G-buffer
     traces it (``tracer.camera.camera_ray`` without jitter)."""
