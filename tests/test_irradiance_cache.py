@@ -132,6 +132,16 @@ def test_partial_eviction_keeps_the_others_readable():
     assert np.array_equal(got.mean[5:, 0], np.arange(5.0, 10.0))
 
 
+def test_a_lookup_with_a_frame_keeps_its_cells_from_eviction():
+    c = _cache(16, max_fill=1.0)
+    pts = np.array([[i + 0.5 - CELL_OFFSET[0], 0.1, 0.1] for i in range(4)])
+    c.insert(pts, _rows(UP, 4), np.ones(4), np.ones((4, 3)), frame=1)
+    c.lookup(pts[:2], _rows(UP, 2), np.ones(2))  # no frame: stamps unchanged
+    c.lookup(pts[2:3], UP[None], np.ones(1), frame=9)
+    assert c.evict(5) == 3
+    assert np.array_equal(c.lookup(pts, _rows(UP, 4), np.ones(4)).count, [0, 0, 1, 0])
+
+
 def test_an_insert_past_max_fill_evicts_the_oldest_frames():
     c = _cache(16, max_fill=0.5)  # past 8 cells, back to at most 4
     pts = np.array([[i + 0.5 - CELL_OFFSET[0], 0.1, 0.1] for i in range(9)])

@@ -369,6 +369,21 @@ def test_replicated_pixels_need_replicated_sources(far_plane):
     assert np.all(out.wsum[:, mask] == 0)
 
 
+def test_a_carry_into_a_given_film_equals_a_fresh_one(far_plane):
+    r = _shifted(far_plane, 1.7)
+    mask = np.zeros(W * H, bool)
+    mask[::3] = True
+    film = _random_film(W, H, 12, replicated=mask)
+    fresh, carried = carry_film(film, r, 0.6, replicated=mask)
+    reused = _random_film(W, H, 13, replicated=mask)  # stale sums everywhere: all overwritten
+    again, carried_again = carry_film(film, r, 0.6, out=reused)
+    assert again is reused and np.array_equal(carried, carried_again)
+    for name in ("sum", "sumsq", "count", "wsum", "w2sum", "rsum", "rwsum"):
+        assert np.array_equal(getattr(again, name), getattr(fresh, name)), name
+    with pytest.raises(ValueError, match="share memory"):
+        carry_film(film, r, out=film)
+
+
 def test_bad_arguments_are_refused(far_plane):
     cam, gb = _frame(far_plane, _view((0.0, 0.0, 4.0)))
     r = reproject(cam, gb, cam, gb)

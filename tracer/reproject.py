@@ -370,13 +370,16 @@ _NO_REPLICA = (np.zeros(1, np.bool_), np.zeros((1, 1, 3)), np.zeros((1, 1)))
 
 
 def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
-               replicated: np.ndarray | None = None) -> CarriedFilm:
+               replicated: np.ndarray | None = None, out: Film | None = None) -> CarriedFilm:
     """``film`` of the previous view carried into the new view through ``reprojection``.
 
     history : factor in [0, 1]: a number, (H*W,) per new pixel or (slots, H*W) per slot and pixel
       (module docstring: the mean is kept, the weight scaled by h, the variance of the mean / h)
     replicated : the new film's replicated pixels (indices or a (H*W,) mask, as ``Film.empty``);
       None: none
+    out : a weighted film of the new view with the same names to write into (every sum is
+      overwritten; its own replicated pixels are the new film's), instead of a new one: a
+      session that keeps two films and alternates them does not pay for fresh memory each move
     The carried film is weighted (its weights generally are not sample counts) and keeps the
     source's names and ``discarded`` count.  Returns the film and where each slot kept a history.
     """
@@ -387,7 +390,15 @@ def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
     slots = len(film.names)
     p1 = r.width * r.height
     h = _history_array(history, slots, p1)
-    out = Film.empty(film.names, r.width, r.height, weighted=True, replicated=replicated)
+    if out is None:
+        out = Film.empty(film.names, r.width, r.height, weighted=True, replicated=replicated)
+    else:
+        if replicated is not None:
+            raise ValueError("give either replicated or out (whose replicated pixels are the new film's)")
+        if out is film or np.shares_memory(out.sum, film.sum):
+            raise ValueError("out must not share memory with the film it carries")
+        if out.names != film.names or (out.width, out.height) != (r.width, r.height) or not out.weighted:
+            raise ValueError(f"out must be a weighted film {r.width}x{r.height} of {film.names}")
     out.discarded = film.discarded
     if film.weighted:
         q1, q2 = film.wsum, film.w2sum
