@@ -594,30 +594,43 @@ def test_the_start_shows_its_stages_and_seconds_while_the_window_keeps_drawing(g
                                                                                monkeypatch):
     # The defect guarded against: "starting the tracer (the first run compiles kernels)" with no
     # progress for the whole compile. The compile runs in a helper process; a sleeping one stands in for it.
+    # The stages after it (loading the cached kernels, creating the session, the first frame) may
+    # pass between two window frames where the kernels are already loaded in this process, so
+    # their order is read from the stages the loader names, not from the frames that caught them.
     import re
 
-    _slow_first_run(monkeypatch, 2.5)
+    from app.viewer.worker import Progress
+
+    named = []
+    real_stage = Progress.stage
+
+    def stage(self, name):
+        named.append(name)
+        real_stage(self, name)
+
+    monkeypatch.setattr(Progress, "stage", stage)
+    _slow_first_run(monkeypatch, 4.0)
     v = make_viewer(office, tmp_path, recorder=None)
     try:
         seen = []  # (monotonic time, status text)
-        while v.shown is None and (not seen or seen[-1][0] - seen[0][0] < 60):
+        # in-process loading can be a compile where this test runs alone on a cold cache
+        while v.shown is None and (not seen or seen[-1][0] - seen[0][0] < 300):
             assert v.step()
             seen.append((time.monotonic(), v.state.status))
-        stages = [re.sub(r"\d+ s", "N s", text) for _, text in seen]
+        assert v.shown is not None, (v.state.error, named)
         names = ("building the BVH", "compiling kernels in a helper process", "loading kernels from the cache",
                  "creating the session", "the first frame")
-        first_seen = [min([i for i, text in enumerate(stages) if name in text] or [len(stages)]) for name in names]
-        assert first_seen[1] < len(stages) and first_seen[2] < len(stages) and first_seen[4] < len(stages), stages
-        assert [i for i in first_seen if i < len(stages)] == sorted(i for i in first_seen if i < len(stages))
+        assert [next((n for n in names if n in text), text) for text in named] == list(names), named
         compiling = [(t, text) for t, text in seen if "helper process" in text]
-        assert compiling[-1][0] - compiling[0][0] > 2.0
-        # the window kept drawing: at least 10 Hz while the kernels "compiled" ...
+        assert compiling[-1][0] - compiling[0][0] > 3.0
+        # the window kept drawing: frames never more than 0.5 s apart while the kernels "compiled" ...
         gaps = np.diff([t for t, _ in compiling])
         assert len(compiling) >= 15 and gaps.max() < 0.5, gaps
         # ... and the status counted the seconds: total and in the stage, both rising
         pattern = r"starting the tracer, (\d+) s: compiling kernels.*\((\d+) s\)"
         first, last = re.search(pattern, compiling[0][1]), re.search(pattern, compiling[-1][1])
         assert first and last and int(last.group(2)) > int(first.group(2)) and int(last.group(1)) >= 2
+        v.step()
         assert v.state.status.startswith("rendering")
     finally:
         v.close()
