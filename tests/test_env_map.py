@@ -98,7 +98,16 @@ def test_rgbe_reader_reads_flat_and_run_length_encoded_scanlines(tmp_path, rle):
 
 def test_rgbe_reader_agrees_with_mitsuba(tmp_path):
     mi = pytest.importorskip("mitsuba")
+    before = mi.variant()
     mi.set_variant("scalar_rgb")
+    try:
+        _compare_rgbe_with_mitsuba(mi, tmp_path)
+    finally:
+        if before is not None:
+            mi.set_variant(before)
+
+
+def _compare_rgbe_with_mitsuba(mi, tmp_path):
     rng = np.random.default_rng(1)
     img = (rng.random((16, 32, 3)) * 10.0 ** rng.uniform(-3, 3, (16, 32, 1))).astype(np.float32)
     mi.Bitmap(img).write(str(tmp_path / "m.hdr"))

@@ -82,6 +82,10 @@ def find_libllvm() -> str | None:
 def import_mitsuba(variants=PREFERRED_VARIANTS):
     """Import mitsuba and set the first usable variant; returns the module.
 
+    A variant set earlier in the process (another caller's ``mi.set_variant``) is kept
+    only where it is the first usable one: a scalar variant left behind must not make
+    a later caller's renders several times slower.
+
     ``llvm_ad_rgb`` is used only with an LLVM >= 19 library (Debian
     ``libllvm19``; ``DRJIT_LIBLLVM_PATH`` overrides the search): with an older
     one, LLVM aborts the whole process at the first kernel.  Raises ImportError
@@ -89,10 +93,10 @@ def import_mitsuba(variants=PREFERRED_VARIANTS):
     """
     import mitsuba as mi
 
-    if mi.variant() in variants:
-        return mi
     errors = []
     for variant in variants:
+        if mi.variant() == variant:
+            return mi
         if variant.startswith("llvm"):
             lib = find_libllvm()
             if lib is None:
