@@ -79,6 +79,10 @@ class Snapshot:
     rays_per_second: float
     discarded: int
     settings: object  # app.interactive.session.Settings
+    # What the last camera move carried (app.interactive.history): the share of pixels that
+    # kept a history, the share of each component's sample weight and the seconds the carry
+    # took; None where the films started empty.
+    history: dict | None = None
 
     def image(self, name: str) -> np.ndarray:
         """(H, W, 3) float32 of a component, gold (all) or silver (all but H)."""
@@ -130,10 +134,19 @@ class FrameController:
         self.reset(view)
 
     # ------------------------------------------------------------------ changes
-    def reset(self, view, *, scene=None, integrator=None, settings=None) -> None:
-        """New view (or scene or policy): fresh films, smoother and statistics.  Everything that
-        can fail is built first: on an error the controller keeps its view, scene and settings."""
+    def move(self, view) -> None:
+        """The camera moved (or the view changed): new films, which carry the old ones' samples
+        where the settings reproject (``app.interactive.history``), else start empty."""
+        self.reset(view, carry=self.settings.reproject)
+
+    def reset(self, view, *, scene=None, integrator=None, settings=None, carry: bool = False) -> None:
+        """New view (or scene or policy): fresh films, smoother and statistics; with ``carry``,
+        the films of a new view of the same scene and settings start from the old films'
+        samples carried into it (shared policies only).  Everything that can fail is built
+        first: on an error the controller keeps its view, scene and settings."""
         from metric import IndicatorSmoother
+
+        from . import history
 
         scene = self.scene if scene is None else scene
         integrator = self.integrator if integrator is None else integrator
@@ -145,6 +158,10 @@ class FrameController:
         noise_pixels = films.sample_pixels()
         rates = films.lobe_rates()
         new_scene = scene is not self.scene
+        carried = None
+        if carry and self.films is not None and not new_scene and settings is self.settings and not films.separate \
+                and not self.films.separate:
+            carried = history.carry(self.films, films)
         # From here on nothing raises.
         if self.films is not None:
             films.take_throughput_from(self.films)
@@ -159,7 +176,8 @@ class FrameController:
         self.model = importance
         self._noise_pixels = noise_pixels
         self.elapsed = 0.0  # session seconds (frames' wall time) since the last change
-        self._first = True
+        self.carried = carried
+        self._first = carried is None  # with a history there is an image already
         self.converged = False
         self._last_t = None
         self._exposure = None
@@ -429,4 +447,6 @@ class FrameController:
             converged=self.converged, exposure_scale=float(self._exposure or 1.0), elapsed=0.0,
             frame_seconds=0.0, trace_seconds=ft.seconds, metric_ms=record.metric_ms,
             rays_per_second=(total / ft.seconds if ft.seconds > 0 else 0.0), discarded=self.films.discarded,
-            settings=self.settings)
+            settings=self.settings, history=None if self.carried is None else {
+                "pixels_kept": float(np.mean(self.carried.kept)), "weight_kept": dict(self.carried.weight_kept),
+                "seconds": self.carried.seconds})

@@ -118,6 +118,9 @@ class ViewFilms:
                                replicated=rep)
         self._arrivals = {c: 1.0 for c in self.components}  # last frame's, for the H weight
         self.cursor = {"full": 0}
+        # Samples a camera move carried in (app.interactive.history), blended with ``full``'s
+        # fresh ones for display; None: this view's films start empty.
+        self.history: Film | None = None
         self.dedicated: dict[str, Film] = {}
         if separate:
             for c in self.components:
@@ -130,6 +133,17 @@ class ViewFilms:
         self.seconds = {c: 0.0 for c in self.components}
         self.rays = {c: 0 for c in self.components}
         self.discarded = 0
+
+    def fresh_first(self, first: np.ndarray) -> None:
+        """Put the pixels where ``first`` ((H*W,) bool) is set at the front of the pixel order,
+        each part keeping its random order: the next samples go to them first (the pixels a
+        move left without history, ``app.interactive.history.carry``).  Only before tracing."""
+        if any(v != 0 for v in self.cursor.values()):
+            raise RuntimeError("the pixel order changes only before the first sample")
+        first = np.asarray(first, np.bool_).reshape(-1)
+        in_order = first[self.order]
+        self.order = np.concatenate((self.order[in_order], self.order[~in_order]))
+        self._place[self.order] = np.arange(self.n_pix)
 
     def take_throughput_from(self, previous: "ViewFilms") -> None:
         """Size the first chunks of each estimator by the paths per second ``previous`` (the
@@ -374,12 +388,25 @@ class ViewFilms:
         return ft
 
     # ------------------------------------------------------------------ reading
+    def displayed_film(self, pixels: np.ndarray | None = None) -> Film:
+        """The shared film as displayed: the fresh samples, blended with those a move carried in
+        (``app.interactive.history.blend``); with ``pixels``, at those pixels only (a film of
+        len(pixels) x 1; only with a history)."""
+        if self.history is None:
+            if pixels is not None:
+                raise ValueError("displayed_film(pixels) needs a carried history; read self.full")
+            return self.full
+        from .history import blend
+
+        return blend(self.history, self.full, pixels)
+
     def stats(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Per component: (H, W, 3) float32 mean, variance of the mean, and (H, W) sample count."""
-        mean_all, var_all = film_stats(self.full)
-        mean = {c: mean_all[i] for i, c in enumerate(self.full.names)}
-        var = {c: var_all[i] for i, c in enumerate(self.full.names)}
-        count = {c: self.full.count[i].reshape(self.height, self.width) for i, c in enumerate(self.full.names)}
+        shown = self.displayed_film()
+        mean_all, var_all = film_stats(shown)
+        mean = {c: mean_all[i] for i, c in enumerate(shown.names)}
+        var = {c: var_all[i] for i, c in enumerate(shown.names)}
+        count = {c: shown.count[i].reshape(self.height, self.width) for i, c in enumerate(shown.names)}
         for c, film in self.dedicated.items():
             m_d, v_d = film_stats(film)
             n_d = film.count[0].reshape(self.height, self.width)[..., None].astype(np.float64)
@@ -402,7 +429,10 @@ class ViewFilms:
     def stats_at(self, pixels: np.ndarray):
         """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each
         (the same estimates as :meth:`stats`, on a subset)."""
-        mean, var, q1 = film_moments_at(self.full, pixels)
+        if self.history is None:
+            mean, var, q1 = film_moments_at(self.full, pixels)
+        else:
+            mean, var, q1 = film_moments_at(self.displayed_film(pixels), np.arange(len(pixels)))
         out_m, out_v = {}, {}
         for i, c in enumerate(self.full.names):
             m, v, w = mean[i], var[i], q1[i][:, None]
@@ -419,8 +449,12 @@ class ViewFilms:
     def counts_at(self, pixels: np.ndarray) -> dict[str, np.ndarray]:
         """Samples per component at the given pixels (the full film's and a dedicated one's)."""
         out = {}
+        if self.history is not None:
+            shown, at = self.displayed_film(pixels), np.arange(len(pixels))
+        else:
+            shown, at = self.full, pixels
         for i, c in enumerate(self.full.names):
-            n = self.full.count[i, pixels]
+            n = shown.count[i, at]
             if c in self.dedicated:
                 n = n + self.dedicated[c].count[0, pixels]
             out[c] = n

@@ -54,6 +54,7 @@ class Settings:
     target: float = 0.9
     importance: str = "auto"  # auto | paper | pooled | equal | a .toml parameter file
     exposure: float | None = None  # display exposure in stops; None: automatic
+    reproject: bool = False  # a camera move carries the films' samples into the new view
 
     def validate(self) -> "Settings":
         from ..errors import UsageError
@@ -68,6 +69,8 @@ class Settings:
             raise UsageError(f"--fps must lie in [{MIN_FPS:g}, {MAX_FPS:g}], got {self.fps:g}")
         if not (isinstance(self.target, (int, float)) and math.isfinite(self.target) and 0 < self.target <= 1):
             raise UsageError(f"--target must lie in (0, 1], got {self.target}")
+        if not isinstance(self.reproject, bool):
+            raise UsageError(f"reproject must be true or false, got {self.reproject!r}")
         if self.exposure is not None and not abs(self.exposure) <= MAX_EXPOSURE_STOPS:
             raise UsageError(f"--exposure must lie in [-{MAX_EXPOSURE_STOPS:g}, {MAX_EXPOSURE_STOPS:g}] stops, "
                              f"got {self.exposure}")
@@ -322,7 +325,7 @@ class Session:
         if "settings" in pending:
             self._controller.change_settings(pending["settings"])
         if "view" in pending:
-            self._controller.reset(pending["view"])
+            self._controller.move(pending["view"])
 
     def _run(self) -> None:
         try:
@@ -348,3 +351,21 @@ class Session:
             with self._lock:
                 self._snapshot = snap
                 self._lock.notify_all()
+
+
+def warm_reprojection(scene, view, integrator, *, max_bounces: int, classification: str) -> float:
+    """Compile (or load) the kernels of a move with reprojection (the map, the carry), outside
+    any timed run: an 8x8 session that moves once.  Returns the seconds it took."""
+    import time
+    from dataclasses import replace
+
+    t0 = time.perf_counter()
+    tiny = view.with_resolution(8, 8)
+    settings = Settings(policy="full", fps=100.0, importance="equal", reproject=True)
+    session = Session(scene, tiny, settings, max_bounces=max_bounces, classification=classification,
+                      integrator=integrator)
+    session.step(0.02)
+    eye = np.asarray(tiny.eye, np.float64)
+    session.set_view(replace(tiny, eye=eye + 1e-3 * (np.asarray(tiny.look_at, np.float64) - eye)))
+    session.step(0.02)
+    return time.perf_counter() - t0

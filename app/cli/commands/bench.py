@@ -42,6 +42,12 @@ def register(sub) -> None:
                    help="measure achieved frame times at these targets instead (with --res, comma-separated "
                    "resolutions allowed)")
     p.add_argument("--seconds", type=float, default=5.0, help="--frame-rate: seconds per measurement")
+    p.add_argument("--camera-path", dest="camera_path", type=Path, default=None, metavar="FILE",
+                   help="error along a camera path (CSV, assets/README.md) instead: each frame 1/--fps s of "
+                   "tracing, scored by HDR-FLIP against a reference of its pose; policies full, full-reproject, "
+                   "perceptual, perceptual-no-reproject")
+    p.add_argument("--score-every", dest="score_every", type=int, default=1, metavar="K",
+                   help="--camera-path: score every K-th frame (and the last) [default: 1]")
     add_path_arguments(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="reference cache folder [default: $PIC_CACHE_DIR or ~/.cache/pic/references]")
@@ -93,6 +99,8 @@ def run(args) -> int:
     if args.reference_spp < 2:
         raise UsageError(f"--reference-spp must be >= 2, got {args.reference_spp}")
     check_path_arguments(args)
+    if args.camera_path is not None:
+        return _camera_path_run(args)
     policies = parse_policies(args.policies)
     levels = parse_levels(args.levels)
     check_model(args.importance)
@@ -320,6 +328,122 @@ def format_summary(summary, table, policies, budget) -> str:
         for p, cells in per.items():
             lines.append(f"  {p:<11}" + "  ".join(f"{_fmt(cells[lv]):>6}" for lv in levels))
     return "\n".join(lines)
+
+
+def _camera_path_run(args) -> int:
+    """``pic bench --camera-path``: checked first, then run (app.measure.camera_bench)."""
+    import argparse
+
+    from tracer.camera_path import CameraPath
+
+    from ...files.outputs import OutputDir
+    from ...interactive.importance import check_model
+    from ...interactive.session import Settings
+    from ...measure.camera_bench import CAMERA_POLICIES, DEFAULT_CAMERA_POLICIES
+
+    if args.all or not args.scene:
+        raise UsageError("--camera-path: give the --scene the path flies through (not --all)")
+    if args.frame_rate is not None:
+        raise UsageError("give one of --camera-path and --frame-rate")
+    if args.score_every < 1:
+        raise UsageError(f"--score-every must be >= 1, got {args.score_every}")
+    names = [p.strip() for p in (args.policies if args.policies != DEFAULT_POLICIES else DEFAULT_CAMERA_POLICIES)
+             .split(",") if p.strip()]
+    bad = [p for p in names if p not in CAMERA_POLICIES]
+    if bad or not names:
+        raise UsageError(f"--policies: unknown {', '.join(bad) or '(none)'} with --camera-path "
+                         f"(choose from {', '.join(CAMERA_POLICIES)})")
+    policies = list(dict.fromkeys(names))
+    check_model(args.importance)
+    Settings(fps=args.fps).validate()
+    path = CameraPath.read(args.camera_path)
+    res = parse_resolution(args.res or "128x128")
+    one = argparse.Namespace(**vars(args))
+    one.res = f"{res[0]}x{res[1]}"
+    scene, _, inputs = load_with_inputs(one)
+    inputs.append(("--camera-path", args.camera_path))
+    if args.cache is not None:
+        inputs.append(("--cache", args.cache))
+    if args.importance.endswith(".toml"):
+        inputs.append(("--importance", Path(args.importance)))
+    with OutputDir(args.out, "bench", force=args.force, inputs=inputs) as out:
+        code = _along_path(args, scene, path, res, policies, out)
+        out.commit()
+    return code
+
+
+def _along_path(args, scene, path, res, policies, out) -> int:
+    import csv
+    import io
+
+    from tracer.integrator import Integrator
+
+    from ...interactive.session import warm_reprojection
+    from ...measure import bench, camera_bench as cb
+
+    t_start = time.perf_counter()
+    plan = cb.plan_frames(path, args.fps, res[0], res[1], args.score_every)
+    refs = cb.PoseReferences(scene, spp=args.reference_spp, max_bounces=args.max_bounces,
+                             classification=args.classification, cache=args.cache)
+    scored = [f for f in plan if f.scored]
+    stage = StageBar(f"{scene.name} references", len(scored), unit="pose", quiet=args.quiet)
+    for f in scored:
+        refs.gold(f.view)
+        stage.add(1)
+    stage.close()
+    integ = Integrator(scene, max_bounces=args.max_bounces, classification=args.classification,
+                       sampler=args.sampler)
+    print_compile_notice(args)
+    bench.warm_kernels(scene, plan[0].view, integ, max_bounces=args.max_bounces,
+                       classification=args.classification)
+    warm_reprojection(scene, plan[0].view, integ, max_bounces=args.max_bounces,
+                      classification=args.classification)
+    stops = cb.still_full_flips(scene, path, plan, args.fps, refs, max_bounces=args.max_bounces,
+                                classification=args.classification, integrator=integ)
+    rows = []
+    interrupted = False
+    try:
+        for policy in policies:
+            stage = StageBar(f"{scene.name} {policy}", args.repeats * path.duration, quiet=args.quiet)
+            for rep in range(args.repeats):
+                rows += cb.run_path(scene, plan, policy, rep, args.fps, refs, importance=args.importance,
+                                    max_bounces=args.max_bounces, classification=args.classification,
+                                    integrator=integ, on_frame=lambda row, bar=stage: bar.wall())
+            stage.close()
+    except KeyboardInterrupt:
+        interrupted = True
+        stage.close(complete=False)
+    summary = cb.summarise(rows, policies, stops)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=cb.FRAME_FIELDS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(cb.without_nan(rows))
+    (out.staging / "frames.csv").write_text(buf.getvalue(), encoding="utf-8")
+    text = cb.summary_text(summary, stops, scene.name, args.fps, res)
+    (out.staging / "summary.txt").write_text(text, encoding="utf-8")
+    if rows:
+        cb.plot(rows, policies, plan, out.staging / f"{scene.name}-path.png",
+                f"{scene.name} along {args.camera_path.name}, {res[0]}x{res[1]} at {args.fps:g} fps")
+    doc = {"written_by": "pic bench", "mode": "camera-path", "interrupted": interrupted,
+           "config": {"camera_path": str(args.camera_path), "policies": policies, "fps": args.fps,
+                      "repeats": args.repeats, "resolution": list(res), "score_every": args.score_every,
+                      "reference_spp": args.reference_spp, "importance": args.importance,
+                      "max_bounces": args.max_bounces, "classification": args.classification,
+                      "sampler": args.sampler, "frames": len(plan), "duration": path.duration},
+           "references": {"poses": refs.rendered + refs.cached, "rendered": refs.rendered, "cached": refs.cached,
+                          "seconds": round(refs.seconds, 2), "spp": args.reference_spp},
+           "stops": stops, "seconds": round(time.perf_counter() - t_start, 1), "summary": summary, "rows": rows}
+    bench.write_json(out.staging / "bench.json", cb.without_nan(doc))
+    print(text, end="")
+    if args.json:
+        import json
+
+        print(json.dumps(cb.without_nan({"summary": summary, "stops": stops}), indent=2))
+    if interrupted:
+        print(f"pic bench: interrupted; {len(rows)} rows kept in {args.out}/", file=sys.stderr)
+        return 130
+    print(f"wrote {args.out}/ (bench.json, frames.csv, summary.txt, 1 plot)")
+    return 0
 
 
 def _frame_rates(args, views, fps_targets, resolutions, out) -> int:

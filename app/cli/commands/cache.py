@@ -24,5 +24,16 @@ def run(args) -> int:
         size = sum(f.stat().st_size for f in files)
         print(f"{len(files)} cached kernel files, {size / 1e6:.1f} MB under {ROOT}")
     if args.warm:
-        print(f"kernels ready in {warm():.1f} s")
+        import time
+
+        from tracer import load_scene
+        from tracer.integrator import Integrator
+
+        from ...interactive.session import warm_reprojection
+
+        t0 = time.perf_counter()
+        warm()
+        scene = load_scene("cornell-glossy")  # a camera move's kernels (the reprojection, the carry)
+        warm_reprojection(scene, scene.view("main"), Integrator(scene), max_bounces=4, classification="pure")
+        print(f"kernels ready in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -1,0 +1,165 @@
+"""What a session keeps of its films when the camera moves: the previous view's samples carried
+into the new view through the G-buffers (``tracer.reproject``), with a history that is
+shortened where a component depends on the direction it is seen from.
+
+**Which components depend on the view.**  A component's value at a visible point changes
+with the direction from the eye only through the lobes of the visible material that reflect
+it towards the eye: ID leaves the point by the Lambertian lobe and does not change; IG by the
+glossy lobes, IS by the mirror or glass, D and H by any of the point's lobes.  A pixel whose
+material is diffuse only keeps every component's history whole.
+
+**How much.**  Where the point is seen under a direction that turned by an angle a since the
+previous view, the history of a view-dependent component counts as a fraction
+
+    h(a) = exp(-(a / a0)^2)
+
+of itself (``tracer.reproject.carry_film``: the mean kept, the weight scaled by h, the
+variance of the mean read 1/h times larger), with a0 by lobe: ``ANGLE_MIRROR`` for a mirror
+or glass (its reflection moves with any turn), ``ANGLE_HIGH_GLOSS`` and ``ANGLE_LOW_GLOSS``
+for the narrow and the broad glossy lobes (``GBuffer.rho_hg`` / ``rho_lg``).  A component
+takes the smallest factor of the lobes it leaves by.  The widths are fixed, not measured per
+scene: a glossy lobe narrower than its class's width shows its old highlight for a little
+longer; fresh samples replace it at the rate the allocation gives that component.
+
+**Carried and fresh samples** are kept in two films of the new view: the carried one, fixed
+after the move, and the fresh one the frames trace into.  What is displayed (and measured,
+and carried on at the next move) is their blend (:func:`blend`): per slot and pixel the fresh
+film plus the carried one scaled by
+
+    lambda = max(0, 1 - Q1_fresh / Q1_carried)
+
+(Q1 the sample-weight sums, ``tracer.film``).  The blend's weight stays at the carried one's,
+Q1_fresh + lambda Q1_carried = Q1_carried, until the fresh samples weigh as much, and its
+carried part, with whatever bias it has, falls linearly to nothing meanwhile: from then on the
+pixel is its own fresh estimate, unbiased, and its noise never rose above the history's.
+Pooling both instead would keep the carried samples' bias for ever, shrinking only as
+1 / (fresh samples).
+
+**The bias while moving.**  Carried samples are of earlier views: a view-dependent component
+shows, weighted by h, the reflection from slightly older directions, and the bilinear
+resampling blurs a carried film by at most a pixel per move (``tracer.reproject``).  Nothing
+is carried at a still camera, where the map is the identity and h = 1, so no bias is added
+there, and the carried samples' share of each pixel's weight falls as fresh samples arrive:
+the image converges to the full tracer's (tests/test_session_history.py).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+ANGLE_MIRROR = math.radians(0.5)
+ANGLE_HIGH_GLOSS = math.radians(2.0)
+ANGLE_LOW_GLOSS = math.radians(8.0)
+# arccos of a cosine rounded from 1 reads up to ~2e-8 rad: a turn below this is none, so that
+# a still camera keeps every history whole (h = 1 exactly, tracer.reproject's identity).
+ANGLE_SNAP = 1e-7
+
+
+class Carried(NamedTuple):
+    """What a move kept: per component the share of the previous view's sample weight carried
+    (``weight_kept``), the new pixels that kept a history (``kept``, (H*W,) bool) and the seconds
+    the map and the carry took."""
+
+    weight_kept: dict
+    kept: np.ndarray
+    seconds: float
+
+
+def view_turn(prev_camera, camera, gbuffer) -> np.ndarray:
+    """(H*W,) float64 angle in radians between the directions the previous and the new eye see
+    each new pixel's first-hit point from (0 where nothing is hit: the background is seen by
+    direction alone)."""
+    from tracer.projection import pixel_points
+
+    points, directions = pixel_points(camera, gbuffer.depth)
+    old = points - np.asarray(prev_camera.eye, np.float64)
+    norm = np.linalg.norm(old, axis=1)
+    hit = np.isfinite(np.asarray(gbuffer.depth).reshape(-1)) & (norm > 0)
+    cos = np.ones(points.shape[0])
+    cos[hit] = np.einsum("ij,ij->i", old[hit], directions[hit]) / norm[hit]
+    angle = np.arccos(np.clip(cos, -1.0, 1.0))
+    angle[angle < ANGLE_SNAP] = 0.0
+    return angle
+
+
+def _turn_factor(angle: np.ndarray, width: float) -> np.ndarray:
+    return np.exp(-(angle / width) ** 2)
+
+
+def history_factors(names, gbuffer, angle: np.ndarray) -> np.ndarray:
+    """(slots, H*W) history factors in [0, 1] for film slots ``names`` (module docstring)."""
+    def has(rho):
+        return np.any(np.asarray(rho).reshape(-1, 3) > 0.0, axis=1)
+
+    ones = np.ones(angle.shape[0])
+    mirror = np.where(has(gbuffer.rho_s), _turn_factor(angle, ANGLE_MIRROR), 1.0)
+    high = np.where(has(gbuffer.rho_hg), _turn_factor(angle, ANGLE_HIGH_GLOSS), 1.0)
+    low = np.where(has(gbuffer.rho_lg), _turn_factor(angle, ANGLE_LOW_GLOSS), 1.0)
+    glossy = np.minimum(high, low)
+    every = np.minimum(glossy, mirror)
+    by_name = {"D": every, "ID": ones, "IG": glossy, "IS": mirror, "H": every}
+    return np.stack([by_name[c] for c in names])
+
+
+def carry(previous, films) -> Carried:
+    """Carry ``previous``'s shared film (a ``ViewFilms`` of the view before) into ``films``' own
+    (its new, empty view of the same scene): its samples, spp and the seconds spent per
+    component scaled by the share of the weight carried; the pixels that kept nothing are
+    moved to the front of ``films``' pixel order, so that the next frame's samples go there
+    first.  Both must be shared (weighted) films with the same components."""
+    import time
+
+    from tracer.reproject import KEPT, carry_film, reproject
+
+    from tracer.film import Film
+
+    t0 = time.perf_counter()
+    old, new = previous.displayed_film(), films.full
+    if old.names != new.names or not (old.weighted and new.weighted):
+        raise ValueError(f"cannot carry films of {old.names} into {new.names} (both must be shared films)")
+    rep = reproject(previous.camera, previous.gbuffer, films.camera, films.gbuffer)
+    h = history_factors(new.names, films.gbuffer, view_turn(previous.camera, films.camera, films.gbuffer))
+    carried = Film.empty(new.names, new.width, new.height, weighted=True, replicated=new.replica)
+    carry_film(old, rep, h, out=carried)
+    films.history = carried
+    new = carried
+    weight_kept = {}
+    for i, c in enumerate(new.names):
+        before = float(old.wsum[i].sum())
+        weight_kept[c] = min(1.0, float(new.wsum[i].sum()) / before) if before > 0 else 0.0
+    per_pixel = previous.n_pix / films.n_pix  # spp are per pixel of each view
+    for c in films.components:
+        share = weight_kept.get(c, 0.0)
+        films.samples[c] = previous.samples.get(c, 0.0) * share * per_pixel
+        films.seconds[c] = previous.seconds.get(c, 0.0) * share
+    kept = rep.status == KEPT
+    films.fresh_first(~kept)
+    return Carried(weight_kept, kept, time.perf_counter() - t0)
+
+
+
+def blend(carried, fresh, pixels: np.ndarray | None = None):
+    """The displayed film: ``fresh`` plus ``carried`` scaled per slot and pixel by lambda
+    (module docstring), both weighted films of one view with the same replicated pixels.
+    With ``pixels``, the blend at those pixels only, as a film of len(pixels) x 1."""
+    from tracer.film import Film
+
+    sel = slice(None) if pixels is None else np.asarray(pixels, np.int64)
+    q1c, q1f = carried.wsum[:, sel], fresh.wsum[:, sel]
+    lam = np.zeros_like(q1c)
+    np.divide(q1f, q1c, out=lam, where=q1c > 0)
+    lam = np.where(q1c > 0, np.clip(1.0 - lam, 0.0, 1.0), 0.0)
+    lam3 = lam[..., None]
+    n = lam.shape[1]
+    width, height = (fresh.width, fresh.height) if pixels is None else (n, 1)
+    out = Film(fresh.names, width, height, fresh.sum[:, sel] + lam3 * carried.sum[:, sel],
+               fresh.sumsq[:, sel] + lam3 * carried.sumsq[:, sel],
+               fresh.count[:, sel] + np.ceil(lam * carried.count[:, sel] - 1e-9).astype(np.int64),
+               fresh.discarded, q1f + lam * q1c, fresh.w2sum[:, sel] + lam * carried.w2sum[:, sel])
+    if fresh.replicated:
+        out.replica = fresh.replica[sel]
+        out.rsum = fresh.rsum[:, sel] + lam3 * carried.rsum[:, sel]
+        out.rwsum = fresh.rwsum[:, sel] + lam * carried.rwsum[:, sel]
+    return out

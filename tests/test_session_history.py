@@ -1,0 +1,144 @@
+"""A session that reprojects (``Settings.reproject``): a camera move carries the films' samples
+into the new view (app.interactive.history), a still camera keeps them exactly, the pixels
+left without history are traced first, view-dependent components keep less, and the carried
+samples' share fades as fresh ones arrive."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from app.interactive import history
+from app.interactive.session import Session, Settings
+from tracer import load_scene
+
+RES = (24, 24)
+
+
+@pytest.fixture(scope="module")
+def office():
+    return load_scene("office", resolution=RES)
+
+
+def moved(view, dx=0.04):
+    eye = np.asarray(view.eye, np.float64)
+    return dataclasses.replace(view, eye=eye + np.array([dx, 0.0, 0.0]),
+                               look_at=np.asarray(view.look_at, np.float64) + np.array([dx, 0.0, 0.0]))
+
+
+def test_a_still_camera_carries_every_sample_exactly(office):
+    view = office.view("3")
+    s = Session(office, view, Settings(fps=20.0, reproject=True), seed=3)
+    before = s.step(0.3)
+    s.set_view(dataclasses.replace(view))  # the same camera, as the viewer sends it again
+    after = s.step(0.0)
+    films = s.films
+    assert s._controller.carried is not None and s._controller.carried.kept.all()
+    mean, var, count = films.stats()
+    for c in before.components:
+        np.testing.assert_array_equal(mean[c], before.mean[c])
+        np.testing.assert_allclose(films.samples[c], before.spp[c], rtol=1e-12, err_msg=c)
+        np.testing.assert_array_equal(count[c], before.samples[c])
+    assert after is not None
+
+
+def test_without_reproject_a_move_restarts_the_films(office):
+    s = Session(office, office.view("3"), Settings(fps=20.0), seed=3)
+    s.step(0.2)
+    s.set_view(moved(office.view("3")))
+    s.step(0.0)
+    assert s._controller.carried is None and all(v == 0.0 for v in s.films.samples.values())
+
+
+def test_a_move_keeps_most_pixels_and_traces_the_rest_first(office):
+    view = office.view("3")
+    s = Session(office, view, Settings(fps=20.0, reproject=True), seed=3)
+    old = s.step(0.3)
+    s.set_view(moved(view))
+    s.step(0.0)
+    carried = s._controller.carried
+    kept = carried.kept
+    assert 0.5 < kept.mean() < 1.0  # a small sideways step: most of the image is still seen
+    films = s.films
+    n_fresh = int((~kept).sum())
+    assert not kept[films.order[:n_fresh]].any() and kept[films.order[n_fresh:]].all()
+    for c in old.components:
+        assert 0.0 < films.samples[c] <= old.spp[c] * 1.000001
+    # the first frame after the move has an image already: it is allocated, not D alone
+    snap = s.step(0.05)
+    assert snap.spp["ID"] > 0.5 * old.spp["ID"]
+    assert np.all(np.isfinite(snap.image("gold")))
+
+
+def test_history_factors_follow_the_visible_lobes(office):
+    from tracer.camera import camera_basis
+    from tracer.gbuffer import render_gbuffer_with
+
+    view = office.view("3")
+    cam = camera_basis(view)
+    gb = render_gbuffer_with(office, cam)
+    names = ("D", "ID", "IG", "IS", "H")
+    turn = math.radians(2.0)
+    h = history.history_factors(names, gb, np.full(RES[0] * RES[1], turn))
+    assert np.all(h[names.index("ID")] == 1.0)
+    diffuse_only = ~(np.any(gb.rho_s.reshape(-1, 3) > 0, 1) | np.any(gb.rho_hg.reshape(-1, 3) > 0, 1)
+                     | np.any(gb.rho_lg.reshape(-1, 3) > 0, 1))
+    assert diffuse_only.any() and np.all(h[:, diffuse_only] == 1.0)
+    mirror = np.any(gb.rho_s.reshape(-1, 3) > 0, 1)
+    if mirror.any():
+        np.testing.assert_allclose(h[names.index("IS"), mirror], math.exp(-(turn / history.ANGLE_MIRROR) ** 2))
+    assert np.all(h[names.index("D")] <= h[names.index("IG")] + 1e-15)
+    assert np.all(history.history_factors(names, gb, np.zeros(RES[0] * RES[1])) == 1.0)
+
+
+def test_the_view_turn_is_the_angle_between_the_eyes(office):
+    from tracer.camera import camera_basis
+    from tracer.gbuffer import render_gbuffer_with
+
+    view = office.view("3")
+    cam0, cam1 = camera_basis(view), camera_basis(moved(view, dx=0.1))
+    gb = render_gbuffer_with(office, cam1)
+    angle = history.view_turn(cam0, cam1, gb)
+    from tracer.projection import pixel_points
+
+    points, dirs = pixel_points(cam1, gb.depth)
+    hit = np.isfinite(gb.depth.reshape(-1))
+    old = points[hit] - cam0.eye
+    expect = np.arccos(np.clip(np.sum(old / np.linalg.norm(old, axis=1)[:, None] * dirs[hit], 1), -1, 1))
+    np.testing.assert_allclose(angle[hit], expect, atol=history.ANGLE_SNAP)
+    assert angle.max() > 0.0 and np.all(angle[~hit] == 0.0)
+
+
+def test_after_a_move_the_carried_share_fades_and_the_image_converges_to_the_still_one(office):
+    """The bias of carrying goes away at a still camera: once a pixel's fresh samples weigh as
+    much as the carried ones, it shows its fresh estimate alone, and the image agrees with a
+    session that never moved (both noisy: region means within the standard errors both measure)."""
+    view = office.view("3")
+    s = Session(office, moved(view, dx=0.15), Settings(fps=10.0, reproject=True), seed=5)
+    s.step(0.5)
+    s.set_view(view)
+    s.step(0.0)
+    films = s.films
+    assert films.history is not None and films.history.wsum.sum() > 0
+    shown = films.displayed_film()
+    np.testing.assert_array_equal(shown.sum, films.history.sum)  # right after the move: the history alone
+    snap = s.step(3.0)
+    shown = films.displayed_film()
+    still_carried = (films.history.wsum > films.full.wsum).mean()
+    assert still_carried < 0.02, still_carried
+    done = films.full.wsum >= films.history.wsum
+    np.testing.assert_array_equal(shown.sum[done], films.full.sum[done])  # the fresh estimate alone
+    still = Session(office, view, Settings(fps=10.0), seed=11).step(3.0)
+    a, b = snap.image("gold").astype(np.float64), still.image("gold").astype(np.float64)
+    var = sum(snap.variance[c].astype(np.float64) for c in snap.components) + \
+        sum(still.variance[c].astype(np.float64) for c in still.components)
+    block = 6
+
+    def regions(x):
+        return x.reshape(RES[1] // block, block, RES[0] // block, block, 3).sum(axis=(1, 3))
+
+    z = (regions(a) - regions(b)) / np.sqrt(np.maximum(regions(var), 1e-30))
+    # 16 regions x 3 channels: |z| < 4.5 by noise alone with family-wise probability > 0.99
+    assert np.abs(z).max() < 4.5, np.abs(z).max()
