@@ -44,6 +44,7 @@ def test_the_default_is_the_office_and_still_one_line_without_a_display():
     (["--window", "10x10"], "--window"),
     (["--scene", "no-such-scene"], "no-such-scene"),
     (["--view", "99"], "99"),
+    (["--camera-path", "no-such-path.csv"], "no-such-path.csv"),
 ])
 def test_bad_input_is_one_line_and_status_2(gl_display, args, message):
     r = pic(*args, env={"DISPLAY": gl_display})

@@ -703,3 +703,38 @@ def test_a_bare_model_stands_on_a_ground_plane_and_the_camera_orbits_it(gl_displ
     assert {r["camera"] for r in rows} <= {"orbit", "fly"} and "orbit" in {r["camera"] for r in rows}
     assert len({tuple(e) for e in eyes}) >= 3  # the camera path is recorded
     np.testing.assert_allclose(looks, np.repeat(looks[:1], len(looks), axis=0), atol=1e-5)  # around one target
+
+
+def test_a_camera_path_replays_and_the_recording_replays_as_a_path(gl_display, office, tmp_path):
+    """``camera_path``: the camera follows the path once the first snapshot is on screen, ends
+    on its last pose, and the record's rows (t, eye, look, up, fov) read back as a camera path
+    that passes through the poses the window showed."""
+    from tracer.camera_path import CameraPath
+
+    base = office.view("3")
+    eye, look = np.asarray(base.eye, float), np.asarray(base.look_at, float)
+    end_eye = eye + np.array([0.3, 0.0, 0.0])
+    rows = ["t,eye_x,eye_y,eye_z,look_x,look_y,look_z,up_x,up_y,up_z,fov"]
+    for t, e in ((0.0, eye), (0.2, eye), (0.8, end_eye)):
+        rows.append(",".join(str(float(v)) for v in (t, *e, *look, 0.0, 1.0, 0.0, base.fov_deg)))
+    path = CameraPath.from_csv("\n".join(rows) + "\n")
+    start = path.view(0.0, base.width, base.height, name=base.name)
+    from app.interactive.session import Settings
+    from app.viewer.record import Recorder
+    from app.viewer.window import Viewer
+
+    v = Viewer(office, start, Settings(fps=20.0), window_size=WINDOW, visible=False, ui_fps=60.0, render_size=RES,
+               screenshot_dir=tmp_path / "shots", recorder=Recorder(tmp_path / "flight.csv"), camera_path=path)
+    try:
+        assert v.wait_for(lambda: v.shown is not None, timeout=60), v.state.error
+        assert v.controller.replaying
+        assert v.wait_for(lambda: not v.controller.replaying, timeout=30)
+        assert v.wait_for(lambda: v.shown is not None and np.allclose(v.shown.view.eye, end_eye), timeout=30)
+        v.controller.recorder.write()
+    finally:
+        v.close()
+    flight = CameraPath.read(tmp_path / "flight.csv")
+    assert flight.duration > 0.5
+    last = flight.pose(flight.duration)
+    np.testing.assert_allclose(last.eye, end_eye, atol=1e-6)
+    np.testing.assert_allclose(last.look_at, look, atol=1e-6)

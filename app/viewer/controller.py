@@ -71,6 +71,9 @@ class Controller:
     make_session : ``f(scene, view, settings, progress, *, seed, max_bounces, classification,
         sampler)`` -> a Session that is not started yet, called in the loader thread
         (default :func:`start_session`).
+    camera_path : a ``tracer.camera_path.CameraPath`` to replay from ``view`` (its first pose):
+        the camera takes the path's pose at the seconds since the first snapshot was shown, and
+        the keys and the mouse leave it alone until the path has ended (its last pose held).
 
     Nothing runs until :meth:`start`; :meth:`close` stops the session and the loader.
     """
@@ -79,7 +82,7 @@ class Controller:
                  render_size: tuple[int, int] | None = None, seed: int = 0, max_bounces: int = 4,
                  classification: str = "pure", sampler: str = "sobol", scenes: list[str] | None = None,
                  ground: str = "auto", camera_mode: str = "auto", screenshot_dir: Path | str | None = None,
-                 recorder=None, make_session=None):
+                 recorder=None, make_session=None, camera_path=None):
         from ..interactive.session import Settings
 
         self.settings = (settings or Settings()).validate()
@@ -96,6 +99,8 @@ class Controller:
             screenshot_dir = default_screenshot_dir()
         self.screenshot_dir = Path(screenshot_dir).expanduser().absolute()
         self.recorder = recorder
+        self.replay = camera_path
+        self.replay_t = 0.0  # seconds of the path played
         self.session = None
         self.worker = None
         self._closed = False
@@ -212,7 +217,8 @@ class Controller:
         """A window frame is on screen; ``snap`` is the snapshot it showed first (or None)."""
         self.state.ui_frame_ms = ui_ms
         if snap is not None and self.recorder is not None:
-            self.recorder.add(snap, window_frame=window_frame, wall_s=wall_s, ui_ms=ui_ms, camera=self.camera_mode)
+            self.recorder.add(snap, window_frame=window_frame, wall_s=wall_s, ui_ms=ui_ms,
+                              camera="path" if self.replaying else self.camera_mode)
 
     def save_screenshot(self, rgb) -> None:
         """Write the requested screenshot: the window's pixels ``rgb`` ((H, W, 3) uint8) and
@@ -541,10 +547,34 @@ class Controller:
         else:
             self.apply(ui.Action(request))
 
+    @property
+    def replaying(self) -> bool:
+        """A camera path is being replayed (its end not reached yet)."""
+        return self.replay is not None and self.replay_t < self.replay.duration
+
+    def _replay_camera(self, dt: float) -> bool:
+        """The replayed path's pose ``dt`` seconds on (time runs once a snapshot is on screen:
+        the start-up's compile does not eat the path); True if the camera moved."""
+        from .camera import FlyCamera
+
+        t0 = self.replay_t
+        if self.shown is not None and math.isfinite(dt) and dt > 0:
+            self.replay_t = min(t0 + dt, self.replay.duration)
+        if not (self.replay_t > t0 and self.replay.moves_between(t0, self.replay_t)):
+            return False
+        pose = self.replay.view(self.replay_t, *self.render_size, name=self.base_view.name)
+        self.camera = FlyCamera.from_view(pose, scene_size(self.model), self.camera.speed)
+        self.state.moved = True
+        self._send_view()
+        return True
+
     def _update_camera(self, dt: float, drag: tuple[float, float] = (0.0, 0.0), scroll: float = 0.0,
                        pan: bool = False) -> bool:
         """Fly: keys move, a drag of either button looks, the wheel sets the speed. Orbit: keys
-        carry the target, a left drag orbits, a right drag pans, the wheel dollies."""
+        carry the target, a left drag orbits, a right drag pans, the wheel dollies.  While a
+        camera path replays, it alone moves the camera."""
+        if self.replaying:
+            return self._replay_camera(dt)
         cam = self.camera
         moved = cam.move(self._held, dt)
         if hasattr(cam, "target"):

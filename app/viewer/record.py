@@ -8,9 +8,12 @@ showed it), ``rays_per_second``, ``quality``, ``predicted_quality``, ``converged
 component C of D, ID, IG, IS, H: ``spp_C``, ``share_C`` (the measured share of the frame's
 rays: the pie chart's slice), ``planned_C`` (the allocation's planned share of the frame's
 seconds, empty when the policy does not allocate) and ``keep_C`` (the allocation's survival
-probability of C at the first vertex), and the camera path: ``camera`` (orbit or fly), the
-snapshot's ``eye_x``, ``eye_y``, ``eye_z`` and ``look_x``, ``look_y``, ``look_z``. The first
-line is pic's signature, so a later run may replace the file.
+probability of C at the first vertex), and the camera path: ``camera`` (orbit, fly or path),
+``t`` (= ``wall_s``), the snapshot's ``eye_x``, ``eye_y``, ``eye_z``, ``look_x``, ``look_y``,
+``look_z``, ``up_x``, ``up_y``, ``up_z`` and ``fov`` (vertical degrees): the columns of a
+camera-path file (``tracer.camera_path``), so ``pic view --camera-path`` and ``pic bench
+--camera-path`` replay a recorded flight. The first line is pic's signature, so a later run
+may replace the file.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ from ..files.outputs import check_output_file, signature_line, write_output_file
 
 BASE_COLUMNS = ("window_frame", "wall_s", "session_frame", "elapsed_s", "frame_ms", "trace_ms", "metric_ms",
                 "ui_ms", "rays_per_second", "quality", "predicted_quality", "converged")
-CAMERA_COLUMNS = ("camera", "eye_x", "eye_y", "eye_z", "look_x", "look_y", "look_z")
+CAMERA_COLUMNS = ("camera", "t", "eye_x", "eye_y", "eye_z", "look_x", "look_y", "look_z", "up_x", "up_y", "up_z",
+                  "fov")
 COLUMNS = BASE_COLUMNS + tuple(f"{kind}_{c}" for kind in ("spp", "share", "planned", "keep") for c in COMPONENTS) \
     + CAMERA_COLUMNS
 
@@ -56,8 +60,11 @@ class Recorder:
             row[f"planned_{c}"] = f"{float(planned[c]):.6f}" if c in planned else ""
             row[f"keep_{c}"] = f"{float(keep[c]):.6f}" if c in keep else ""
         row["camera"] = camera
-        for axis, e, t in zip("xyz", snap.view.eye, snap.view.look_at):
-            row[f"eye_{axis}"], row[f"look_{axis}"] = f"{float(e):.6g}", f"{float(t):.6g}"
+        row["t"] = row["wall_s"]
+        for axis, e, t, u in zip("xyz", snap.view.eye, snap.view.look_at, snap.view.up):
+            row[f"eye_{axis}"], row[f"look_{axis}"] = f"{float(e):.9g}", f"{float(t):.9g}"
+            row[f"up_{axis}"] = f"{float(u):.9g}"
+        row["fov"] = f"{float(snap.view.fov_deg):.9g}"
         self.rows.append(row)
         return row
 

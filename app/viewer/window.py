@@ -82,13 +82,13 @@ class Viewer:
                  visible: bool = True, ui_fps: float = 30.0, seed: int = 0, max_bounces: int = 4,
                  classification: str = "pure", screenshot_dir: Path | str | None = None, recorder=None,
                  scenes: list[str] | None = None, sampler: str = "sobol", on_window_lost=None,
-                 ground: str = "auto", camera_mode: str = "auto"):
+                 ground: str = "auto", camera_mode: str = "auto", camera_path=None):
         from .composite import Compositor
 
         self.controller = Controller(scene, view, settings, scene_label=scene_label, render_size=render_size,
                                      seed=seed, max_bounces=max_bounces, classification=classification,
                                      sampler=sampler, scenes=scenes, ground=ground, camera_mode=camera_mode,
-                                     screenshot_dir=screenshot_dir, recorder=recorder)
+                                     screenshot_dir=screenshot_dir, recorder=recorder, camera_path=camera_path)
         self.ui_fps = float(ui_fps) if ui_fps and math.isfinite(ui_fps) and ui_fps > 0 else 30.0
         self.on_window_lost = on_window_lost
         self._closed = False

@@ -46,6 +46,11 @@ def register(sub) -> None:
                    help="with --frames: each component of the last frame as linear EXR (+ gold, silver)")
     p.add_argument("--record", type=Path, default=None, metavar="FILE.csv",
                    help="per-frame timings and allocations as CSV (one row per snapshot shown)")
+    p.add_argument("--camera-path", dest="camera_path", type=Path, default=None, metavar="FILE.csv",
+                   help="replay a camera path (a --record file or assets/camera_paths/*.csv) from its first pose; "
+                   "the keys and the mouse take over when it ends")
+    p.add_argument("--reproject", choices=("on", "off"), default="off",
+                   help="carry the samples through camera moves (reprojected history) [default: off]")
     p.add_argument("--force", action="store_true", help="replace output files pic did not write")
     p.add_argument("--window", default="1280x800", help="window size WxH")
     p.add_argument("--ui-fps", dest="ui_fps", type=float, default=30.0,
@@ -83,7 +88,8 @@ def check_args(args):
     from ...viewer.screenshot import check_png_file
 
     settings = Settings(policy=args.policy, mode=args.mode, fps=args.fps, target=args.target,
-                        importance=args.importance, exposure=args.exposure).validate()
+                        importance=args.importance, exposure=args.exposure,
+                        reproject=args.reproject == "on").validate()
     check_model(settings.importance)
     if args.frames is not None and args.frames < 1:
         raise UsageError(f"--frames must be at least 1, got {args.frames}")
@@ -113,7 +119,14 @@ def run(args) -> int:
         if args.view is None and args.eye is None:
             args.view = DEFAULT_VIEW
     settings, window_size, recorder = check_args(args)
+    path = None
+    if args.camera_path is not None:
+        from tracer.camera_path import CameraPath
+
+        path = CameraPath.read(args.camera_path)
     scene, view, inputs = load_with_inputs(args)
+    if path is not None:
+        view = path.view(0.0, view.width, view.height, name=view.name)
     if args.exr is not None:
         from ...files.outputs import check_inputs_outside
 
@@ -129,7 +142,7 @@ def run(args) -> int:
                         max_bounces=args.max_bounces, classification=args.classification,
                         screenshot_dir=args.screenshot_dir, recorder=recorder, sampler=args.sampler,
                         on_window_lost=lambda v: _end_with_a_lost_window(v, recorder, args),
-                        ground=args.ground, camera_mode=args.camera)
+                        ground=args.ground, camera_mode=args.camera, camera_path=path)
     except NoDisplay as exc:
         print(f"pic view: {exc}; {HEADLESS_HINT}", file=sys.stderr)
         return 2
