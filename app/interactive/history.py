@@ -35,6 +35,12 @@ pixel is its own fresh estimate, unbiased, and its noise never rose above the hi
 Pooling both instead would keep the carried samples' bias for ever, shrinking only as
 1 / (fresh samples).
 
+**How long.**  Each move resamples the history bilinearly, so a history carried through many
+moves is blurred many times over (the blur of temporal antialiasing).  Its weight at a pixel
+is therefore bounded by ``MAX_HISTORY_FRAMES`` times the mean weight per pixel that the view
+before traced itself: while flying, a few frames' worth; after a stop, the whole stop's
+samples, which a following move carries on.
+
 **The bias while moving.**  Carried samples are of earlier views: a view-dependent component
 shows, weighted by h, the reflection from slightly older directions, and the bilinear
 resampling blurs a carried film by at most a pixel per move (``tracer.reproject``).  Nothing
@@ -52,6 +58,9 @@ import numpy as np
 ANGLE_MIRROR = math.radians(0.5)
 ANGLE_HIGH_GLOSS = math.radians(2.0)
 ANGLE_LOW_GLOSS = math.radians(8.0)
+# A history carried through move after move is resampled (blurred) each time: its weight is
+# bounded by this many frames' worth of the samples the view before traced itself.
+MAX_HISTORY_FRAMES = 16.0
 # arccos of a cosine rounded from 1 reads up to ~2e-8 rad: a turn below this is none, so that
 # a still camera keeps every history whole (h = 1 exactly, tracer.reproject's identity).
 ANGLE_SNAP = 1e-7
@@ -103,17 +112,32 @@ def history_factors(names, gbuffer, angle: np.ndarray) -> np.ndarray:
     return np.stack([by_name[c] for c in names])
 
 
-def carry(previous, films) -> Carried:
+def _scale(film, factor: np.ndarray) -> None:
+    """Scale every sum of a weighted ``film`` by ``factor`` ((slots, P) in [0, 1]) in place: its
+    samples count as that fraction of themselves (the mean kept)."""
+    f3 = factor[..., None]
+    film.sum *= f3
+    film.sumsq *= f3
+    film.wsum *= factor
+    film.w2sum *= factor
+    film.count[:] = np.ceil(film.count * factor - 1e-9).astype(np.int64)
+    if film.replicated:
+        film.rsum *= f3
+        film.rwsum *= factor
+
+
+def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES) -> Carried:
     """Carry ``previous``'s shared film (a ``ViewFilms`` of the view before) into ``films``' own
-    (its new, empty view of the same scene): its samples, spp and the seconds spent per
-    component scaled by the share of the weight carried; the pixels that kept nothing are
-    moved to the front of ``films``' pixel order, so that the next frame's samples go there
-    first.  Both must be shared (weighted) films with the same components."""
+    (its new, empty view of the same scene), as its history (``films.history``): its spp and
+    seconds per component are the carried weight's; the pixels that kept nothing are moved to
+    the front of ``films``' pixel order, so that the next frame's samples go there first.  Both
+    must be shared (weighted) films with the same components.  ``max_history_frames``: the
+    carried weight of a pixel is at most that many times the mean weight per pixel that
+    ``previous`` traced itself (module docstring, "How long"); None: no bound."""
     import time
 
-    from tracer.reproject import KEPT, carry_film, reproject
-
     from tracer.film import Film
+    from tracer.reproject import KEPT, carry_film, reproject
 
     t0 = time.perf_counter()
     old, new = previous.displayed_film(), films.full
@@ -123,21 +147,29 @@ def carry(previous, films) -> Carried:
     h = history_factors(new.names, films.gbuffer, view_turn(previous.camera, films.camera, films.gbuffer))
     carried = Film.empty(new.names, new.width, new.height, weighted=True, replicated=new.replica)
     carry_film(old, rep, h, out=carried)
+    if max_history_frames is not None:
+        own = previous.full.wsum.mean(axis=1)[:, None]  # (slots, 1): what one view's frames added
+        bound = np.ones_like(carried.wsum)
+        np.divide(max_history_frames * own, carried.wsum, out=bound, where=carried.wsum > 0)
+        _scale(carried, np.minimum(bound, 1.0))
     films.history = carried
-    new = carried
     weight_kept = {}
-    for i, c in enumerate(new.names):
+    for i, c in enumerate(carried.names):
         before = float(old.wsum[i].sum())
-        weight_kept[c] = min(1.0, float(new.wsum[i].sum()) / before) if before > 0 else 0.0
+        weight_kept[c] = min(1.0, float(carried.wsum[i].sum()) / before) if before > 0 else 0.0
     per_pixel = previous.n_pix / films.n_pix  # spp are per pixel of each view
-    for c in films.components:
-        share = weight_kept.get(c, 0.0)
-        films.samples[c] = previous.samples.get(c, 0.0) * share * per_pixel
-        films.seconds[c] = previous.seconds.get(c, 0.0) * share
+    for i, c in enumerate(carried.names):
+        # ``previous.samples`` counts its history and its fresh samples; the displayed blend
+        # weighs less (``blend``): only that share was carried on
+        pooled = float(previous.full.wsum[i].sum())
+        if previous.history is not None:
+            pooled += float(previous.history.wsum[i].sum())
+        shown = float(old.wsum[i].sum()) / pooled if pooled > 0 else 0.0
+        films.samples[c] = previous.samples.get(c, 0.0) * shown * weight_kept[c] * per_pixel
+        films.seconds[c] = previous.seconds.get(c, 0.0) * weight_kept[c]
     kept = rep.status == KEPT
     films.fresh_first(~kept)
     return Carried(weight_kept, kept, time.perf_counter() - t0)
-
 
 
 def blend(carried, fresh, pixels: np.ndarray | None = None):
