@@ -124,12 +124,15 @@ def test_after_a_move_the_carried_share_fades_and_the_image_converges_to_the_sti
     assert films.history is not None and films.history.wsum.sum() > 0
     shown = films.displayed_film()
     np.testing.assert_array_equal(shown.sum, films.history.sum)  # right after the move: the history alone
+    history = films.history
     snap = s.step(3.0)
     shown = films.displayed_film()
-    still_carried = (films.history.wsum > films.full.wsum).mean()
+    still_carried = (history.wsum > films.full.wsum).mean()
     assert still_carried < 0.02, still_carried
-    done = films.full.wsum >= films.history.wsum
+    done = films.full.wsum >= history.wsum
     np.testing.assert_array_equal(shown.sum[done], films.full.sum[done])  # the fresh estimate alone
+    if still_carried == 0.0:
+        assert films.history is None and shown is films.full  # nothing carried is shown: dropped
     still = Session(office, view, Settings(fps=10.0), seed=11).step(3.0)
     a, b = snap.image("gold").astype(np.float64), still.image("gold").astype(np.float64)
     var = sum(snap.variance[c].astype(np.float64) for c in snap.components) + \

@@ -411,3 +411,55 @@ def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
     _carry(r.source, r.taps, r.weights, film.sum, film.sumsq, film.count, q1, q2, *src_rep, h, *dst_rep,
            out.sum, out.sumsq, out.count, out.wsum, out.w2sum, *out_r, carried)
     return CarriedFilm(out, carried.reshape(slots, r.height, r.width))
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _blend(c_sum, c_sumsq, c_count, c_q1, c_q2, f_sum, f_sumsq, f_count, f_q1, f_q2, rep_on, c_rsum, c_rwsum,
+           f_rsum, f_rwsum, o_sum, o_sumsq, o_count, o_q1, o_q2, o_rsum, o_rwsum, carried_left):
+    slots, pixels = f_count.shape
+    for p in prange(pixels):
+        left = 0
+        for s in range(slots):
+            lam = 0.0
+            if c_q1[s, p] > 0.0:
+                lam = 1.0 - f_q1[s, p] / c_q1[s, p]
+                lam = min(1.0, max(0.0, lam))
+            if lam > 0.0:
+                left += 1
+            o_q1[s, p] = f_q1[s, p] + lam * c_q1[s, p]
+            o_q2[s, p] = f_q2[s, p] + lam * c_q2[s, p]
+            o_count[s, p] = f_count[s, p] + (int(math.ceil(lam * c_count[s, p] - 1e-9)) if lam > 0.0 else 0)
+            for c in range(3):
+                o_sum[s, p, c] = f_sum[s, p, c] + lam * c_sum[s, p, c]
+                o_sumsq[s, p, c] = f_sumsq[s, p, c] + lam * c_sumsq[s, p, c]
+            if rep_on:
+                o_rwsum[s, p] = f_rwsum[s, p] + lam * c_rwsum[s, p]
+                for c in range(3):
+                    o_rsum[s, p, c] = f_rsum[s, p, c] + lam * c_rsum[s, p, c]
+        carried_left[p] = left
+
+
+def blend_history(carried: Film, fresh: Film, out: Film | None = None) -> tuple[Film, int]:
+    """The displayed film of a view whose films a move carried in: ``fresh`` plus ``carried``
+    scaled per slot and pixel by lambda = max(0, 1 - Q1_fresh / Q1_carried) (the carried part
+    fades as the fresh samples come to weigh as much; app.interactive.history explains why).
+    Both weighted films of one view with the same replicated pixels.  ``out``: a film of the
+    same shape to write into (reused from frame to frame).  Returns the film and the number of
+    pixels where some carried part is still shown (0: the history can be dropped)."""
+    if not (carried.weighted and fresh.weighted) or carried.names != fresh.names or \
+            (carried.width, carried.height) != (fresh.width, fresh.height):
+        raise ValueError("blend_history: two weighted films of one view with the same slots")
+    if carried.replicated != fresh.replicated:
+        raise ValueError("blend_history: both films must replicate the same pixels")
+    if out is None:
+        out = Film.empty(fresh.names, fresh.width, fresh.height, weighted=True, replicated=fresh.replica)
+    out.discarded = fresh.discarded
+    rep = fresh.replicated
+    c_r = (carried.rsum, carried.rwsum) if rep else _NO_REPLICA[1:]
+    f_r = (fresh.rsum, fresh.rwsum) if rep else _NO_REPLICA[1:]
+    o_r = (out.rsum, out.rwsum) if rep else _NO_REPLICA[1:]
+    left = np.empty(fresh.count.shape[1], np.int64)
+    _blend(carried.sum, carried.sumsq, carried.count, carried.wsum, carried.w2sum, fresh.sum, fresh.sumsq,
+           fresh.count, fresh.wsum, fresh.w2sum, rep, *c_r, *f_r, out.sum, out.sumsq, out.count, out.wsum,
+           out.w2sum, *o_r, left)
+    return out, int(np.count_nonzero(left))

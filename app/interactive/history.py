@@ -23,7 +23,7 @@ longer; fresh samples replace it at the rate the allocation gives that component
 
 **Carried and fresh samples** are kept in two films of the new view: the carried one, fixed
 after the move, and the fresh one the frames trace into.  What is displayed (and measured,
-and carried on at the next move) is their blend (:func:`blend`): per slot and pixel the fresh
+and carried on at the next move) is their blend: per slot and pixel the fresh
 film plus the carried one scaled by
 
     lambda = max(0, 1 - Q1_fresh / Q1_carried)
@@ -47,6 +47,8 @@ resampling blurs a carried film by at most a pixel per move (``tracer.reproject`
 is carried at a still camera, where the map is the identity and h = 1, so no bias is added
 there, and the carried samples' share of each pixel's weight falls as fresh samples arrive:
 the image converges to the full tracer's (tests/test_session_history.py).
+
+The blend itself is ``tracer.reproject.blend_history`` (a kernel: it runs once a frame).
 """
 from __future__ import annotations
 
@@ -170,28 +172,3 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
     kept = rep.status == KEPT
     films.fresh_first(~kept)
     return Carried(weight_kept, kept, time.perf_counter() - t0)
-
-
-def blend(carried, fresh, pixels: np.ndarray | None = None):
-    """The displayed film: ``fresh`` plus ``carried`` scaled per slot and pixel by lambda
-    (module docstring), both weighted films of one view with the same replicated pixels.
-    With ``pixels``, the blend at those pixels only, as a film of len(pixels) x 1."""
-    from tracer.film import Film
-
-    sel = slice(None) if pixels is None else np.asarray(pixels, np.int64)
-    q1c, q1f = carried.wsum[:, sel], fresh.wsum[:, sel]
-    lam = np.zeros_like(q1c)
-    np.divide(q1f, q1c, out=lam, where=q1c > 0)
-    lam = np.where(q1c > 0, np.clip(1.0 - lam, 0.0, 1.0), 0.0)
-    lam3 = lam[..., None]
-    n = lam.shape[1]
-    width, height = (fresh.width, fresh.height) if pixels is None else (n, 1)
-    out = Film(fresh.names, width, height, fresh.sum[:, sel] + lam3 * carried.sum[:, sel],
-               fresh.sumsq[:, sel] + lam3 * carried.sumsq[:, sel],
-               fresh.count[:, sel] + np.ceil(lam * carried.count[:, sel] - 1e-9).astype(np.int64),
-               fresh.discarded, q1f + lam * q1c, fresh.w2sum[:, sel] + lam * carried.w2sum[:, sel])
-    if fresh.replicated:
-        out.replica = fresh.replica[sel]
-        out.rsum = fresh.rsum[:, sel] + lam3 * carried.rsum[:, sel]
-        out.rwsum = fresh.rwsum[:, sel] + lam * carried.rwsum[:, sel]
-    return out

@@ -121,6 +121,8 @@ class ViewFilms:
         # Samples a camera move carried in (app.interactive.history), blended with ``full``'s
         # fresh ones for display; None: this view's films start empty.
         self.history: Film | None = None
+        self._shown: Film | None = None  # the blend of history and fresh samples, until the next trace
+        self._shown_film: Film | None = None  # its memory, kept from frame to frame
         self.dedicated: dict[str, Film] = {}
         if separate:
             for c in self.components:
@@ -227,6 +229,7 @@ class ViewFilms:
         t0 = time.perf_counter()
         paths = discarded = 0
         for pix, smp in self._chunks("full", int(n_paths), deadline, interrupt):
+            self._shown = None
             st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=class_keep,
                                        class_weight=class_weight, class_counts=counts)
             paths += st.paths
@@ -335,6 +338,7 @@ class ViewFilms:
             i = np.arange(self.cursor[key], self.cursor[key] + m, dtype=np.int64)
             pix, smp = pix_set[i % pix_set.size], i // pix_set.size
             by = np.argsort(pix, kind="stable")
+            self._shown = None
             st = self.integrator.trace(est, self.camera, pix[by], smp[by], self.full,
                                        seed=derived_seed(self.seed, 1), class_weight=weight)
             self.cursor[key] += m
@@ -388,17 +392,22 @@ class ViewFilms:
         return ft
 
     # ------------------------------------------------------------------ reading
-    def displayed_film(self, pixels: np.ndarray | None = None) -> Film:
+    def displayed_film(self) -> Film:
         """The shared film as displayed: the fresh samples, blended with those a move carried in
-        (``app.interactive.history.blend``); with ``pixels``, at those pixels only (a film of
-        len(pixels) x 1; only with a history)."""
+        (``tracer.reproject.blend_history``), made once after each trace; once no pixel shows a
+        carried part any more, the history is dropped and this is the fresh film itself."""
         if self.history is None:
-            if pixels is not None:
-                raise ValueError("displayed_film(pixels) needs a carried history; read self.full")
             return self.full
-        from .history import blend
+        if self._shown is None:
+            from tracer.reproject import blend_history
 
-        return blend(self.history, self.full, pixels)
+            self._shown, left = blend_history(self.history, self.full, out=self._shown_film)
+            self._shown_film = self._shown
+            if left == 0:  # every pixel is its own fresh estimate now
+                self.history = None
+                self._shown = self._shown_film = None
+                return self.full
+        return self._shown
 
     def stats(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Per component: (H, W, 3) float32 mean, variance of the mean, and (H, W) sample count."""
@@ -429,10 +438,7 @@ class ViewFilms:
     def stats_at(self, pixels: np.ndarray):
         """Mean and variance of the mean per component at the given pixels: (len, 3) float64 each
         (the same estimates as :meth:`stats`, on a subset)."""
-        if self.history is None:
-            mean, var, q1 = film_moments_at(self.full, pixels)
-        else:
-            mean, var, q1 = film_moments_at(self.displayed_film(pixels), np.arange(len(pixels)))
+        mean, var, q1 = film_moments_at(self.displayed_film(), pixels)
         out_m, out_v = {}, {}
         for i, c in enumerate(self.full.names):
             m, v, w = mean[i], var[i], q1[i][:, None]
@@ -449,12 +455,9 @@ class ViewFilms:
     def counts_at(self, pixels: np.ndarray) -> dict[str, np.ndarray]:
         """Samples per component at the given pixels (the full film's and a dedicated one's)."""
         out = {}
-        if self.history is not None:
-            shown, at = self.displayed_film(pixels), np.arange(len(pixels))
-        else:
-            shown, at = self.full, pixels
+        shown = self.displayed_film()
         for i, c in enumerate(self.full.names):
-            n = shown.count[i, at]
+            n = shown.count[i, pixels]
             if c in self.dedicated:
                 n = n + self.dedicated[c].count[0, pixels]
             out[c] = n
