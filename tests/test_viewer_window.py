@@ -226,6 +226,10 @@ def test_controller_settings_reach_the_session(viewer, tmp_path):
     v.apply(ui.Action("settings", {"policy": "perceptual", "mode": "fps"}))
     assert v.wait_for(lambda: v.shown.settings.policy == "perceptual" and v.shown.frame >= 3
                       and v.shown.allocation is not None, timeout=10)
+    v.apply(ui.Action("settings", {"reproject": True}))  # the panel's "keep samples through moves"
+    assert v.state.reproject and v.wait_for(lambda: v.shown.settings.reproject, timeout=10)
+    v.apply(ui.Action("settings", {"reproject": False}))
+    assert v.wait_for(lambda: not v.shown.settings.reproject, timeout=10)
 
 
 # ---------------------------------------------------------------- input

@@ -83,6 +83,7 @@ class UIState:
     camera_speed: float = 1.0
     camera_mode: str = "fly"  # orbit | fly (app.viewer.camera)
     ground: bool = False  # the model stands on the viewer's ground plane
+    reproject: bool = False  # camera moves carry the samples (Settings.reproject)
     ui_frame_ms: float = 0.0
     moved: bool = False  # the camera left the named view
     pie_source: str = "measured"  # measured: the frame's rays per component; planned: the allocation's seconds
@@ -211,6 +212,8 @@ def stats_rows(snap, ui_frame_ms: float = 0.0) -> list[tuple[str, str]]:
     ]
     if snap.discarded:
         rows.append(("discarded samples", str(snap.discarded)))
+    if getattr(snap, "history", None) is not None:
+        rows.append(("carried by the last move", f"{100 * snap.history['pixels_kept']:.0f} % of pixels"))
     return rows
 
 
@@ -468,6 +471,9 @@ def _controller_section(state: UIState, actions: list) -> None:
             actions.append(Action("importance", text.strip()))
         if state.importance not in IMPORTANCE_CHOICES:
             imgui.text_disabled(f"using {state.importance}")
+    changed, on = imgui.checkbox("keep samples through moves", state.reproject)
+    if changed:
+        actions.append(Action("settings", {"reproject": bool(on)}))
     changed, paused = imgui.checkbox("pause (Space)", state.paused)
     if changed:
         actions.append(Action("pause", paused))
