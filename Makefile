@@ -20,7 +20,7 @@ run: $(STAMP)
 	$(BIN)/pic view --scene office --view 3
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=25
 
 speed: $(STAMP)
 	$(BIN)/pic speed
