@@ -359,14 +359,27 @@ def test_a_history_factor_halves_the_weight_and_doubles_the_variance(far_plane):
     assert not carried.any() and np.all(none.sum == 0) and np.all(none.wsum == 0)
 
 
-def test_replicated_pixels_need_replicated_sources(far_plane):
-    r = _shifted(far_plane, 0.0)
+def test_replicated_pixels_of_unreplicated_sources_keep_their_history_and_its_variance(far_plane):
+    """A replicated new pixel whose source was not replicated keeps its history (it is not left
+    to start afresh): its replicates are made up so that the replicated variance estimate reads
+    the carried film's own variance of the mean, and its mean is the plain carry's."""
+    from tracer.film import film_stats
+
+    r = _shifted(far_plane, 0.3)
     film = _random_film(W, H, 9)  # not replicated
     mask = np.zeros(W * H, bool)
     mask[::4] = True
     out, carried = carry_film(film, r, replicated=mask)
-    assert not carried[:, mask.reshape(H, W)].any() and carried[:, ~mask.reshape(H, W)].all()
-    assert np.all(out.wsum[:, mask] == 0)
+    plain, plain_carried = carry_film(film, r)
+    np.testing.assert_array_equal(carried, plain_carried)
+    kept = plain_carried[0].reshape(-1) & mask
+    assert kept.sum() > 10
+    m_rep, v_rep = film_stats(out)
+    m_plain, v_plain = film_stats(plain)
+    np.testing.assert_allclose(m_rep, m_plain, rtol=1e-6, atol=1e-7)
+    kept_hw = kept.reshape(H, W)
+    np.testing.assert_allclose(v_rep[:, kept_hw], v_plain[:, kept_hw], rtol=1e-5, atol=1e-12)
+    assert np.all(out.rwsum[:, kept] == pytest.approx(0.5 * out.wsum[:, kept]))
 
 
 def test_a_carry_into_a_given_film_equals_a_fresh_one(far_plane):

@@ -50,8 +50,12 @@ A history that would be worth at most one sample (h Q1^2 / Q2 <= 1, where the fi
 estimate a variance and would read 0) is dropped, as is h = 0.
 
 Replicated films: a new pixel that the destination replicates takes only taps that the
-source replicated too (their replicate-0 sums are mixed like the others); if its source pixel
-was not replicated, its history is dropped.
+source replicated too (their replicate-0 sums are mixed like the others).  Where its source
+pixel was not replicated it takes every tap, as any other pixel, and its two replicates are
+made up: half the weight each, their means the carried mean plus and minus the carried
+standard error, so that the replicated variance estimate reads the carried (sample-variance)
+one.  Dropping such histories instead would leave the replicated pixels, which are a fixed
+subset of pixel indices, to start afresh at every move: a quarter of the pixels at 256x256.
 
 ``_tap_status`` only reads its arrays, so it is inlined (as ``tracer.projection``'s functions).
 """
@@ -268,15 +272,17 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
         if src < 0:
             continue
         need_rep = dst_rep_on and dst_replica[p]
-        if need_rep and not (src_rep_on and src_replica[src]):
-            continue
+        # A replicated pixel mixes only replicated taps; where its source was not replicated it
+        # takes every tap and its two replicates are made up from the carried variance (synth).
+        tap_rep = need_rep and src_rep_on and src_replica[src]
+        synth = need_rep and not tap_rep
         # Taps that a replicated pixel cannot use leave the others' weights to renormalise.
         total = 0.0
         filtered = False
         for k in range(TAPS):
             q = taps[p, k]
             if q >= 0:
-                if need_rep and not src_replica[q]:
+                if tap_rep and not src_replica[q]:
                     filtered = True
                 else:
                     total += weights[p, k]
@@ -290,18 +296,18 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
             ra = 0.0
             for k in range(TAPS):
                 q = taps[p, k]
-                if q < 0 or (need_rep and not src_replica[q]):
+                if q < 0 or (tap_rep and not src_replica[q]):
                     continue
                 b = weights[p, k] / total if filtered else weights[p, k]
                 a1 += b * q1[s, q]
                 a2 += b * q2[s, q]
                 nf += b * count[s, q]
-                if need_rep:
+                if tap_rep:
                     ra += b * rwsum[s, q]
                 for c in range(3):
                     out_sum[s, p, c] += b * fsum[s, q, c]
                     out_sumsq[s, p, c] += b * fsumsq[s, q, c]
-                    if need_rep:
+                    if tap_rep:
                         out_rsum[s, p, c] += b * rsum[s, q, c]
             if not a1 > 0.0:
                 for c in range(3):
@@ -311,6 +317,15 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
                         out_rsum[s, p, c] = 0.0
                 continue
             n = _whole_samples(nf)
+            if synth:
+                # two replicates of half the weight each, their means the carried mean plus and
+                # minus its standard error: the replicate variance (m0 - m1)^2 / 4 reads the
+                # carried variance of the mean (tracer.film, the replicated estimate)
+                ra = 0.5 * a1
+                for c in range(3):
+                    m = out_sum[s, p, c] / a1
+                    v = _variance_of_mean(out_sum[s, p, c], out_sumsq[s, p, c], a1, a2, n)
+                    out_rsum[s, p, c] = ra * (m + math.sqrt(v))
             if h < 1.0:
                 if not h * a1 * a1 > (MIN_CARRIED_SAMPLES + 1e-6) * a2:
                     for c in range(3):
