@@ -145,3 +145,65 @@ def test_after_a_move_the_carried_share_fades_and_the_image_converges_to_the_sti
     z = (regions(a) - regions(b)) / np.sqrt(np.maximum(regions(var), 1e-30))
     # 16 regions x 3 channels: |z| < 4.5 by noise alone with family-wise probability > 0.99
     assert np.abs(z).max() < 4.5, np.abs(z).max()
+
+
+def turned(view, dx):
+    return dataclasses.replace(view, look_at=np.asarray(view.look_at, np.float64) + np.array([dx, 0.0, 0.0]))
+
+
+def test_the_irradiance_cache_fills_the_pixels_a_turn_left_without_history(office):
+    from tracer.film import film_stats
+
+    view = office.view("3")
+    s = Session(office, view, Settings(fps=10.0, reproject=True, cache=True), seed=7)
+    s.step(0.5)
+    s.set_view(turned(view, 0.8))
+    s.step(0.2)
+    s.set_view(turned(view, 0.4))  # half way back: part of what comes into view was seen before
+    snap = s.step(0.0) or s.snapshot()
+    films = s.films
+    filled = snap.history["cache_filled"]
+    assert filled > 0.0 and snap.history["cache"]["cells"] > 0 and snap.history["cache"]["hits"] > 0
+    i = films.history.names.index("ID")
+    # the filled pixels' history reads rho_d x the cell's mean and its variance of the mean
+    no_map = ~s._controller.carried.kept
+    has = films.history.wsum[i] > 0
+    assert 0 < (no_map & has).sum() <= round(filled * films.n_pix)  # also mapped pixels whose taps had no ID
+    m, v = film_stats(films.history)
+    assert np.all(np.isfinite(m)) and np.all(np.isfinite(v)) and np.all(v >= 0)
+    assert np.all(m[i].reshape(-1, 3)[no_map & has] >= 0)
+
+
+def test_a_scene_change_clears_the_cache(office):
+    s = Session(office, office.view("3"), Settings(fps=10.0, reproject=True, cache=True), seed=7)
+    s.step(0.3)
+    s.set_view(turned(office.view("3"), 0.5))
+    s.step(0.1)
+    assert s._controller.cache is not None and s._controller.cache.cells > 0
+    other = load_scene("cornell", resolution=RES)
+    s.set_scene(other, other.view("main"))
+    s.step(0.1)
+    assert s._controller.cache is None
+
+
+def test_fill_from_cache_writes_a_history_that_reads_the_cell(office):
+    from tracer.film import Film, film_stats
+    from tracer.irradiance_cache import visible_points
+
+    from app.interactive.progressive import ViewFilms
+
+    films = ViewFilms(office, office.view("3"), Session(office, office.view("3")).integrator, seed=1)
+    cache = history.new_cache(office)
+    points, normals, footprints, hit = visible_points(films.camera, films.gbuffer)
+    rho = films.gbuffer.rho_d.reshape(-1, 3)
+    ok = hit & np.all(rho > 1e-6, axis=1)
+    e = np.full((int(ok.sum()), 3), 0.25)
+    cache.insert(points[ok], normals[ok], footprints[ok], e, np.ones(int(ok.sum())), frame=1)
+    carried = Film.empty(films.full.names, films.width, films.height, weighted=True, replicated=films.full.replica)
+    n = history.fill_from_cache(cache, films, carried, max_weight=4.0, unit=1.0, frame=1)
+    assert n > 0.5 * ok.sum()
+    i = carried.names.index("ID")
+    filled = carried.wsum[i] > 0
+    m, v = film_stats(carried)
+    np.testing.assert_allclose(m[i].reshape(-1, 3)[filled], 0.25 * rho[filled], rtol=1e-6)  # a constant E
+    assert np.all(carried.wsum[i][filled] <= 4.0) and np.all(v[i].reshape(-1, 3)[filled] >= 0.0)

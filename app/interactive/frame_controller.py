@@ -131,6 +131,8 @@ class FrameController:
         self._last_frame_seconds = 0.0
         self._indicators = None  # (gbuffer, Indicators): the G-buffer changes only with the view
         self.films: ViewFilms | None = None
+        self.cache = None  # the irradiance cache (app.interactive.history), made at the first move using it
+        self._moves = 0
         self.reset(view)
 
     # ------------------------------------------------------------------ changes
@@ -159,13 +161,18 @@ class FrameController:
         rates = films.lobe_rates()
         new_scene = scene is not self.scene
         carried = None
+        cache = None if new_scene else self.cache
         if carry and self.films is not None and not new_scene and settings is self.settings and not films.separate \
                 and not self.films.separate:
-            carried = history.carry(self.films, films)
+            if settings.cache and cache is None:
+                cache = history.new_cache(scene)
+            self._moves += 1
+            carried = history.carry(self.films, films, cache=cache if settings.cache else None, frame=self._moves)
         # From here on nothing raises.
         if self.films is not None:
             films.take_throughput_from(self.films)
         self.scene, self.integrator, self.settings = scene, integrator, settings
+        self.cache = cache  # kept over the moves of one scene
         self._last_record = None
         self.costs.forget_small_frames()  # their rays may be another mode's (the policy changed)
         self.costs.guess_rates(rates, forget=new_scene)
@@ -449,4 +456,5 @@ class FrameController:
             rays_per_second=(total / ft.seconds if ft.seconds > 0 else 0.0), discarded=self.films.discarded,
             settings=self.settings, history=None if self.carried is None else {
                 "pixels_kept": float(np.mean(self.carried.kept)), "weight_kept": dict(self.carried.weight_kept),
-                "seconds": self.carried.seconds})
+                "seconds": self.carried.seconds, "cache_filled": self.carried.cache_filled / self.films.n_pix,
+                "cache": self.carried.cache})

@@ -41,6 +41,17 @@ is therefore bounded by ``MAX_HISTORY_FRAMES`` times the mean weight per pixel t
 before traced itself: while flying, a few frames' worth; after a stop, the whole stop's
 samples, which a following move carries on.
 
+**The irradiance cache** (``tracer.irradiance_cache``; ``Settings.cache``).  At each move the
+fresh indirect diffuse samples of the view that ends are inserted into a world-space cache as
+irradiance, E = ID / rho_d at the visible points (a pixel's mean with its weight; only fresh
+samples, so that nothing is counted twice), and the cache is kept over every move of the scene.
+A new pixel of a diffuse material that carried no ID history (out of frame, disoccluded)
+takes rho_d times a jittered lookup as its ID history instead, weighing as many samples as the
+cell holds, at most ``MAX_HISTORY_FRAMES`` frames' worth, with the cell's variance of its
+mean; the blend fades it as any history.  While it is shown it has the cache's cell-size bias
+(docs/design.md, section 2), second order in the cell size after the jitter, and none once the
+fresh samples weigh as much.
+
 **The bias while moving.**  Carried samples are of earlier views: a view-dependent component
 shows, weighted by h, the reflection from slightly older directions, and the bilinear
 resampling blurs a carried film by at most a pixel per move (``tracer.reproject``).  Nothing
@@ -70,12 +81,15 @@ ANGLE_SNAP = 1e-7
 
 class Carried(NamedTuple):
     """What a move kept: per component the share of the previous view's sample weight carried
-    (``weight_kept``), the new pixels that kept a history (``kept``, (H*W,) bool) and the seconds
-    the map and the carry took."""
+    (``weight_kept``), the new pixels that kept a history (``kept``, (H*W,) bool), the seconds
+    the map and the carry took, the pixels whose ID history came from the irradiance cache and
+    the cache's statistics after the move (None without a cache)."""
 
     weight_kept: dict
     kept: np.ndarray
     seconds: float
+    cache_filled: int = 0
+    cache: dict | None = None
 
 
 def view_turn(prev_camera, camera, gbuffer) -> np.ndarray:
@@ -128,14 +142,17 @@ def _scale(film, factor: np.ndarray) -> None:
         film.rwsum *= factor
 
 
-def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES) -> Carried:
+def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES, cache=None,
+          frame: int = 0) -> Carried:
     """Carry ``previous``'s shared film (a ``ViewFilms`` of the view before) into ``films``' own
     (its new, empty view of the same scene), as its history (``films.history``): its spp and
     seconds per component are the carried weight's; the pixels that kept nothing are moved to
     the front of ``films``' pixel order, so that the next frame's samples go there first.  Both
     must be shared (weighted) films with the same components.  ``max_history_frames``: the
     carried weight of a pixel is at most that many times the mean weight per pixel that
-    ``previous`` traced itself (module docstring, "How long"); None: no bound."""
+    ``previous`` traced itself (module docstring, "How long"); None: no bound.  ``cache``: an
+    ``IrradianceCache`` fed with ``previous``'s fresh ID samples and read for the new pixels
+    without ID history (module docstring), ``frame`` the move's number (its cells' stamp)."""
     import time
 
     from tracer.film import Film
@@ -154,6 +171,12 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
         bound = np.ones_like(carried.wsum)
         np.divide(max_history_frames * own, carried.wsum, out=bound, where=carried.wsum > 0)
         _scale(carried, np.minimum(bound, 1.0))
+    filled = 0
+    if cache is not None and "ID" in carried.names:
+        feed_cache(cache, previous, frame)
+        own = float(previous.full.wsum[carried.names.index("ID")].mean())
+        bound = own * (max_history_frames if max_history_frames is not None else MAX_HISTORY_FRAMES)
+        filled = fill_from_cache(cache, films, carried, bound, own, frame)
     films.history = carried
     weight_kept = {}
     for i, c in enumerate(carried.names):
@@ -171,4 +194,78 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
         films.seconds[c] = previous.seconds.get(c, 0.0) * weight_kept[c]
     kept = rep.status == KEPT
     films.fresh_first(~kept)
-    return Carried(weight_kept, kept, time.perf_counter() - t0)
+    return Carried(weight_kept, kept, time.perf_counter() - t0, filled,
+                   cache.statistics() if cache is not None else None)
+
+
+CACHE_CAPACITY = 1 << 18
+
+
+def new_cache(scene):
+    """An empty irradiance cache for ``scene``: its grid anchored at the scene's lower corner,
+    level 0 a thousandth of its extent (cells follow the pixel footprint from there)."""
+    from tracer.irradiance_cache import IrradianceCache
+
+    lo = np.min(np.asarray(scene.tri_vertices, np.float64).reshape(-1, 3), axis=0)
+    return IrradianceCache(CACHE_CAPACITY, base_size=1e-3 * float(scene.extent), origin=lo)
+
+
+def _diffuse_points(films):
+    """(points, normals, footprints, rho_d (P, 3), ok (P,)) of a view's visible points whose
+    material reflects diffusely in every channel (E = ID / rho_d is defined there)."""
+    from tracer.irradiance_cache import visible_points
+
+    points, normals, footprints, hit = visible_points(films.camera, films.gbuffer)
+    rho = np.ascontiguousarray(films.gbuffer.rho_d, np.float64).reshape(-1, 3)
+    return points, normals, footprints, rho, hit & np.all(rho > 1e-6, axis=1)
+
+
+def feed_cache(cache, films, frame: int) -> int:
+    """Insert ``films``' fresh ID samples (its own, since its view began) into ``cache`` as
+    irradiance per pixel: E = mean ID / rho_d, weighted by the pixel's ID weight.  Returns the
+    pixels inserted."""
+    i = films.full.names.index("ID")
+    w = films.full.wsum[i]
+    points, normals, footprints, rho, ok = _diffuse_points(films)
+    ok &= w > 0
+    if not ok.any():
+        return 0
+    e = films.full.sum[i][ok] / w[ok, None] / rho[ok]
+    report = cache.insert(points[ok], normals[ok], footprints[ok], e, w[ok], frame=frame)
+    return report.inserted
+
+
+def fill_from_cache(cache, films, carried, max_weight: float, unit: float, frame: int) -> int:
+    """The ID history of ``films``' new pixels that carried none: rho_d times a jittered cache
+    lookup, as a film history of the cell's weight (its insertions times ``unit``, the weight
+    of one view's pixel; at most ``max_weight``) and variance of the mean (replicated pixels
+    get two made-up replicates that read it, as tracer.reproject does).  Returns the pixels
+    filled."""
+    from tracer.irradiance_cache import lookup_jitter
+
+    i = carried.names.index("ID")
+    points, normals, footprints, rho, ok = _diffuse_points(films)
+    need = np.flatnonzero(ok & (carried.wsum[i] <= 0.0))
+    if need.size == 0 or not (max_weight > 0.0 and unit > 0.0):
+        return 0
+    look = cache.lookup(points[need], normals[need], footprints[need],
+                        jitter=lookup_jitter(films.seed, need, frame), frame=frame)
+    hit = look.count > 0
+    p = need[hit]
+    if p.size == 0:
+        return 0
+    x = rho[p] * look.mean[hit]
+    var = rho[p] ** 2 * look.variance[hit]
+    k = np.maximum(np.minimum(look.n_eff[hit], look.count[hit].astype(np.float64)), 2.0)
+    w = np.minimum(max_weight, k * unit)  # the cell's insertions, each a pixel's weight, up to the bound
+    q2 = w * w / k  # as k equal weights summing to w
+    carried.sum[i, p] = w[:, None] * x
+    carried.sumsq[i, p] = q2[:, None] * x * x + var * (w * w - q2)[:, None]  # reads ``var`` back
+    carried.wsum[i, p] = w
+    carried.w2sum[i, p] = q2
+    carried.count[i, p] = np.ceil(k).astype(np.int64)
+    if carried.replicated:
+        rep = carried.replica[p]
+        carried.rwsum[i, p[rep]] = 0.5 * w[rep]
+        carried.rsum[i, p[rep]] = (0.5 * w[rep])[:, None] * (x[rep] + np.sqrt(var[rep]))
+    return int(p.size)

@@ -55,6 +55,7 @@ class Settings:
     importance: str = "auto"  # auto | paper | pooled | equal | a .toml parameter file
     exposure: float | None = None  # display exposure in stops; None: automatic
     reproject: bool = False  # a camera move carries the films' samples into the new view
+    cache: bool = False  # ... and fills the pixels without ID history from an irradiance cache
 
     def validate(self) -> "Settings":
         from ..errors import UsageError
@@ -71,6 +72,8 @@ class Settings:
             raise UsageError(f"--target must lie in (0, 1], got {self.target}")
         if not isinstance(self.reproject, bool):
             raise UsageError(f"reproject must be true or false, got {self.reproject!r}")
+        if not isinstance(self.cache, bool):
+            raise UsageError(f"cache must be true or false, got {self.cache!r}")
         if self.exposure is not None and not abs(self.exposure) <= MAX_EXPOSURE_STOPS:
             raise UsageError(f"--exposure must lie in [-{MAX_EXPOSURE_STOPS:g}, {MAX_EXPOSURE_STOPS:g}] stops, "
                              f"got {self.exposure}")

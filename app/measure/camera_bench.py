@@ -28,18 +28,20 @@ import numpy as np
 
 from tracer.path_classes import COMPONENTS
 
-# policy -> (session policy, reproject)
+# policy -> (session policy, reproject, irradiance cache)
 CAMERA_POLICIES = {
-    "full": ("full", False),
-    "full-reproject": ("full", True),
-    "perceptual": ("perceptual", True),
-    "perceptual-no-reproject": ("perceptual", False),
+    "full": ("full", False, False),
+    "full-reproject": ("full", True, False),
+    "full-reproject-cache": ("full", True, True),
+    "perceptual": ("perceptual", True, True),
+    "perceptual-no-cache": ("perceptual", True, False),
+    "perceptual-no-reproject": ("perceptual", False, False),
 }
-DEFAULT_CAMERA_POLICIES = "full,full-reproject,perceptual,perceptual-no-reproject"
+DEFAULT_CAMERA_POLICIES = "full,full-reproject,perceptual,perceptual-no-cache,perceptual-no-reproject"
 STILL_FULL_SECONDS = 1.0  # the still full tracer's time that sets each stop's FLIP to reach
 
 FRAME_FIELDS = ("scene", "policy", "repeat", "frame", "t", "moving", "scored", "flip", "wall_s", "trace_s",
-                *(f"spp_{c}" for c in COMPONENTS), "history_kept", "flicker")
+                *(f"spp_{c}" for c in COMPONENTS), "history_kept", "cache_filled", "cache_fill", "flicker")
 
 
 @dataclass(frozen=True)
@@ -110,9 +112,9 @@ class PoseReferences:
 def session_settings(policy: str, fps: float, importance: str):
     from ..interactive.session import Settings
 
-    name, reproject = CAMERA_POLICIES[policy]
+    name, reproject, cache = CAMERA_POLICIES[policy]
     return Settings(policy=name, mode="fps", fps=fps, importance=importance if name == "perceptual" else "equal",
-                    reproject=reproject)
+                    reproject=reproject, cache=cache)
 
 
 def run_path(scene, plan: list[FramePlan], policy: str, repeat: int, fps: float, refs: PoseReferences, *,
@@ -150,6 +152,10 @@ def run_path(scene, plan: list[FramePlan], policy: str, repeat: int, fps: float,
                **{f"spp_{c}": round(snap.spp.get(c, 0.0), 4) for c in COMPONENTS},
                "history_kept": round(snap.history["pixels_kept"], 4) if f.moved and snap.history is not None
                else math.nan,
+               "cache_filled": round(snap.history["cache_filled"], 4) if f.moved and snap.history is not None
+               else math.nan,
+               "cache_fill": round(snap.history["cache"]["fill"], 6)
+               if snap.history is not None and snap.history.get("cache") else math.nan,
                "flicker": round(flicker, 6) if math.isfinite(flicker) else math.nan}
         rows.append(row)
         previous = (f, image)

@@ -45,7 +45,8 @@ def register(sub) -> None:
     p.add_argument("--camera-path", dest="camera_path", type=Path, default=None, metavar="FILE",
                    help="error along a camera path (CSV, assets/README.md) instead: each frame 1/--fps s of "
                    "tracing, scored by HDR-FLIP against a reference of its pose; policies full, full-reproject, "
-                   "perceptual, perceptual-no-reproject")
+                   "full-reproject-cache, perceptual (reprojection and the irradiance cache), perceptual-no-cache, "
+                   "perceptual-no-reproject")
     p.add_argument("--score-every", dest="score_every", type=int, default=1, metavar="K",
                    help="--camera-path: score every K-th frame (and the last) [default: 1]")
     add_path_arguments(p)
