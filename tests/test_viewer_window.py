@@ -228,6 +228,9 @@ def test_controller_settings_reach_the_session(viewer, tmp_path):
                       and v.shown.allocation is not None, timeout=10)
     v.apply(ui.Action("settings", {"reproject": True}))  # the panel's "keep samples through moves"
     assert v.state.reproject and v.wait_for(lambda: v.shown.settings.reproject, timeout=10)
+    v.apply(ui.Action("settings", {"cache": True}))
+    assert v.state.cache and v.wait_for(lambda: v.shown.settings.cache, timeout=10)
+    v.apply(ui.Action("settings", {"cache": False}))
     v.apply(ui.Action("settings", {"reproject": False}))
     assert v.wait_for(lambda: not v.shown.settings.reproject, timeout=10)
 

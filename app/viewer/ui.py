@@ -84,6 +84,7 @@ class UIState:
     camera_mode: str = "fly"  # orbit | fly (app.viewer.camera)
     ground: bool = False  # the model stands on the viewer's ground plane
     reproject: bool = False  # camera moves carry the samples (Settings.reproject)
+    cache: bool = False  # ... and the irradiance cache fills what they cannot (Settings.cache)
     ui_frame_ms: float = 0.0
     moved: bool = False  # the camera left the named view
     pie_source: str = "measured"  # measured: the frame's rays per component; planned: the allocation's seconds
@@ -212,8 +213,14 @@ def stats_rows(snap, ui_frame_ms: float = 0.0) -> list[tuple[str, str]]:
     ]
     if snap.discarded:
         rows.append(("discarded samples", str(snap.discarded)))
-    if getattr(snap, "history", None) is not None:
-        rows.append(("carried by the last move", f"{100 * snap.history['pixels_kept']:.0f} % of pixels"))
+    hist = getattr(snap, "history", None)
+    if hist is not None:
+        rows.append(("carried by the last move", f"{100 * hist['pixels_kept']:.0f} % of pixels"))
+        if hist.get("cache"):
+            c = hist["cache"]
+            rows.append(("irradiance cache", f"{c['cells']} cells ({100 * c['fill']:.1f} % full, "
+                                             f"{c['memory_bytes'] / 2**20:.1f} MB), {100 * hist['cache_filled']:.0f} % "
+                                             f"of pixels filled, {c['hits']} hits"))
     return rows
 
 
@@ -474,6 +481,11 @@ def _controller_section(state: UIState, actions: list) -> None:
     changed, on = imgui.checkbox("keep samples through moves", state.reproject)
     if changed:
         actions.append(Action("settings", {"reproject": bool(on)}))
+    if state.reproject:
+        imgui.same_line()
+        changed, on = imgui.checkbox("irradiance cache", state.cache)
+        if changed:
+            actions.append(Action("settings", {"cache": bool(on)}))
     changed, paused = imgui.checkbox("pause (Space)", state.paused)
     if changed:
         actions.append(Action("pause", paused))

@@ -51,6 +51,9 @@ def register(sub) -> None:
                    "the keys and the mouse take over when it ends")
     p.add_argument("--reproject", choices=("on", "off"), default="off",
                    help="carry the samples through camera moves (reprojected history) [default: off]")
+    p.add_argument("--cache", choices=("on", "off"), default="off",
+                   help="with --reproject on: fill the pixels a move leaves without indirect diffuse history "
+                   "from a world-space irradiance cache [default: off]")
     p.add_argument("--force", action="store_true", help="replace output files pic did not write")
     p.add_argument("--window", default="1280x800", help="window size WxH")
     p.add_argument("--ui-fps", dest="ui_fps", type=float, default=30.0,
@@ -89,7 +92,7 @@ def check_args(args):
 
     settings = Settings(policy=args.policy, mode=args.mode, fps=args.fps, target=args.target,
                         importance=args.importance, exposure=args.exposure,
-                        reproject=args.reproject == "on").validate()
+                        reproject=args.reproject == "on", cache=args.cache == "on").validate()
     check_model(settings.importance)
     if args.frames is not None and args.frames < 1:
         raise UsageError(f"--frames must be at least 1, got {args.frames}")
