@@ -412,3 +412,24 @@ def test_bad_arguments_are_refused(far_plane):
     small = camera_basis(_view((0.0, 0.0, 4.0), w=8, h=8))
     with pytest.raises(ValueError, match="G-buffer"):
         reproject(small, gb, cam, gb)
+
+
+def test_max_weight_bounds_a_carried_pixel_and_keeps_its_mean(far_plane):
+    from tracer.film import film_stats
+
+    r = _shifted(far_plane, 0.4)
+    film = _random_film(W, H, 21)
+    full, kept = carry_film(film, r)
+    cap = 0.5 * float(np.median(full.wsum[:, kept[0].reshape(-1)]))
+    bounded, kept_b = carry_film(film, r, max_weight=cap)
+    heavy = full.wsum > cap * (1 + 1e-12)
+    assert heavy.any() and np.all(bounded.wsum <= cap * (1 + 1e-12))
+    np.testing.assert_allclose(bounded.wsum[~heavy & kept.reshape(full.wsum.shape)],
+                               full.wsum[~heavy & kept.reshape(full.wsum.shape)])
+    m_full, _ = film_stats(full)
+    m_bound, _ = film_stats(bounded)
+    both = kept_b.reshape(full.wsum.shape)
+    np.testing.assert_allclose(m_bound.reshape(len(film.names), -1, 3)[both],
+                               m_full.reshape(len(film.names), -1, 3)[both], rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="max_weight"):
+        carry_film(film, r, max_weight=0.0)

@@ -250,7 +250,7 @@ def _whole_samples(x):
 
 @njit(cache=True, parallel=True)
 def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_replica, rsum, rwsum,
-           history, dst_rep_on, dst_replica, out_sum, out_sumsq, out_count, out_q1, out_q2, out_rsum, out_rwsum,
+           history, max_weight, dst_rep_on, dst_replica, out_sum, out_sumsq, out_count, out_q1, out_q2, out_rsum, out_rwsum,
            carried):
     """Film sums (slots, P0, ...) of the previous view through the map into (slots, P1, ...) outputs
     (zeroed here); ``history`` (slots, P1) float64 in [0, 1]; ``carried`` (slots, P1) bool out."""
@@ -316,6 +316,8 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
                     if need_rep:
                         out_rsum[s, p, c] = 0.0
                 continue
+            if a1 * h > max_weight[s]:  # a history weighing more counts as this much (mean kept)
+                h = max_weight[s] / a1
             n = _whole_samples(nf)
             if synth:
                 # two replicates of half the weight each, their means the carried mean plus and
@@ -385,7 +387,8 @@ _NO_REPLICA = (np.zeros(1, np.bool_), np.zeros((1, 1, 3)), np.zeros((1, 1)))
 
 
 def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
-               replicated: np.ndarray | None = None, out: Film | None = None) -> CarriedFilm:
+               replicated: np.ndarray | None = None, out: Film | None = None,
+               max_weight=None) -> CarriedFilm:
     """``film`` of the previous view carried into the new view through ``reprojection``.
 
     history : factor in [0, 1]: a number, (H*W,) per new pixel or (slots, H*W) per slot and pixel
@@ -395,6 +398,8 @@ def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
     out : a weighted film of the new view with the same names to write into (every sum is
       overwritten; its own replicated pixels are the new film's), instead of a new one: a
       session that keeps two films and alternates them does not pay for fresh memory each move
+    max_weight : None, or the most a carried pixel may weigh per slot ((slots,) or a number): a
+      heavier history has its factor lowered to that weight (applied as h, after ``history``)
     The carried film is weighted (its weights generally are not sample counts) and keeps the
     source's names and ``discarded`` count.  Returns the film and where each slot kept a history.
     """
@@ -422,8 +427,14 @@ def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
     src_rep = (True, film.replica, film.rsum, film.rwsum) if film.replicated else (False, *_NO_REPLICA)
     dst_rep = (True, out.replica) if out.replicated else (False, _NO_REPLICA[0])
     out_r = (out.rsum, out.rwsum) if out.replicated else _NO_REPLICA[1:]
+    if max_weight is None:
+        bound = np.full(slots, np.inf)
+    else:
+        bound = np.ascontiguousarray(np.broadcast_to(np.asarray(max_weight, np.float64), (slots,)))
+        if not np.all(bound > 0.0):
+            raise ValueError("max_weight must be positive")
     carried = np.empty((slots, p1), np.bool_)
-    _carry(r.source, r.taps, r.weights, film.sum, film.sumsq, film.count, q1, q2, *src_rep, h, *dst_rep,
+    _carry(r.source, r.taps, r.weights, film.sum, film.sumsq, film.count, q1, q2, *src_rep, h, bound, *dst_rep,
            out.sum, out.sumsq, out.count, out.wsum, out.w2sum, *out_r, carried)
     return CarriedFilm(out, carried.reshape(slots, r.height, r.width))
 

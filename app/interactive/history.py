@@ -128,20 +128,6 @@ def history_factors(names, gbuffer, angle: np.ndarray) -> np.ndarray:
     return np.stack([by_name[c] for c in names])
 
 
-def _scale(film, factor: np.ndarray) -> None:
-    """Scale every sum of a weighted ``film`` by ``factor`` ((slots, P) in [0, 1]) in place: its
-    samples count as that fraction of themselves (the mean kept)."""
-    f3 = factor[..., None]
-    film.sum *= f3
-    film.sumsq *= f3
-    film.wsum *= factor
-    film.w2sum *= factor
-    film.count[:] = np.ceil(film.count * factor - 1e-9).astype(np.int64)
-    if film.replicated:
-        film.rsum *= f3
-        film.rwsum *= factor
-
-
 def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES, cache=None,
           frame: int = 0) -> Carried:
     """Carry ``previous``'s shared film (a ``ViewFilms`` of the view before) into ``films``' own
@@ -164,13 +150,15 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
         raise ValueError(f"cannot carry films of {old.names} into {new.names} (both must be shared films)")
     rep = reproject(previous.camera, previous.gbuffer, films.camera, films.gbuffer)
     h = history_factors(new.names, films.gbuffer, view_turn(previous.camera, films.camera, films.gbuffer))
-    carried = Film.empty(new.names, new.width, new.height, weighted=True, replicated=new.replica)
-    carry_film(old, rep, h, out=carried)
+    reuse = previous.history  # its memory, unless another view's size (nothing else reads it)
+    if reuse is None or reuse.sum.shape != new.sum.shape or reuse.replicated != new.replicated or \
+            (reuse.replicated and not np.array_equal(reuse.replica, new.replica)):
+        reuse = Film.empty(new.names, new.width, new.height, weighted=True, replicated=new.replica)
+    bound = None
     if max_history_frames is not None:
-        own = previous.full.wsum.mean(axis=1)[:, None]  # (slots, 1): what one view's frames added
-        bound = np.ones_like(carried.wsum)
-        np.divide(max_history_frames * own, carried.wsum, out=bound, where=carried.wsum > 0)
-        _scale(carried, np.minimum(bound, 1.0))
+        own = previous.full.wsum.mean(axis=1)  # (slots,): what one view's frames added per pixel
+        bound = np.where(own > 0, max_history_frames * own, np.inf)
+    carried = carry_film(old, rep, h, out=reuse, max_weight=bound).film
     filled = 0
     if cache is not None and "ID" in carried.names:
         feed_cache(cache, previous, frame)
