@@ -248,10 +248,20 @@ def _whole_samples(x):
     return int(math.ceil(x - 1e-9 * x))
 
 
+@njit(cache=True, _nrt=False, inline="always")
+def _clear_sums(out_sum, out_sumsq, out_rsum, need_rep, s, p):
+    """Zero the value sums of slot s, pixel p (a history left out after its taps were summed)."""
+    for c in range(3):
+        out_sum[s, p, c] = 0.0
+        out_sumsq[s, p, c] = 0.0
+        if need_rep:
+            out_rsum[s, p, c] = 0.0
+
+
 @njit(cache=True, parallel=True)
 def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_replica, rsum, rwsum,
-           history, max_weight, dst_rep_on, dst_replica, out_sum, out_sumsq, out_count, out_q1, out_q2, out_rsum, out_rwsum,
-           carried):
+           history, max_weight, dst_rep_on, dst_replica, out_sum, out_sumsq, out_count, out_q1, out_q2, out_rsum,
+           out_rwsum, carried):
     """Film sums (slots, P0, ...) of the previous view through the map into (slots, P1, ...) outputs
     (zeroed here); ``history`` (slots, P1) float64 in [0, 1]; ``carried`` (slots, P1) bool out."""
     slots = count.shape[0]
@@ -263,11 +273,7 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
             out_q2[s, p] = 0.0
             if dst_rep_on:
                 out_rwsum[s, p] = 0.0
-            for c in range(3):
-                out_sum[s, p, c] = 0.0
-                out_sumsq[s, p, c] = 0.0
-                if dst_rep_on:
-                    out_rsum[s, p, c] = 0.0
+            _clear_sums(out_sum, out_sumsq, out_rsum, dst_rep_on, s, p)
         src = source[p]
         if src < 0:
             continue
@@ -310,11 +316,7 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
                     if tap_rep:
                         out_rsum[s, p, c] += b * rsum[s, q, c]
             if not a1 > 0.0:
-                for c in range(3):
-                    out_sum[s, p, c] = 0.0
-                    out_sumsq[s, p, c] = 0.0
-                    if need_rep:
-                        out_rsum[s, p, c] = 0.0
+                _clear_sums(out_sum, out_sumsq, out_rsum, need_rep, s, p)
                 continue
             if a1 * h > max_weight[s]:  # a history weighing more counts as this much (mean kept)
                 h = max_weight[s] / a1
@@ -330,11 +332,7 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
                     out_rsum[s, p, c] = ra * (m + math.sqrt(v))
             if h < 1.0:
                 if not h * a1 * a1 > (MIN_CARRIED_SAMPLES + 1e-6) * a2:
-                    for c in range(3):
-                        out_sum[s, p, c] = 0.0
-                        out_sumsq[s, p, c] = 0.0
-                        if need_rep:
-                            out_rsum[s, p, c] = 0.0
+                    _clear_sums(out_sum, out_sumsq, out_rsum, need_rep, s, p)
                     continue
                 b1 = h * a1
                 b2 = h * a2

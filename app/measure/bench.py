@@ -138,6 +138,15 @@ def render_reference(scene, view, *, spp: int, max_bounces: int = 4, classificat
 
 
 # ---------------------------------------------------------------------- scoring
+def hdr_flip(image: np.ndarray, reference: np.ndarray) -> float:
+    """Mean HDR-FLIP of ``image`` against ``reference`` ((H, W, 3) linear; ``flip-evaluator``)."""
+    import flip_evaluator
+
+    _, mean, _ = flip_evaluator.evaluate(np.ascontiguousarray(reference, np.float32),
+                                         np.ascontiguousarray(image, np.float32), "HDR")
+    return float(mean)
+
+
 class Scorer:
     """Scores composites against a reference (the error measures of docs/design.md, section 6)."""
 
@@ -177,12 +186,7 @@ class Scorer:
                                    mode="linear")
 
     def flip(self, image: np.ndarray, reference: np.ndarray | None = None) -> float:
-        import flip_evaluator
-
-        ref = self.gold if reference is None else reference
-        _, mean, _ = flip_evaluator.evaluate(np.ascontiguousarray(ref, np.float32),
-                                             np.ascontiguousarray(image, np.float32), "HDR")
-        return float(mean)
+        return hdr_flip(image, self.gold if reference is None else reference)
 
     def score(self, image: np.ndarray) -> dict:
         x = np.asarray(image, np.float64)

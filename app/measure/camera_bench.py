@@ -73,11 +73,9 @@ def composite(snap) -> np.ndarray:
 
 
 def flip_of(image: np.ndarray, reference: np.ndarray) -> float:
-    import flip_evaluator
+    from .bench import hdr_flip
 
-    _, mean, _ = flip_evaluator.evaluate(np.ascontiguousarray(reference, np.float32),
-                                         np.ascontiguousarray(image, np.float32), "HDR")
-    return float(mean)
+    return hdr_flip(image, reference)
 
 
 class PoseReferences:
