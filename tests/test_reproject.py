@@ -423,7 +423,8 @@ def test_max_weight_bounds_a_carried_pixel_and_keeps_its_mean(far_plane):
     cap = 0.5 * float(np.median(full.wsum[:, kept[0].reshape(-1)]))
     bounded, kept_b = carry_film(film, r, max_weight=cap)
     heavy = full.wsum > cap * (1 + 1e-12)
-    assert heavy.any() and np.all(bounded.wsum <= cap * (1 + 1e-12))
+    two = 2.0 * np.divide(full.w2sum, full.wsum, out=np.zeros_like(full.wsum), where=full.wsum > 0)
+    assert heavy.any() and np.all(bounded.wsum <= np.maximum(cap, two) * (1 + 1e-12))
     np.testing.assert_allclose(bounded.wsum[~heavy & kept.reshape(full.wsum.shape)],
                                full.wsum[~heavy & kept.reshape(full.wsum.shape)])
     m_full, _ = film_stats(full)
@@ -433,3 +434,51 @@ def test_max_weight_bounds_a_carried_pixel_and_keeps_its_mean(far_plane):
                                m_full.reshape(len(film.names), -1, 3)[both], rtol=1e-5, atol=1e-7)
     with pytest.raises(ValueError, match="max_weight"):
         carry_film(film, r, max_weight=0.0)
+
+
+def test_a_tiny_max_weight_shortens_every_history_but_drops_none(far_plane):
+    # After a view that traced almost nothing the session's bound is tiny: each history must
+    # stay, worth two samples (its effective count Q1^2/Q2), with its mean.
+    from tracer.film import film_stats
+
+    r = _shifted(far_plane, 0.4)
+    film = _random_film(W, H, 22)
+    full, kept = carry_film(film, r)
+    bounded, kept_b = carry_film(film, r, max_weight=1e-6)
+    np.testing.assert_array_equal(kept_b, kept)
+    k = kept.reshape(full.wsum.shape)
+    n_eff = bounded.wsum[k] ** 2 / bounded.w2sum[k]
+    np.testing.assert_allclose(n_eff[full.wsum[k] ** 2 / full.w2sum[k] > 2.0], 2.0, rtol=1e-9)
+    m_full, _ = film_stats(full)
+    m_bound, _ = film_stats(bounded)
+    np.testing.assert_allclose(m_bound.reshape(len(film.names), -1, 3)[k], m_full.reshape(len(film.names), -1, 3)[k],
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_blending_the_traced_pixels_again_equals_a_whole_blend():
+    # The session re-blends only the pixels traced since the last blend: with the untouched
+    # pixels' blend kept, the result must be exactly the blend of the whole film.
+    from tracer.reproject import blend_history
+
+    rep = np.zeros(W * H, np.bool_)
+    rep[::3] = True
+    carried = _random_film(W, H, 1, replicated=rep)
+    fresh = _random_film(W, H, 2, replicated=rep)
+    fresh.sum[:, ::2] *= 0.0  # some pixels not traced yet
+    for a in (fresh.sumsq, fresh.wsum, fresh.w2sum, fresh.rsum, fresh.rwsum):
+        a[:, ::2] = 0.0
+    fresh.count[:, ::2] = 0
+    left = np.zeros(W * H, np.int64)
+    shown, n_left = blend_history(carried, fresh, left=left)
+    assert n_left == np.count_nonzero(left) > 0
+    traced = np.random.default_rng(3).choice(W * H, W * H // 4, replace=False)
+    more = _random_film(W, H, 4, replicated=rep)
+    for name in ("sum", "sumsq", "count", "wsum", "w2sum", "rsum", "rwsum"):
+        getattr(fresh, name)[:, traced] += getattr(more, name)[:, traced]
+    _, n_part = blend_history(carried, fresh, out=shown, pixels=traced, left=left)
+    whole, n_whole = blend_history(carried, fresh)
+    for name in ("sum", "sumsq", "count", "wsum", "w2sum", "rsum", "rwsum"):
+        np.testing.assert_array_equal(getattr(shown, name), getattr(whole, name), err_msg=name)
+    assert n_part == n_whole
+    with pytest.raises(ValueError):
+        blend_history(carried, fresh, pixels=traced)  # a partial blend needs the film it updates

@@ -52,6 +52,28 @@ def test_without_reproject_a_move_restarts_the_films(office):
     assert s._controller.carried is None and all(v == 0.0 for v in s.films.samples.values())
 
 
+def test_a_move_shows_its_carried_films_before_a_sample_is_traced(office):
+    # A move that takes a whole frame's slot (step(0) after it) displays the new view from the
+    # carried samples, not the old view's image; without reprojection the old image stays.
+    view = office.view("3")
+    for reproject in (True, False):
+        s = Session(office, view, Settings(fps=20.0, reproject=reproject), seed=3)
+        old = s.step(0.3)
+        new_view = moved(view)
+        s.set_view(new_view)
+        snap = s.step(0.0)
+        if not reproject:
+            assert snap is old
+            continue
+        assert snap.view is new_view and snap.trace_seconds == 0.0
+        mean, _, _ = s.films.stats()
+        for c in snap.components:
+            np.testing.assert_array_equal(snap.mean[c], mean[c])
+        kept = s._controller.carried.kept.reshape(RES[1], RES[0])
+        assert kept.mean() > 0.8 and float(sum(m.sum() for m in snap.mean.values())) > 0.0
+        assert snap.spp == s.films.samples and min(snap.spp.values()) > 0.0
+
+
 def test_a_move_keeps_most_pixels_and_traces_the_rest_first(office):
     view = office.view("3")
     s = Session(office, view, Settings(fps=20.0, reproject=True), seed=3)
@@ -91,6 +113,27 @@ def test_history_factors_follow_the_visible_lobes(office):
         np.testing.assert_allclose(h[names.index("IS"), mirror], math.exp(-(turn / history.ANGLE_MIRROR) ** 2))
     assert np.all(h[names.index("D")] <= h[names.index("IG")] + 1e-15)
     assert np.all(history.history_factors(names, gb, np.zeros(RES[0] * RES[1])) == 1.0)
+
+
+def test_the_kernel_history_factors_equal_the_numpy_definition():
+    # carry() uses the one-pass kernel; it must give history_factors(view_turn(...)) on a
+    # scene with mirror, glossy and diffuse pixels, for a turn and a still camera.
+    from tracer.camera import camera_basis
+    from tracer.gbuffer import render_gbuffer_with
+
+    scene = load_scene("cornell-glossy", resolution=RES)
+    view = scene.view(None)
+    names = ("D", "ID", "IG", "IS", "H")
+    for dx in (0.0, 0.005 * scene.extent, 0.1 * scene.extent):
+        cam0, cam1 = camera_basis(view), camera_basis(moved(view, dx=dx) if dx else view)
+        gb = render_gbuffer_with(scene, cam1)
+        want = history.history_factors(names, gb, history.view_turn(cam0, cam1, gb))
+        got = history.turn_history_factors(names, cam0, cam1, gb)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+        if dx == 0.0:
+            assert np.all(got == 1.0)
+        else:
+            assert np.any(got < 0.999)
 
 
 def test_the_view_turn_is_the_angle_between_the_eyes(office):

@@ -319,7 +319,10 @@ def _carry(source, taps, weights, fsum, fsumsq, count, q1, q2, src_rep_on, src_r
                 _clear_sums(out_sum, out_sumsq, out_rsum, need_rep, s, p)
                 continue
             if a1 * h > max_weight[s]:  # a history weighing more counts as this much (mean kept)
-                h = max_weight[s] / a1
+                # ... but never less than a history worth a little over MIN_CARRIED_SAMPLES: the
+                # bound shortens a history, it must not drop one (the check below would)
+                floor = 2.0 * MIN_CARRIED_SAMPLES * a2 / (a1 * a1)
+                h = max(max_weight[s] / a1, min(floor, h))
             n = _whole_samples(nf)
             if synth:
                 # two replicates of half the weight each, their means the carried mean plus and
@@ -397,7 +400,9 @@ def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
       overwritten; its own replicated pixels are the new film's), instead of a new one: a
       session that keeps two films and alternates them does not pay for fresh memory each move
     max_weight : None, or the most a carried pixel may weigh per slot ((slots,) or a number): a
-      heavier history has its factor lowered to that weight (applied as h, after ``history``)
+      heavier history has its factor lowered to that weight (applied as h, after ``history``),
+      though never below what 2 x MIN_CARRIED_SAMPLES samples weigh (its effective count
+      Q1^2/Q2): a bound shortens a history, it does not drop it
     The carried film is weighted (its weights generally are not sample counts) and keeps the
     source's names and ``discarded`` count.  Returns the film and where each slot kept a history.
     """
@@ -437,11 +442,76 @@ def carry_film(film: Film, reprojection: Reprojection, history=1.0, *,
     return CarriedFilm(out, carried.reshape(slots, r.height, r.width))
 
 
+@njit(cache=True, parallel=True)
+def _turn_factors(eye, fwd, right, up, width, depth, prev_eye, rho_s, rho_hg, rho_lg, slot_lobes, widths, snap,
+                  out):
+    for p in prange(depth.shape[0]):
+        t = depth[p]
+        a = 0.0
+        if math.isfinite(t):
+            dx, dy, dz = pixel_centre_direction(fwd, right, up, width, depth.shape[0] // width, p)
+            ox = eye[0] + t * dx - prev_eye[0]
+            oy = eye[1] + t * dy - prev_eye[1]
+            oz = eye[2] + t * dz - prev_eye[2]
+            norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+            if norm > 0.0:
+                cos = min(1.0, max(-1.0, (ox * dx + oy * dy + oz * dz) / norm))
+                a = math.acos(cos)
+                if a < snap:
+                    a = 0.0
+        f0 = f1 = f2 = 1.0
+        if a > 0.0:
+            if rho_s[p, 0] > 0.0 or rho_s[p, 1] > 0.0 or rho_s[p, 2] > 0.0:
+                f0 = math.exp(-(a / widths[0]) ** 2)
+            if rho_hg[p, 0] > 0.0 or rho_hg[p, 1] > 0.0 or rho_hg[p, 2] > 0.0:
+                f1 = math.exp(-(a / widths[1]) ** 2)
+            if rho_lg[p, 0] > 0.0 or rho_lg[p, 1] > 0.0 or rho_lg[p, 2] > 0.0:
+                f2 = math.exp(-(a / widths[2]) ** 2)
+        for s in range(slot_lobes.shape[0]):
+            m = slot_lobes[s]
+            f = 1.0
+            if m & 1:
+                f = min(f, f0)
+            if m & 2:
+                f = min(f, f1)
+            if m & 4:
+                f = min(f, f2)
+            out[s, p] = f
+
+
+def turn_factors(prev_eye, camera: CameraBasis, gbuffer: GBuffer, slot_lobes, widths, snap: float = 0.0
+                 ) -> np.ndarray:
+    """(slots, H*W) float64 factors exp(-(a / width)^2) by which a view-dependent history is
+    kept, in one pass: a is the angle between the directions from ``prev_eye`` and from
+    ``camera``'s eye to each pixel's first-hit point (0 where nothing is hit, or below
+    ``snap``); per slot the smallest factor of the lobes in its bit mask ``slot_lobes`` (1
+    mirror or glass, 2 high gloss, 4 low gloss, as ``widths`` orders the widths in radians) that
+    the visible material has (GBuffer.rho_s, rho_hg, rho_lg non-zero); 1 for a slot of no lobe."""
+    lobes = np.ascontiguousarray(slot_lobes, np.int64).reshape(-1)
+    w = np.ascontiguousarray(widths, np.float64).reshape(-1)
+    if w.shape != (3,) or not np.all(w > 0.0):
+        raise ValueError("turn_factors: three positive widths (mirror, high gloss, low gloss)")
+    depth = np.ascontiguousarray(gbuffer.depth, np.float64).reshape(-1)
+    if depth.size != camera.width * camera.height:
+        raise ValueError(f"turn_factors: the G-buffer has {depth.size} pixels, the camera "
+                         f"{camera.width}x{camera.height}")
+
+    def rho(a):
+        return np.ascontiguousarray(a, np.float64).reshape(-1, 3)
+
+    out = np.empty((lobes.size, depth.size))
+    _turn_factors(camera.eye, camera.forward, camera.right, camera.up, camera.width, depth,
+                  np.ascontiguousarray(prev_eye, np.float64), rho(gbuffer.rho_s), rho(gbuffer.rho_hg),
+                  rho(gbuffer.rho_lg), lobes, w, float(snap), out)
+    return out
+
+
 @njit(cache=True, parallel=True, _nrt=False)
-def _blend(c_sum, c_sumsq, c_count, c_q1, c_q2, f_sum, f_sumsq, f_count, f_q1, f_q2, rep_on, c_rsum, c_rwsum,
-           f_rsum, f_rwsum, o_sum, o_sumsq, o_count, o_q1, o_q2, o_rsum, o_rwsum, carried_left):
-    slots, pixels = f_count.shape
-    for p in prange(pixels):
+def _blend(pixels, c_sum, c_sumsq, c_count, c_q1, c_q2, f_sum, f_sumsq, f_count, f_q1, f_q2, rep_on, c_rsum,
+           c_rwsum, f_rsum, f_rwsum, o_sum, o_sumsq, o_count, o_q1, o_q2, o_rsum, o_rwsum, carried_left):
+    slots = f_count.shape[0]
+    for k in prange(pixels.shape[0]):
+        p = pixels[k]
         left = 0
         for s in range(slots):
             lam = 0.0
@@ -463,27 +533,43 @@ def _blend(c_sum, c_sumsq, c_count, c_q1, c_q2, f_sum, f_sumsq, f_count, f_q1, f
         carried_left[p] = left
 
 
-def blend_history(carried: Film, fresh: Film, out: Film | None = None) -> tuple[Film, int]:
+def blend_history(carried: Film, fresh: Film, out: Film | None = None, pixels: np.ndarray | None = None,
+                  left: np.ndarray | None = None) -> tuple[Film, int]:
     """The displayed film of a view whose films a move carried in: ``fresh`` plus ``carried``
     scaled per slot and pixel by lambda = max(0, 1 - Q1_fresh / Q1_carried) (the carried part
     fades as the fresh samples come to weigh as much; app.interactive.history explains why).
     Both weighted films of one view with the same replicated pixels.  ``out``: a film of the
-    same shape to write into (reused from frame to frame).  Returns the film and the number of
-    pixels where some carried part is still shown (0: the history can be dropped)."""
+    same shape to write into (reused from frame to frame).  ``pixels``: only these pixels are
+    blended (those traced since ``out`` was last blended; the others keep ``out``'s values),
+    default all.  ``left``: (H*W,) int64, per pixel the slots that still show a carried part,
+    updated at ``pixels`` (default: a new array).  Returns the film and the number of pixels
+    where some carried part is still shown (0: the history can be dropped)."""
     if not (carried.weighted and fresh.weighted) or carried.names != fresh.names or \
             (carried.width, carried.height) != (fresh.width, fresh.height):
         raise ValueError("blend_history: two weighted films of one view with the same slots")
     if carried.replicated != fresh.replicated:
         raise ValueError("blend_history: both films must replicate the same pixels")
+    n_pix = fresh.count.shape[1]
     if out is None:
+        if pixels is not None:
+            raise ValueError("blend_history: blending some pixels needs the film they go into (out)")
         out = Film.empty(fresh.names, fresh.width, fresh.height, weighted=True, replicated=fresh.replica)
+    if pixels is None:
+        pixels = np.arange(n_pix, dtype=np.int64)
+    else:
+        pixels = np.ascontiguousarray(pixels, np.int64)
+        if pixels.size and (pixels.min() < 0 or pixels.max() >= n_pix):
+            raise ValueError("blend_history: a pixel index outside the film")
+    if left is None:
+        left = np.zeros(n_pix, np.int64)
+    elif left.shape != (n_pix,) or left.dtype != np.int64:
+        raise ValueError(f"blend_history: left must be ({n_pix},) int64")
     out.discarded = fresh.discarded
     rep = fresh.replicated
     c_r = (carried.rsum, carried.rwsum) if rep else _NO_REPLICA[1:]
     f_r = (fresh.rsum, fresh.rwsum) if rep else _NO_REPLICA[1:]
     o_r = (out.rsum, out.rwsum) if rep else _NO_REPLICA[1:]
-    left = np.empty(fresh.count.shape[1], np.int64)
-    _blend(carried.sum, carried.sumsq, carried.count, carried.wsum, carried.w2sum, fresh.sum, fresh.sumsq,
+    _blend(pixels, carried.sum, carried.sumsq, carried.count, carried.wsum, carried.w2sum, fresh.sum, fresh.sumsq,
            fresh.count, fresh.wsum, fresh.w2sum, rep, *c_r, *f_r, out.sum, out.sumsq, out.count, out.wsum,
            out.w2sum, *o_r, left)
     return out, int(np.count_nonzero(left))

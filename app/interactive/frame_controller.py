@@ -171,6 +171,8 @@ class FrameController:
         # From here on nothing raises.
         if self.films is not None:
             films.take_throughput_from(self.films)
+            if not new_scene:
+                films.take_memory_from(self.films)
         self.scene, self.integrator, self.settings = scene, integrator, settings
         self.cache = cache  # kept over the moves of one scene
         self._last_record = None
@@ -267,10 +269,18 @@ class FrameController:
 
     def snapshot_of_last_frame(self) -> Snapshot | None:
         """A snapshot of the last frame traced, if the last one made does not show it (a
-        ``step()`` may end on a frame that overran its slot without publishing); else None."""
-        if self._last_record is None or (self.snapshot is not None and self.snapshot.frame == self._frame_index
-                                         and self.snapshot.view is self.view):
+        ``step()`` may end on a frame that overran its slot without publishing), or of the
+        carried films of a move not traced yet; else None."""
+        if self.snapshot is not None and self.snapshot.frame == self._frame_index and self.snapshot.view is self.view:
             return None
+        if self._last_record is None:
+            if self.carried is None:
+                return None
+            # A move with reprojection shows its carried films before a sample is traced: a
+            # frame whose whole slot the move took displays the new view, not the old one.
+            weights, metric_ms = self._weights(time.perf_counter())
+            conv, _ = self._convergence()
+            self._last_record = _FrameRecord(FrameTrace(), weights, metric_ms, conv, None)
         snap = self._snapshot_of(self._last_record)
         self.snapshot = replace(snap, elapsed=self.elapsed, frame_seconds=self._last_frame_seconds)
         return self.snapshot

@@ -37,9 +37,11 @@ Pooling both instead would keep the carried samples' bias for ever, shrinking on
 
 **How long.**  Each move resamples the history bilinearly, so a history carried through many
 moves is blurred many times over (the blur of temporal antialiasing).  Its weight at a pixel
-is therefore bounded by ``MAX_HISTORY_FRAMES`` times the mean weight per pixel that the view
-before traced itself: while flying, a few frames' worth; after a stop, the whole stop's
-samples, which a following move carries on.
+is therefore bounded by ``MAX_HISTORY_FRAMES`` times the mean weight per pixel that a view
+typically traces itself (``frame_weight``: the view before's, or, if it traced less, the
+earlier views' fading by 1/16 a view): while flying, a few frames' worth; after a stop, the
+whole stop's samples, which a following move carries on.  The bound shortens a history,
+it never drops one (``tracer.reproject.carry_film``).
 
 **The irradiance cache** (``tracer.irradiance_cache``; ``Settings.cache``).  At each move the
 fresh indirect diffuse samples of the view that ends are inserted into a world-space cache as
@@ -113,6 +115,20 @@ def _turn_factor(angle: np.ndarray, width: float) -> np.ndarray:
     return np.exp(-(angle / width) ** 2)
 
 
+# The lobes each component leaves the visible point by (tracer.reproject.turn_factors' bits:
+# 1 mirror or glass, 2 high gloss, 4 low gloss).
+LEAVES_BY = {"D": 7, "ID": 0, "IG": 6, "IS": 1, "H": 7}
+
+
+def turn_history_factors(names, prev_camera, camera, gbuffer) -> np.ndarray:
+    """``history_factors(names, gbuffer, view_turn(prev_camera, camera, gbuffer))`` in one kernel
+    pass (a move at 256x256 would spend ~10 ms on the numpy version)."""
+    from tracer.reproject import turn_factors
+
+    return turn_factors(prev_camera.eye, camera, gbuffer, [LEAVES_BY[c] for c in names],
+                        (ANGLE_MIRROR, ANGLE_HIGH_GLOSS, ANGLE_LOW_GLOSS), snap=ANGLE_SNAP)
+
+
 def history_factors(names, gbuffer, angle: np.ndarray) -> np.ndarray:
     """(slots, H*W) history factors in [0, 1] for film slots ``names`` (module docstring)."""
     def has(rho):
@@ -126,6 +142,19 @@ def history_factors(names, gbuffer, angle: np.ndarray) -> np.ndarray:
     every = np.minimum(glossy, mirror)
     by_name = {"D": every, "ID": ones, "IG": glossy, "IS": mirror, "H": every}
     return np.stack([by_name[c] for c in names])
+
+
+def frame_weight(previous) -> np.ndarray:
+    """(slots,) the weight per pixel one view's frames typically add, measured where ``previous``
+    (the view that ends) traced: its own fresh weight, or, where it traced less (a frame the
+    move itself took, a stall), the earlier views' typical weight, fading by 1/16 a view.
+    The bound of "How long" is this many frames of it: one view that traced nothing does not
+    cut every history to nothing."""
+    own = previous.full.wsum.mean(axis=1)
+    before = getattr(previous, "frame_weight", None)
+    if before is None or np.shape(before) != own.shape:
+        return own
+    return np.maximum(own, (1.0 - 1.0 / MAX_HISTORY_FRAMES) * before)
 
 
 def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES, cache=None,
@@ -149,20 +178,20 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
     if old.names != new.names or not (old.weighted and new.weighted):
         raise ValueError(f"cannot carry films of {old.names} into {new.names} (both must be shared films)")
     rep = reproject(previous.camera, previous.gbuffer, films.camera, films.gbuffer)
-    h = history_factors(new.names, films.gbuffer, view_turn(previous.camera, films.camera, films.gbuffer))
+    h = turn_history_factors(new.names, previous.camera, films.camera, films.gbuffer)
     reuse = previous.history  # its memory, unless another view's size (nothing else reads it)
     if reuse is None or reuse.sum.shape != new.sum.shape or reuse.replicated != new.replicated or \
             (reuse.replicated and not np.array_equal(reuse.replica, new.replica)):
         reuse = Film.empty(new.names, new.width, new.height, weighted=True, replicated=new.replica)
     bound = None
+    films.frame_weight = frame_weight(previous)
     if max_history_frames is not None:
-        own = previous.full.wsum.mean(axis=1)  # (slots,): what one view's frames added per pixel
-        bound = np.where(own > 0, max_history_frames * own, np.inf)
+        bound = np.where(films.frame_weight > 0, max_history_frames * films.frame_weight, np.inf)
     carried = carry_film(old, rep, h, out=reuse, max_weight=bound).film
     filled = 0
     if cache is not None and "ID" in carried.names:
         feed_cache(cache, previous, frame)
-        own = float(previous.full.wsum[carried.names.index("ID")].mean())
+        own = float(films.frame_weight[carried.names.index("ID")])
         bound = own * (max_history_frames if max_history_frames is not None else MAX_HISTORY_FRAMES)
         filled = fill_from_cache(cache, films, carried, bound, own, frame)
     films.history = carried

@@ -121,8 +121,12 @@ class ViewFilms:
         # Samples a camera move carried in (app.interactive.history), blended with ``full``'s
         # fresh ones for display; None: this view's films start empty.
         self.history: Film | None = None
-        self._shown: Film | None = None  # the blend of history and fresh samples, until the next trace
-        self._shown_film: Film | None = None  # its memory, kept from frame to frame
+        self.frame_weight: np.ndarray | None = None  # (slots,) set by a carry (history.frame_weight)
+        self._shown: Film | None = None  # the blend of history and fresh samples (None: none made yet)
+        self._dirty = np.zeros(self.n_pix, np.bool_)  # pixels traced since the blend was made
+        self._stale = False  # some pixel is dirty
+        self._left = np.zeros(self.n_pix, np.int64)  # per pixel the slots still showing history
+        self._spare: Film | None = None  # memory for the blend, from the view before
         self.dedicated: dict[str, Film] = {}
         if separate:
             for c in self.components:
@@ -153,6 +157,25 @@ class ViewFilms:
         traces at a similar rate, and an untimed estimator starts with one small chunk."""
         if previous.n_pix == self.n_pix:
             self._throughput.update(previous._throughput)
+
+    def take_memory_from(self, previous: "ViewFilms") -> None:
+        """Reuse the memory of ``previous``'s shared and blended films (the view before, whose
+        samples a move has carried already, or dropped) for this view's, before any sample:
+        films of 256x256 are tens of MB, and fresh memory costs its first touch (page
+        faults) in the first frames after every move.  ``previous`` must not be read after."""
+        if self.separate or previous.separate or any(v != 0 for v in self.cursor.values()):
+            return
+
+        def fits(f):
+            return (f is not None and f is not self.history and f.names == self.full.names
+                    and f.sum.shape == self.full.sum.shape and f.weighted and f.replicated == self.full.replicated
+                    and (not f.replicated or np.array_equal(f.replica, self.full.replica)))
+
+        if fits(previous.full):
+            previous.full.reset()
+            self.full, previous.full = previous.full, None
+        if fits(previous._shown):
+            self._spare, previous._shown = previous._shown, None
 
     # ------------------------------------------------------------------ tracing
     def _chunks(self, name: str, n_paths: int, deadline: float | None, interrupt=None):
@@ -229,7 +252,7 @@ class ViewFilms:
         t0 = time.perf_counter()
         paths = discarded = 0
         for pix, smp in self._chunks("full", int(n_paths), deadline, interrupt):
-            self._shown = None
+            self._touch(pix)
             st = self.integrator.trace(est, self.camera, pix, smp, self.full, seed=self.seed, class_keep=class_keep,
                                        class_weight=class_weight, class_counts=counts)
             paths += st.paths
@@ -338,7 +361,7 @@ class ViewFilms:
             i = np.arange(self.cursor[key], self.cursor[key] + m, dtype=np.int64)
             pix, smp = pix_set[i % pix_set.size], i // pix_set.size
             by = np.argsort(pix, kind="stable")
-            self._shown = None
+            self._touch(pix)
             st = self.integrator.trace(est, self.camera, pix[by], smp[by], self.full,
                                        seed=derived_seed(self.seed, 1), class_weight=weight)
             self.cursor[key] += m
@@ -392,21 +415,37 @@ class ViewFilms:
         return ft
 
     # ------------------------------------------------------------------ reading
+    def _touch(self, pix: np.ndarray) -> None:
+        """``pix`` are about to get samples: the blend must be remade there."""
+        if self._shown is not None:
+            self._dirty[pix] = True
+            self._stale = True
+
     def displayed_film(self) -> Film:
         """The shared film as displayed: the fresh samples, blended with those a move carried in
-        (``tracer.reproject.blend_history``), made once after each trace; once no pixel shows a
-        carried part any more, the history is dropped and this is the fresh film itself."""
+        (``tracer.reproject.blend_history``), made whole once after the move and then, after
+        each trace, again at the pixels traced; once no pixel shows a carried part any more,
+        the history is dropped and this is the fresh film itself."""
         if self.history is None:
             return self.full
-        if self._shown is None:
-            from tracer.reproject import blend_history
+        from tracer.reproject import blend_history
 
-            self._shown, left = blend_history(self.history, self.full, out=self._shown_film)
-            self._shown_film = self._shown
-            if left == 0:  # every pixel is its own fresh estimate now
-                self.history = None
-                self._shown = self._shown_film = None
-                return self.full
+        if self._shown is None:
+            self._shown, left = blend_history(self.history, self.full, out=self._spare, left=self._left)
+            self._spare = None
+            self._dirty[:] = False
+            self._stale = False
+        elif self._stale:
+            pix = np.flatnonzero(self._dirty)
+            self._dirty[pix] = False
+            self._stale = False
+            _, left = blend_history(self.history, self.full, out=self._shown, pixels=pix, left=self._left)
+        else:
+            return self._shown
+        if left == 0:  # every pixel is its own fresh estimate now
+            self.history = None
+            self._shown = None
+            return self.full
         return self._shown
 
     def stats(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -415,7 +454,8 @@ class ViewFilms:
         mean_all, var_all = film_stats(shown)
         mean = {c: mean_all[i] for i, c in enumerate(shown.names)}
         var = {c: var_all[i] for i, c in enumerate(shown.names)}
-        count = {c: shown.count[i].reshape(self.height, self.width) for i, c in enumerate(shown.names)}
+        # copies: a later view may reuse the film's memory (take_memory_from) under a snapshot
+        count = {c: shown.count[i].reshape(self.height, self.width).copy() for i, c in enumerate(shown.names)}
         for c, film in self.dedicated.items():
             m_d, v_d = film_stats(film)
             n_d = film.count[0].reshape(self.height, self.width)[..., None].astype(np.float64)

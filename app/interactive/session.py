@@ -357,18 +357,18 @@ class Session:
 
 
 def warm_reprojection(scene, view, integrator, *, max_bounces: int, classification: str) -> float:
-    """Compile (or load) the kernels of a move with reprojection (the map, the carry), outside
+    """Compile (or load) the kernels of a move with reprojection and the irradiance cache, outside
     any timed run: an 8x8 session that moves once.  Returns the seconds it took."""
     import time
     from dataclasses import replace
 
     t0 = time.perf_counter()
     tiny = view.with_resolution(8, 8)
-    settings = Settings(policy="full", fps=100.0, importance="equal", reproject=True)
+    settings = Settings(policy="full", fps=100.0, importance="equal", reproject=True, cache=True)
     session = Session(scene, tiny, settings, max_bounces=max_bounces, classification=classification,
                       integrator=integrator)
     session.step(0.02)
     eye = np.asarray(tiny.eye, np.float64)
     session.set_view(replace(tiny, eye=eye + 1e-3 * (np.asarray(tiny.look_at, np.float64) - eye)))
-    session.step(0.02)
+    session.step(0.02)  # the carry, the cache's insert and lookup, the whole and the partial blend
     return time.perf_counter() - t0
