@@ -109,6 +109,19 @@ class Film:
             self.rwsum[:] = 0.0
         self.discarded = 0
 
+    def copy_from(self, other: "Film") -> None:
+        """Make this film's sums equal ``other``'s (the same names, size, weighting and
+        replicated pixels), in its own memory."""
+        if other.names != self.names or other.sum.shape != self.sum.shape or other.weighted != self.weighted \
+                or other.replicated != self.replicated or \
+                (self.replicated and not np.array_equal(other.replica, self.replica)):
+            raise ValueError("copy_from: a film of another layout")
+        for name in ("sum", "sumsq", "count", "wsum", "w2sum", "rsum", "rwsum"):
+            dst = getattr(self, name)
+            if dst is not None:
+                np.copyto(dst, getattr(other, name))
+        self.discarded = other.discarded
+
     def weights(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(Q1, Q2): (H*W,) float64 sums of the sample weights and of their squares."""
         s = self.slot(name)

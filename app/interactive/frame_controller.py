@@ -156,10 +156,14 @@ class FrameController:
         films = ViewFilms(scene, view, integrator, seed=self.seed, classification=self.classification,
                           separate=settings.policy == "uniform")
         model = POLICY_MODELS.get(settings.policy, settings.importance)
-        importance = ImportanceModel(model, scene.metric_params, films.components)
+        new_scene = scene is not self.scene
+        if not new_scene and settings is self.settings and self.films is not None \
+                and films.components == self.components and self.model.name == model:
+            importance = self.model  # a move: the same parameters (the model keeps no state)
+        else:
+            importance = ImportanceModel(model, scene.metric_params, films.components)
         noise_pixels = films.sample_pixels()
         rates = films.lobe_rates()
-        new_scene = scene is not self.scene
         carried = None
         cache = None if new_scene else self.cache
         if carry and self.films is not None and not new_scene and settings is self.settings and not films.separate \

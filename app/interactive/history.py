@@ -179,7 +179,9 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
         raise ValueError(f"cannot carry films of {old.names} into {new.names} (both must be shared films)")
     rep = reproject(previous.camera, previous.gbuffer, films.camera, films.gbuffer)
     h = turn_history_factors(new.names, previous.camera, films.camera, films.gbuffer)
-    reuse = previous.history  # its memory, unless another view's size (nothing else reads it)
+    # the old history's memory (nothing reads it after this), unless it is what is carried (no
+    # sample traced since the view began) or of another view's size
+    reuse = previous.history if previous.history is not old else previous._spare
     if reuse is None or reuse.sum.shape != new.sum.shape or reuse.replicated != new.replicated or \
             (reuse.replicated and not np.array_equal(reuse.replica, new.replica)):
         reuse = Film.empty(new.names, new.width, new.height, weighted=True, replicated=new.replica)

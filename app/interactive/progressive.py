@@ -174,8 +174,10 @@ class ViewFilms:
         if fits(previous.full):
             previous.full.reset()
             self.full, previous.full = previous.full, None
-        if fits(previous._shown):
-            self._spare, previous._shown = previous._shown, None
+        for spare in (previous._shown, previous._spare, previous.history):
+            if self._spare is None and fits(spare):
+                self._spare = spare
+        previous._shown = previous._spare = previous.history = None
 
     # ------------------------------------------------------------------ tracing
     def _chunks(self, name: str, n_paths: int, deadline: float | None, interrupt=None):
@@ -417,34 +419,35 @@ class ViewFilms:
     # ------------------------------------------------------------------ reading
     def _touch(self, pix: np.ndarray) -> None:
         """``pix`` are about to get samples: the blend must be remade there."""
-        if self._shown is not None:
+        if self.history is not None:
             self._dirty[pix] = True
             self._stale = True
 
     def displayed_film(self) -> Film:
         """The shared film as displayed: the fresh samples, blended with those a move carried in
-        (``tracer.reproject.blend_history``), made whole once after the move and then, after
-        each trace, again at the pixels traced; once no pixel shows a carried part any more,
-        the history is dropped and this is the fresh film itself."""
+        (``tracer.reproject.blend_history``).  Until the first trace after the move that is the
+        carried film itself; then a copy of it blended again, after each trace, at the pixels
+        traced.  Once no pixel shows a carried part any more, the history is dropped and this
+        is the fresh film itself."""
         if self.history is None:
             return self.full
+        if not self._stale:
+            return self.history if self._shown is None else self._shown
         from tracer.reproject import blend_history
 
         if self._shown is None:
-            self._shown, left = blend_history(self.history, self.full, out=self._spare, left=self._left)
+            self._shown = self._spare if self._spare is not None else \
+                Film.empty(self.full.names, self.width, self.height, weighted=True, replicated=self.full.replica)
             self._spare = None
-            self._dirty[:] = False
-            self._stale = False
-        elif self._stale:
-            pix = np.flatnonzero(self._dirty)
-            self._dirty[pix] = False
-            self._stale = False
-            _, left = blend_history(self.history, self.full, out=self._shown, pixels=pix, left=self._left)
-        else:
-            return self._shown
+            self._shown.copy_from(self.history)
+            self._left[:] = np.count_nonzero(self.history.wsum > 0.0, axis=0)
+        pix = np.flatnonzero(self._dirty)
+        self._dirty[pix] = False
+        self._stale = False
+        _, left = blend_history(self.history, self.full, out=self._shown, pixels=pix, left=self._left)
         if left == 0:  # every pixel is its own fresh estimate now
             self.history = None
-            self._shown = None
+            self._spare, self._shown = self._shown, None
             return self.full
         return self._shown
 
