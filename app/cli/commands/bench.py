@@ -404,13 +404,16 @@ def _along_path(args, scene, path, res, policies, out) -> int:
     rows = []
     interrupted = False
     try:
-        for policy in policies:
-            stage = StageBar(f"{scene.name} {policy}", args.repeats * path.duration, quiet=args.quiet)
-            for rep in range(args.repeats):
+        # Repeat-major: each repeat runs every policy in turn, so that a machine whose speed
+        # drifts (a shared host) weighs on all of them alike.
+        stage = StageBar(f"{scene.name} {len(policies)} policies", args.repeats * len(policies) * path.duration,
+                         quiet=args.quiet)
+        for rep in range(args.repeats):
+            for policy in policies:
                 rows += cb.run_path(scene, plan, policy, rep, args.fps, refs, importance=args.importance,
                                     max_bounces=args.max_bounces, classification=args.classification,
                                     integrator=integ, on_frame=lambda row, bar=stage: bar.wall())
-            stage.close()
+        stage.close()
     except KeyboardInterrupt:
         interrupted = True
         stage.close(complete=False)
