@@ -116,6 +116,22 @@ def render_gbuffer_with(scene, camera: CameraBasis) -> GBuffer:
     d64 = np.zeros((n, 3))
     generate_camera_rays(camera.eye, camera.forward, camera.right, camera.up, w, h, pixel,
                          np.zeros(n, np.int64), 0, 0, False, False, key, o32, d32, d64)
+    return _gbuffer_of(scene, o32, d32, d64, h, w)
+
+
+def gbuffer_of_rays(scene, origins: np.ndarray, directions: np.ndarray) -> GBuffer:
+    """The G-buffer of arbitrary rays ((n, 3) origins and unit directions, e.g. the reflections
+    of visible mirror points), shaped as an image of one row: (1, n, ...) arrays; ``depth`` is
+    the distance from each origin (inf where the ray leaves the scene)."""
+    d64 = np.ascontiguousarray(directions, np.float64).reshape(-1, 3)
+    o = np.ascontiguousarray(origins, np.float64).reshape(-1, 3)
+    if o.shape != d64.shape:
+        raise ValueError(f"gbuffer_of_rays: {o.shape[0]} origins, {d64.shape[0]} directions")
+    return _gbuffer_of(scene, o.astype(np.float32), d64.astype(np.float32), d64, 1, d64.shape[0])
+
+
+def _gbuffer_of(scene, o32, d32, d64, h: int, w: int) -> GBuffer:
+    n = d64.shape[0]
     t = np.zeros(n, np.float32)
     prim = np.zeros(n, np.int32)
     u = np.zeros(n, np.float32)

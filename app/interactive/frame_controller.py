@@ -83,6 +83,9 @@ class Snapshot:
     # kept a history, the share of each component's sample weight and the seconds the carry
     # took; None where the films started empty.
     history: dict | None = None
+    # The denoised components of this view (app.interactive.denoising.DenoisedFrame, its
+    # ``frame`` the snapshot it came from, maybe a frame or two behind); None: not denoised.
+    denoised: object | None = None
 
     def image(self, name: str) -> np.ndarray:
         """(H, W, 3) float32 of a component, gold (all) or silver (all but H)."""

@@ -39,6 +39,7 @@ from .importance import NAMED as NAMED_MODELS
 
 POLICIES = ("perceptual", "balanced", "uniform", "full", "oracle")
 MODES = ("fps", "quality")
+DENOISE_QUALITIES = ("fast", "balanced", "high")  # app.denoise.QUALITIES (not imported: no OIDN load here)
 MIN_FPS, MAX_FPS = 0.01, 1000.0
 
 
@@ -56,6 +57,7 @@ class Settings:
     exposure: float | None = None  # display exposure in stops; None: automatic
     reproject: bool = False  # a camera move carries the films' samples into the new view
     cache: bool = False  # ... and fills the pixels without ID history from an irradiance cache
+    denoise: str | None = None  # fast | balanced | high: a still view's snapshots denoised (app.interactive.denoising)
 
     def validate(self) -> "Settings":
         from ..errors import UsageError
@@ -74,6 +76,9 @@ class Settings:
             raise UsageError(f"reproject must be true or false, got {self.reproject!r}")
         if not isinstance(self.cache, bool):
             raise UsageError(f"cache must be true or false, got {self.cache!r}")
+        if self.denoise is not None and self.denoise not in DENOISE_QUALITIES:
+            raise UsageError(f"--denoise: unknown quality {self.denoise!r} "
+                             f"(choose from {', '.join(DENOISE_QUALITIES)})")
         if self.exposure is not None and not abs(self.exposure) <= MAX_EXPOSURE_STOPS:
             raise UsageError(f"--exposure must lie in [-{MAX_EXPOSURE_STOPS:g}, {MAX_EXPOSURE_STOPS:g}] stops, "
                              f"got {self.exposure}")
@@ -140,6 +145,9 @@ class Session:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._snapshot: Snapshot | None = None
+        self._denoiser = None  # app.interactive.denoising.LiveDenoiser while Settings.denoise is set
+        self._denoised = None  # its last DenoisedFrame
+        self.denoise_error: str | None = None  # why denoising stopped, if it failed
         self._controller = FrameController(scene, check_view(view), integrator, settings, seed=seed,
                                        classification=classification, reference=reference)
 
@@ -210,6 +218,7 @@ class Session:
             with self._lock:
                 if self._thread is thread:
                     self._thread = None
+        self._close_denoiser()
         self._raise_error()
 
     close = stop
@@ -299,8 +308,73 @@ class Session:
         overran its slot without publishing)."""
         snap = self._controller.snapshot_of_last_frame()
         if snap is not None:
-            with self._lock:
-                self._snapshot = snap
+            self._publish(snap)
+
+    def _publish(self, snap) -> None:
+        """Make ``snap`` the session's snapshot, with the last denoised frame of its view
+        attached, and offer it to the denoiser."""
+        with self._lock:
+            if self._denoised is not None and self._denoised.view is snap.view and snap.settings.denoise:
+                snap = replace(snap, denoised=self._denoised)
+            self._snapshot = snap
+            self._lock.notify_all()
+        self._offer_denoise(snap)
+
+    # ------------------------------------------------------------------ denoising
+    def _offer_denoise(self, snap) -> None:
+        quality = snap.settings.denoise
+        if quality is None or self.denoise_error is not None:
+            if quality is None:
+                self._close_denoiser()
+            return
+        if self._denoiser is not None and self._denoiser.quality != quality:
+            self._close_denoiser()
+        if self._denoiser is None:
+            from .denoising import LiveDenoiser
+
+            try:
+                self._denoiser = LiveDenoiser(quality, self._on_denoised)
+            except Exception as exc:  # noqa: BLE001 - OIDN missing: the session renders on
+                self.denoise_error = str(exc)
+                return
+        if self._denoiser.error is not None:
+            err = self._denoiser.error
+            self.denoise_error = f"{type(err).__name__}: {err}"
+            self._close_denoiser()
+            return
+        self._denoiser.offer(snap, self._controller.scene)
+
+    def _on_denoised(self, result) -> None:
+        with self._lock:
+            self._denoised = result
+            cur = self._snapshot
+            if cur is not None and cur.view is result.view and cur.settings.denoise:
+                self._snapshot = replace(cur, denoised=result)
+                self._lock.notify_all()
+
+    def _close_denoiser(self) -> None:
+        d, self._denoiser = self._denoiser, None
+        if d is not None:
+            d.close()
+        with self._lock:
+            self._denoised = None
+
+    def denoised(self, timeout: float = 30.0) -> Snapshot | None:
+        """The latest snapshot once its own frame is denoised (``Snapshot.denoised``), waiting
+        up to ``timeout`` seconds; None if denoising is off, failed or took longer."""
+        import time
+
+        end = time.perf_counter() + timeout
+        with self._lock:
+            while True:
+                snap = self._snapshot
+                if snap is not None and snap.denoised is not None and snap.denoised.frame >= snap.frame:
+                    return snap
+                left = end - time.perf_counter()
+                if left <= 0 or self.denoise_error is not None or self._denoiser is None \
+                        or snap is None or not snap.settings.denoise:
+                    return None
+                self._lock.wait(min(left, 0.05))
 
     # ------------------------------------------------------------------ internals
     def _command(self, kind: str, value) -> None:
@@ -351,9 +425,7 @@ class Session:
         """One frame; publishes its snapshot if it made one."""
         snap = self._controller.frame(self._interrupt, limit)
         if snap is not None:
-            with self._lock:
-                self._snapshot = snap
-                self._lock.notify_all()
+            self._publish(snap)
 
 
 def warm_reprojection(scene, view, integrator, *, max_bounces: int, classification: str) -> float:

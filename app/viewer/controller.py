@@ -138,7 +138,8 @@ class Controller:
                                 auto_exposure=self.settings.exposure is None,
                                 exposure=self.settings.exposure or 0.0, camera_speed=self.camera.speed,
                                 ground=is_grounded(scene), camera_mode=self.camera_mode,
-                                reproject=self.settings.reproject, cache=self.settings.cache)
+                                reproject=self.settings.reproject, cache=self.settings.cache,
+                                denoise=self.settings.denoise)
         if self.state.importance not in ui.IMPORTANCE_CHOICES:
             self.state.importance_path = self.state.importance
             self.state.importance_choice = "file"

@@ -85,6 +85,7 @@ class UIState:
     ground: bool = False  # the model stands on the viewer's ground plane
     reproject: bool = False  # camera moves carry the samples (Settings.reproject)
     cache: bool = False  # ... and the irradiance cache fills what they cannot (Settings.cache)
+    denoise: str | None = None  # a still view shown denoised (Settings.denoise: fast | balanced | high)
     ui_frame_ms: float = 0.0
     moved: bool = False  # the camera left the named view
     pie_source: str = "measured"  # measured: the frame's rays per component; planned: the allocation's seconds
@@ -511,8 +512,23 @@ def _display_section(state: UIState, snap, actions: list) -> None:
         changed, stops = imgui.slider_float("exposure", float(state.exposure), *EXPOSURE_RANGE, "%+.2f stops")
         if changed and math.isfinite(stops):
             actions.append(Action("exposure", float(stops)))
+    changed, on = imgui.checkbox("denoise (Open Image Denoise)", state.denoise is not None)
+    if changed:
+        actions.append(Action("settings", {"denoise": "fast" if on else None}))
+    if state.denoise is not None:
+        imgui.same_line()
+        imgui.text_disabled(denoise_status(snap))
     if imgui.button("screenshot (P)"):
         actions.append(Action("screenshot"))
+
+
+def denoise_status(snap) -> str:
+    """What the denoise toggle's note says: the denoised frame shown and its cost, or why not."""
+    if snap is None or snap.denoised is None:
+        return "raw (the camera moves, or the first denoise runs)"
+    d = snap.denoised
+    behind = snap.frame - d.frame
+    return f"{1e3 * d.seconds:.0f} ms" + (f", {behind} frame{'s' if behind != 1 else ''} behind" if behind else "")
 
 
 def allocation_overlay(state: UIState, snap, where: Layout) -> list[Action]:

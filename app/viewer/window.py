@@ -232,10 +232,12 @@ class Viewer:
         return True
 
     def _upload(self, snap) -> None:
-        """A new snapshot's components to the compositor (the only texture uploads)."""
+        """A new snapshot's components to the compositor (the only texture uploads): denoised
+        where the snapshot carries a denoised frame (Settings.denoise), else raw."""
+        images = snap.denoised.images if snap.denoised is not None else snap.mean
         for c in COMPONENTS:
-            if c in snap.components and c in snap.mean:
-                self.compositor.upload(c, snap.mean[c])
+            if c in snap.components and c in images:
+                self.compositor.upload(c, images[c])
             else:
                 self.compositor.clear(c)
 

@@ -44,6 +44,10 @@ def register(sub) -> None:
                    "each contribution routed to its class; per-component spp become survival "
                    "probabilities); separate: one independent estimator per component, as the paper; "
                    "shared-primary: separate's estimators sharing each sample's camera ray and first hit")
+    p.add_argument("--denoise", nargs="?", const="fast", default=None, metavar="QUALITY",
+                   help="also write denoised/: each component denoised by Open Image Denoise with its "
+                   "own guides, their composite gold, and gold-whole (the raw gold denoised as one "
+                   "image); QUALITY fast, balanced or high [default when given: fast]")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.set_defaults(func=run)
 
@@ -121,6 +125,7 @@ def run(args) -> int:
         raise UsageError(f"--exposure must lie in [-{MAX_EXPOSURE_STOPS:g}, {MAX_EXPOSURE_STOPS:g}] stops, "
                          f"got {args.exposure}")
     requested = parse_components(args.component)
+    check_denoise(args)
     scene, view, inputs = load_with_inputs(args)
     have = scene_components(scene.lobes_present(), args.classification)
     comps = have if requested is None else tuple(c for c in requested if c in have)
@@ -141,10 +146,64 @@ def run(args) -> int:
                         progress=not args.quiet, estimators=args.sampling, sampler=args.sampler)
         seconds = time.perf_counter() - t0 - result.warmup_seconds
         written = write_outputs(out, scene, view, result, comps, args, seconds)
+        if args.denoise:
+            written.append(write_denoised(out, scene, view, result, comps, args.denoise))
         out.commit()
     if not args.quiet:
         print(f"wrote {args.out}/ ({', '.join(written)}; {seconds:.1f} s, {result.discarded} discarded samples)")
     return 0
+
+
+def check_denoise(args) -> None:
+    """``--denoise``: a known quality, and Open Image Denoise loadable (checked before rendering)."""
+    if args.denoise is None:
+        return
+    from ...denoise import QUALITIES, DenoiserUnavailable
+    from ...denoise.oidn_filter import shared
+
+    if args.denoise not in QUALITIES:
+        raise UsageError(f"--denoise {args.denoise}: choose a quality from {', '.join(QUALITIES)}")
+    try:
+        shared()._get_device()
+    except DenoiserUnavailable as exc:
+        raise UsageError(f"--denoise: {exc}") from None
+
+
+def write_denoised(out, scene, view, result, comps, quality: str) -> str:
+    """denoised/: each rendered component denoised with its guides, their composite gold (when
+    every component was rendered) and gold-whole (the raw gold denoised as one image), as EXR
+    and PNG at the raw images' exposure, and denoised/summary.json with what it cost."""
+    from tracer.camera import camera_basis
+
+    from ...denoise import denoise_components, denoise_gold
+
+    folder = out.mkdir("denoised")
+    gb = result.gbuffer
+    dn = denoise_components({c: result.image(c) for c in comps}, scene, camera_basis(view), gb, quality)
+    images = {c: dn.images[c] for c in comps}
+    seconds = dict(dn.seconds)
+    whole = set(result.components) <= set(comps)
+    if whole:
+        images["gold"] = dn.images["gold"]
+        t0 = time.perf_counter()
+        images["gold-whole"] = denoise_gold(result.image("gold"), gb, quality, scene=scene)
+        seconds["gold-whole"] = time.perf_counter() - t0
+    summary = json.loads((out.staging / "summary.json").read_text())
+    scale = summary["png_scale"]
+    for name, img in images.items():
+        write_exr(folder / f"{name}.exr", img)
+        write_png(folder / f"{name}.png", img, scale)
+    doc = {"written_by": "pic render --denoise", "denoiser": "Intel Open Image Denoise (pyoidn), RT filter, HDR",
+           "quality": quality, "images": list(images),
+           "seconds": {k: round(v, 4) for k, v in seconds.items()},
+           "components_seconds": round(sum(dn.seconds.values()), 4),
+           "guides": {**dn.guides, **({"gold-whole": "the raw gold as one image; visible albedo and normal"}
+                                      if whole else {})},
+           "clean_aux": True, "png_scale": scale}
+    (folder / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
+    summary["denoise"] = {"folder": "denoised", "quality": quality, "seconds": doc["components_seconds"]}
+    (out.staging / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return "denoised/"
 
 
 def _absence(component: str, classification: str) -> str:

@@ -54,6 +54,10 @@ def register(sub) -> None:
     p.add_argument("--cache", choices=("on", "off"), default="off",
                    help="with --reproject on: fill the pixels a move leaves without indirect diffuse history "
                    "from a world-space irradiance cache [default: off]")
+    p.add_argument("--denoise", nargs="?", const="fast", default=None, metavar="QUALITY",
+                   help="show a still view denoised by component (Open Image Denoise, on a thread beside the "
+                   "tracer); QUALITY fast, balanced or high [default when given: fast; the Display panel "
+                   "toggles it]")
     p.add_argument("--force", action="store_true", help="replace output files pic did not write")
     p.add_argument("--window", default="1280x800", help="window size WxH")
     p.add_argument("--ui-fps", dest="ui_fps", type=float, default=30.0,
@@ -92,7 +96,8 @@ def check_args(args):
 
     settings = Settings(policy=args.policy, mode=args.mode, fps=args.fps, target=args.target,
                         importance=args.importance, exposure=args.exposure,
-                        reproject=args.reproject == "on", cache=args.cache == "on").validate()
+                        reproject=args.reproject == "on", cache=args.cache == "on",
+                        denoise=args.denoise).validate()
     check_model(settings.importance)
     if args.frames is not None and args.frames < 1:
         raise UsageError(f"--frames must be at least 1, got {args.frames}")
