@@ -75,7 +75,29 @@ def test_bench_frame_rate_mode(tmp_path, cache, capsys):
     assert (out / "frame_rate.csv").is_file()
 
 
+def test_bench_denoise_adds_the_denoised_policies_and_counts_the_denoiser_in_the_clock(tmp_path, cache, capsys):
+    out = tmp_path / "d"
+    rc = main(["bench", "--scene", "cornell-glossy", "--budget", "0.2", "--repeats", "1", "--res", "32x24",
+               "--reference-spp", "32", "--policies", "full", "--denoise", "--out", str(out), "--quiet"])
+    assert rc == 0
+    with (out / "bench.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {r["policy"] for r in rows} == {"full", "full+denoise", "components+denoise", "perceptual+denoise"}
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["config"]["denoise"] == "fast"
+    for r in rows:
+        dn = float(r["denoise_s"])
+        assert (dn > 0) == r["policy"].endswith("+denoise")
+    # the same checkpoint of the same session: the denoised run's clock is later by its denoise
+    by = {(r["policy"], r["checkpoint"]): r for r in rows}
+    for cp in {r["checkpoint"] for r in rows}:
+        full, whole = by[("full", cp)], by[("full+denoise", cp)]
+        assert float(whole["seconds"]) > float(full["seconds"])
+
+
 @pytest.mark.parametrize("bad,what", [
+    (["--denoise", "best"], "--denoise"),
+    (["--denoise", "--frame-rate", "10"], "--denoise"),
     (["--policies", "best"], "--policies"),
     (["--view", "nope"], "nope"),
     (["--importance", "magic"], "--importance"),

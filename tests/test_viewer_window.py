@@ -233,6 +233,13 @@ def test_controller_settings_reach_the_session(viewer, tmp_path):
     v.apply(ui.Action("settings", {"cache": False}))
     v.apply(ui.Action("settings", {"reproject": False}))
     assert v.wait_for(lambda: not v.shown.settings.reproject, timeout=10)
+    # the Display panel's "denoise": a still view comes back denoised, and goes raw when off
+    v.apply(ui.Action("settings", {"denoise": "fast"}))
+    assert v.state.denoise == "fast"
+    assert v.wait_for(lambda: v.shown.denoised is not None and v.shown.denoised.view is v.shown.view, timeout=30)
+    assert "ms" in ui.denoise_status(v.shown)
+    v.apply(ui.Action("settings", {"denoise": None}))
+    assert v.wait_for(lambda: v.shown.denoised is None and v.shown.settings.denoise is None, timeout=10)
 
 
 # ---------------------------------------------------------------- input

@@ -212,7 +212,7 @@ def checkpoints(budget: float) -> list[float]:
 
 
 # ---------------------------------------------------------------------- runs
-ROW_FIELDS = ("scene", "view", "policy", "repeat", "checkpoint", "seconds", "flip", "rmse", "relmse",
+ROW_FIELDS = ("scene", "view", "policy", "repeat", "checkpoint", "seconds", "denoise_s", "flip", "rmse", "relmse",
               "rmse_raw", "relmse_raw", "quality", "predicted_q", "frames", "rays_per_s",
               *(f"spp_{c}" for c in COMPONENTS), *(f"sec_{c}" for c in COMPONENTS), "flags")
 
@@ -232,20 +232,43 @@ def warm_kernels(scene, view, integrator, *, max_bounces: int, classification: s
 # Bench-only policies: the perceptual policy with a fixed importance model, so one table shows
 # the paper's sets against the pooled set beside ``perceptual`` (which uses --importance).
 FIXED_MODEL_POLICIES = {"paper": "paper", "pooled": "pooled"}
-BENCH_POLICIES = ("perceptual", "paper", "pooled", "balanced", "uniform", "full", "oracle")
+# Denoised policies (app.denoise): the session's policy, and how its image is denoised at each
+# checkpoint ("whole": gold as one image, what other renderers do; "components": each
+# component with its own guides, then composited).  The denoiser's seconds count in the clock.
+DENOISE_POLICIES = {"full+denoise": ("full", "whole"), "components+denoise": ("full", "components"),
+                    "perceptual+denoise": ("perceptual", "components")}
+BENCH_POLICIES = ("perceptual", "paper", "pooled", "balanced", "uniform", "full", "oracle", *DENOISE_POLICIES)
 
 
 def session_policy(policy: str, importance: str) -> tuple[str, str]:
     """(Session policy, importance model) of a bench policy name."""
     if policy in FIXED_MODEL_POLICIES:
         return "perceptual", FIXED_MODEL_POLICIES[policy]
+    if policy in DENOISE_POLICIES:
+        return DENOISE_POLICIES[policy][0], importance
     return policy, importance
+
+
+def denoised_image(policy: str, image: np.ndarray, snap, scene, quality: str) -> tuple[np.ndarray, float]:
+    """A denoised policy's image at a checkpoint and the seconds the denoiser took."""
+    from tracer.camera import camera_basis
+
+    from ..denoise import denoise_components, denoise_gold
+
+    t0 = time.perf_counter()
+    if DENOISE_POLICIES[policy][1] == "whole":
+        out = denoise_gold(image, snap.gbuffer, quality, scene=scene)
+    else:
+        out = denoise_components({c: snap.mean[c] for c in snap.components}, scene, camera_basis(snap.view),
+                                 snap.gbuffer, quality).images["gold"]
+    return out, time.perf_counter() - t0
 
 
 def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Scorer, *, fps: float,
                importance: str, max_bounces: int, classification: str, reference: Reference,
-               integrator=None, on_checkpoint=None) -> list[dict]:
-    """One policy, one repeat: rows at every checkpoint."""
+               integrator=None, on_checkpoint=None, denoise_quality: str = "fast") -> list[dict]:
+    """One policy, one repeat: rows at every checkpoint (a denoised policy's ``seconds`` include
+    the denoiser's, ``denoise_s``)."""
     from ..interactive.session import Session, Settings
 
     session_name, importance = session_policy(policy, importance)
@@ -258,9 +281,14 @@ def run_policy(scene, view, policy: str, repeat: int, budget: float, scorer: Sco
     for i, cp in enumerate(checkpoints(budget)):
         snap = session.step(cp - done)
         done = snap.elapsed
-        s = scorer.score(scorer.composite(snap))
+        image = scorer.composite(snap)
+        dn_s = 0.0
+        if policy in DENOISE_POLICIES:
+            image, dn_s = denoised_image(policy, image, snap, scene, denoise_quality)
+        s = scorer.score(image)
         row = {"scene": scene.name, "view": view.name, "policy": policy, "repeat": repeat, "checkpoint": i,
-               "seconds": round(snap.elapsed, 6), **{k: round(v, 8) for k, v in s.items()},
+               "seconds": round(snap.elapsed + dn_s, 6), "denoise_s": round(dn_s, 6),
+               **{k: round(v, 8) for k, v in s.items()},
                "quality": round(snap.quality, 6), "predicted_q": round(snap.predicted_quality, 6),
                "frames": snap.frame, "rays_per_s": round(snap.rays_per_second, 1),
                "flags": " ".join(snap.weights.flags)}
@@ -370,7 +398,8 @@ def rows_csv(rows: list[dict]) -> str:
 
 
 POLICY_COLOURS = {"perceptual": "#d62728", "paper": "#ff7f0e", "pooled": "#8c564b", "balanced": "#1f77b4",
-                  "uniform": "#7f7f7f", "full": "#2ca02c", "oracle": "#9467bd"}
+                  "uniform": "#7f7f7f", "full": "#2ca02c", "oracle": "#9467bd", "full+denoise": "#17becf",
+                  "components+denoise": "#bcbd22", "perceptual+denoise": "#e377c2"}
 
 
 def plot(rows: list[dict], policies: list[str], path: Path, title: str, floor: float | None = None) -> None:

@@ -27,7 +27,12 @@ def register(sub) -> None:
     p.add_argument("--budget", type=float, default=4.0, help="seconds per policy run")
     p.add_argument("--policies", default=DEFAULT_POLICIES,
                    help="comma-separated policies: perceptual (with --importance), paper and pooled (perceptual "
-                   "with that importance model), balanced, uniform, full, oracle")
+                   "with that importance model), balanced, uniform, full, oracle; denoised: full+denoise "
+                   "(the full tracer's gold denoised as one image), components+denoise (each component "
+                   "denoised with its guides), perceptual+denoise")
+    p.add_argument("--denoise", nargs="?", const="fast", default=None, metavar="QUALITY",
+                   help="add the denoised policies (the denoiser's time counts in the clock); QUALITY fast, "
+                   "balanced or high [default when given: fast]")
     p.add_argument("--repeats", type=int, default=3, help="independent runs per policy (seeds 1..R)")
     p.add_argument("--importance", default="auto",
                    help="importance model of the perceptual policy: auto (the scene's set, pooled where it "
@@ -101,8 +106,21 @@ def run(args) -> int:
         raise UsageError(f"--reference-spp must be >= 2, got {args.reference_spp}")
     check_path_arguments(args)
     if args.camera_path is not None:
+        if args.denoise is not None:
+            raise UsageError("--denoise runs the error-against-time bench of still views, not --camera-path")
         return _camera_path_run(args)
     policies = parse_policies(args.policies)
+    if args.denoise is not None:
+        from ...denoise import QUALITIES
+        from ...measure.bench import DENOISE_POLICIES
+
+        if args.denoise not in QUALITIES:
+            raise UsageError(f"--denoise {args.denoise}: choose a quality from {', '.join(QUALITIES)}")
+        if args.frame_rate is not None:
+            raise UsageError("--denoise belongs to the error-against-time runs, not --frame-rate")
+        policies = list(dict.fromkeys([*policies, *DENOISE_POLICIES]))
+    elif any(p.endswith("+denoise") for p in policies):
+        args.denoise = "fast"
     levels = parse_levels(args.levels)
     check_model(args.importance)
     Settings(fps=args.fps).validate()
@@ -250,7 +268,8 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
                         r = bench.run_policy(scene, view, policy, rep, args.budget, scorer, fps=args.fps,
                                              importance=args.importance, max_bounces=args.max_bounces,
                                              classification=args.classification, reference=ref,
-                                             integrator=integ, on_checkpoint=lambda row, bar=stage: bar.wall())
+                                             integrator=integ, on_checkpoint=lambda row, bar=stage: bar.wall(),
+                                             denoise_quality=args.denoise or "fast")
                         view_rows.extend(r)
                     stage.close()
             finally:
@@ -271,7 +290,7 @@ def _error_vs_time(args, views, policies, levels, out) -> int:
            "config": {"policies": policies, "budget": args.budget, "repeats": args.repeats, "fps": args.fps,
                       "importance": args.importance, "reference_spp": args.reference_spp,
                       "max_bounces": args.max_bounces, "classification": args.classification,
-                      "sampler": args.sampler,
+                      "sampler": args.sampler, "denoise": args.denoise,
                       "views": [f"{s.name}:{v.name}" for s, v in views],
                       "resolution": [views[0][1].width, views[0][1].height]},
            "references": references, "seconds": round(time.perf_counter() - t_start, 1),
