@@ -330,23 +330,25 @@ def format_summary(summary, table, policies, budget) -> str:
              "last two checkpoints)"]
     others = [p for p in policies if p != "full"]
     vw = max([14] + [len(v) + 2 for v in summary])
-    head = f"{'view':<{vw}}{'full FLIP':>10}" + "".join(f"{p:>12}" for p in others)
+    cw = {p: max(12, len(p) + 2) for p in policies}  # each policy's column fits its name
+    head = f"{'view':<{vw}}{'full FLIP':>10}" + "".join(f"{p:>{cw[p]}}" for p in others)
     lines += [head, "-" * len(head)]
     for view, e in summary.items():
         lines.append(f"{view:<{vw}}{_fmt(e.get('full_flip_at_budget'), '.4f'):>10}"
-                     + "".join(f"{_ratio(e.get(p) or {}):>12}" for p in others))
+                     + "".join(f"{_ratio(e.get(p) or {}):>{cw[p]}}" for p in others))
     lines += ["", "FLIP at the budget (median over repeats)"]
-    head = f"{'view':<{vw}}" + "".join(f"{p:>12}" for p in policies)
+    head = f"{'view':<{vw}}" + "".join(f"{p:>{cw[p]}}" for p in policies)
     lines += [head, "-" * len(head)]
     for view, e in summary.items():
-        lines.append(f"{view:<{vw}}" + "".join(f"{_fmt((e.get(p) or {}).get('flip_at_budget'), '.4f'):>12}"
+        lines.append(f"{view:<{vw}}" + "".join(f"{_fmt((e.get(p) or {}).get('flip_at_budget'), '.4f'):>{cw[p]}}"
                                             for p in policies))
     lines += ["", "seconds to reach FLIP levels (median over repeats; - = not reached)"]
+    pw = max([11] + [len(p) + 1 for p in policies])
     for view, per in table.items():
         levels = list(next(iter(per.values())).keys()) if per else []
-        lines.append(f"{view}: " + "  ".join(f"{lv:>6}" for lv in levels))
+        lines.append(f"{view + ':':<{pw + 2}}" + "  ".join(f"{lv:>6}" for lv in levels))
         for p, cells in per.items():
-            lines.append(f"  {p:<11}" + "  ".join(f"{_fmt(cells[lv]):>6}" for lv in levels))
+            lines.append(f"  {p:<{pw}}" + "  ".join(f"{_fmt(cells[lv]):>6}" for lv in levels))
     return "\n".join(lines)
 
 
