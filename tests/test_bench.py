@@ -88,11 +88,12 @@ def test_bench_denoise_adds_the_denoised_policies_and_counts_the_denoiser_in_the
     for r in rows:
         dn = float(r["denoise_s"])
         assert (dn > 0) == r["policy"].endswith("+denoise")
-    # the same checkpoint of the same session: the denoised run's clock is later by its denoise
+    # a denoised row's clock is its session's (the checkpoint, as the full tracer's, to within
+    # a frame's end: --fps 10) plus its denoise
     by = {(r["policy"], r["checkpoint"]): r for r in rows}
-    for cp in {r["checkpoint"] for r in rows}:
-        full, whole = by[("full", cp)], by[("full+denoise", cp)]
-        assert float(whole["seconds"]) > float(full["seconds"])
+    for (policy, cp), r in by.items():
+        traced = float(r["seconds"]) - float(r["denoise_s"])
+        assert abs(traced - float(by[("full", cp)]["seconds"])) < 0.12, (policy, cp)
 
 
 @pytest.mark.parametrize("bad,what", [
