@@ -18,7 +18,7 @@ def warm(policy: str, max_bounces: int, classification: str, sampler: str) -> No
     from tracer.integrator import Integrator
     from tracer.scene_file import load_scene
 
-    from ..interactive.session import Session, Settings
+    from ..interactive.session import Session, Settings, warm_reprojection
 
     scene = load_scene("cornell-glossy")
     view = next(iter(scene.views.values())).with_resolution(8, 8)
@@ -26,15 +26,29 @@ def warm(policy: str, max_bounces: int, classification: str, sampler: str) -> No
     settings = Settings(policy=policy, mode="fps", fps=100.0, importance="equal")
     Session(scene, view, settings, max_bounces=max_bounces, classification=classification, sampler=sampler,
             integrator=integrator).step(0.05)
+    # a camera move's kernels too (the reprojection, the carry, the blend, the irradiance
+    # cache): compiled in the viewer's thread, the first move with --reproject froze it
+    warm_reprojection(scene, view, integrator, max_bounces=max_bounces, classification=classification)
 
 
 def session_kernels_cached() -> bool | None:
-    """Whether numba's cache holds the kernels a session's frames run for the current source
-    (the megakernel, or the wavefront loop's where the native BVH is missing); None if that
-    cannot be told (``tracer.render.kernels_cached``, less the film flush)."""
+    """Whether numba's cache holds the kernels a session's frames and camera moves run for the
+    current source (the megakernel, or the wavefront loop's where the native BVH is missing;
+    the reprojection's and the irradiance cache's); None if that cannot be told
+    (``tracer.render.kernels_cached``, less the film flush)."""
     from tracer.render import kernels_cached
 
-    return kernels_cached(flush=False)
+    loop = kernels_cached(flush=False)
+    if not loop:
+        return loop
+    try:
+        from tracer import irradiance_cache, reproject
+
+        moves = (reproject._reproject, reproject._carry, reproject._blend, reproject._turn_factors,
+                 irradiance_cache._lookup, irradiance_cache._accumulate_runs)
+        return all(bool(k._cache._cache_file._load_index()) for k in moves)
+    except Exception:  # noqa: BLE001 - numba internals differ between versions
+        return None
 
 
 def command(policy: str, max_bounces: int, classification: str, sampler: str) -> list[str]:
