@@ -193,6 +193,8 @@ class FrameController:
         self._noise_pixels = noise_pixels
         self.elapsed = 0.0  # session seconds (frames' wall time) since the last change
         self.carried = carried
+        self._cache_unshown = carried.cache_seconds if carried is not None else 0.0
+        self._traced_since_move = 0.0
         self._first = carried is None  # with a history there is an image already
         self.converged = False
         self._last_t = None
@@ -252,6 +254,7 @@ class FrameController:
             alloc = self._allocate(weights, ratio, trace_budget)
             ft = self._trace_allocated(alloc, weights, deadline, interrupt)
         t1 = time.perf_counter()
+        self._traced_since_move += ft.seconds
         was_converged = self.converged
         self._check_quality(self._quality(conv, weights))
         if limit is not None:
@@ -463,6 +466,14 @@ class FrameController:
         q, q_max = predicted_quality(weights, conv)
         total = sum(ft.rays.values())
         shares = {c: (ft.rays.get(c, 0) / total if total else 0.0) for c in self.components}
+        cache_s = self._cache_unshown if self._traced_since_move > 0.0 else 0.0
+        if cache_s > 0.0:
+            self._cache_unshown = 0.0
+            # the first snapshot after a move shares the work since the move with the
+            # irradiance cache's update and fill (the pie's cache slice)
+            traced = self._traced_since_move
+            shares = {c: v * traced / (traced + cache_s) for c, v in shares.items()}
+            shares["cache"] = cache_s / (traced + cache_s)
         return Snapshot(
             frame=self._frame_index, view=self.view, components=self.components, mean=mean, variance=var,
             samples=count, spp=dict(self.films.samples), gbuffer=self.films.gbuffer, weights=weights,

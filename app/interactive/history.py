@@ -92,6 +92,7 @@ class Carried(NamedTuple):
     seconds: float
     cache_filled: int = 0
     cache: dict | None = None
+    cache_seconds: float = 0.0  # of ``seconds``, the cache's update (insert) and fill (lookup)
 
 
 def view_turn(prev_camera, camera, gbuffer) -> np.ndarray:
@@ -191,11 +192,14 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
         bound = np.where(films.frame_weight > 0, max_history_frames * films.frame_weight, np.inf)
     carried = carry_film(old, rep, h, out=reuse, max_weight=bound).film
     filled = 0
+    cache_seconds = 0.0
     if cache is not None and "ID" in carried.names:
+        t_cache = time.perf_counter()
         feed_cache(cache, previous, frame)
         own = float(films.frame_weight[carried.names.index("ID")])
         bound = own * (max_history_frames if max_history_frames is not None else MAX_HISTORY_FRAMES)
         filled = fill_from_cache(cache, films, carried, bound, own, frame)
+        cache_seconds = time.perf_counter() - t_cache
     films.history = carried
     weight_kept = {}
     for i, c in enumerate(carried.names):
@@ -214,7 +218,7 @@ def carry(previous, films, max_history_frames: float | None = MAX_HISTORY_FRAMES
     kept = rep.status == KEPT
     films.fresh_first(~kept)
     return Carried(weight_kept, kept, time.perf_counter() - t0, filled,
-                   cache.statistics() if cache is not None else None)
+                   cache.statistics() if cache is not None else None, cache_seconds)
 
 
 CACHE_CAPACITY = 1 << 18

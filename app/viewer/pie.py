@@ -4,8 +4,11 @@ The slices are the snapshot's ``shares``: of the rays the tracer cast in the fra
 shown, the fraction each component's estimator consumed (D's camera and shadow rays, the
 rays of paths that continued into ID, IG, IS or H). Under the perceptual policy this is
 where the allocation put the frame's time; under ``full`` it is what the plain path tracer
-spends per class. Each component has one fixed colour (:data:`COLOURS`). Slices start at
-12 o'clock and run counter-clockwise in the order D, ID, IG, IS, H (implot's convention).
+spends per class. With the irradiance cache on, the first frame after a camera move also
+shows a ``cache`` slice: the share of that frame's work (the cache's update and fill, in
+seconds, against the frame's tracing seconds) the cache took. Each slice has one fixed
+colour (:data:`COLOURS`). Slices start at 12 o'clock and run counter-clockwise in the order
+D, ID, IG, IS, H, cache (implot's convention).
 
 :func:`slices` is the geometry (pure), :func:`draw` the implot drawing inside the current
 imgui window, and :func:`measure` reads the slices back from a screenshot (for tests and
@@ -28,7 +31,9 @@ COLOURS = {  # sRGB 8-bit, far apart so that a screenshot's pixels classify unam
     "H": (89, 191, 102),    # hybrid: green
 }
 NAMES = {"D": "direct", "ID": "indirect diffuse", "IG": "indirect glossy", "IS": "indirect specular",
-         "H": "hybrid"}
+         "H": "hybrid", "cache": "irradiance cache"}
+COLOURS["cache"] = (222, 222, 222)  # the cache's update and fill after a move (Settings.cache): light grey
+SLICES = (*COMPONENTS, "cache")
 START_DEGREES = 90.0
 RADIUS = 0.45  # of the plot's unit square
 
@@ -51,13 +56,13 @@ class Geometry:
 
 
 def normalised(shares: dict | None) -> dict[str, float]:
-    """Shares of the five components, non-negative and summing to 1 (all 0 when nothing was
-    traced or the input is not finite)."""
-    raw = {c: float((shares or {}).get(c, 0.0)) for c in COMPONENTS}
+    """Shares of the five components and of the irradiance cache's update, non-negative and
+    summing to 1 (all 0 when nothing was traced or the input is not finite)."""
+    raw = {c: float((shares or {}).get(c, 0.0)) for c in SLICES}
     raw = {c: (v if math.isfinite(v) and v > 0.0 else 0.0) for c, v in raw.items()}
     total = sum(raw.values())
     if total <= 0.0:
-        return {c: 0.0 for c in COMPONENTS}
+        return {c: 0.0 for c in SLICES}
     return {c: v / total for c, v in raw.items()}
 
 
@@ -94,7 +99,7 @@ def draw(shares: dict | None, size: float, empty: str = "nothing traced in this 
     values = normalised(shares)
     colormap = implot.get_colormap_index(COLORMAP)  # one per implot context
     if colormap < 0:
-        colours = np.array([[*COLOURS[c], 255] for c in COMPONENTS], np.float32) / 255.0
+        colours = np.array([[*COLOURS[c], 255] for c in SLICES], np.float32) / 255.0
         colormap = implot.add_colormap(COLORMAP, colours, True)
     geometry = None
     implot.push_colormap(colormap)
@@ -108,8 +113,8 @@ def draw(shares: dict | None, size: float, empty: str = "nothing traced in this 
         if sum(values.values()) > 0.0:
             # Every component every frame, in a fixed order: implot gives an item its colour
             # when it is first plotted, so the colours stay fixed (a zero share draws nothing).
-            labels = [f"{c}###{c}" for c in COMPONENTS]
-            implot.plot_pie_chart(labels, np.array([values[c] for c in COMPONENTS], np.float64),
+            labels = [f"{c}###{c}" for c in SLICES]
+            implot.plot_pie_chart(labels, np.array([values[c] for c in SLICES], np.float64),
                                   0.5, 0.5, RADIUS, "", START_DEGREES)
             centre = implot.plot_to_pixels(0.5, 0.5)
             edge = implot.plot_to_pixels(0.5 + RADIUS, 0.5)
@@ -118,7 +123,9 @@ def draw(shares: dict | None, size: float, empty: str = "nothing traced in this 
     implot.pop_colormap()
     if geometry is None:
         imgui.text_disabled(empty)
-    for c in COMPONENTS:
+    for c in SLICES:
+        if c == "cache" and values[c] <= 0.0:
+            continue  # only while the irradiance cache takes part of the work
         imgui.color_button(f"##swatch{c}", _colour_vec(c), imgui.ColorEditFlags_.no_tooltip,
                            imgui.ImVec2(12, 12))
         imgui.same_line()
@@ -127,9 +134,9 @@ def draw(shares: dict | None, size: float, empty: str = "nothing traced in this 
 
 
 def classify(pixels: np.ndarray, tolerance: float = 24.0) -> np.ndarray:
-    """(N, 3) uint8 sRGB -> (N,) index into COMPONENTS of the nearest slice colour, or -1
+    """(N, 3) uint8 sRGB -> (N,) index into SLICES of the nearest slice colour, or -1
     where no colour is within ``tolerance`` (Euclidean, 8-bit units)."""
-    ref = np.array([COLOURS[c] for c in COMPONENTS], np.float64)
+    ref = np.array([COLOURS[c] for c in SLICES], np.float64)
     d = np.linalg.norm(pixels.astype(np.float64)[:, None, :] - ref[None], axis=2)
     best = np.argmin(d, axis=1)
     return np.where(d[np.arange(len(best)), best] <= tolerance, best, -1)
@@ -150,4 +157,4 @@ def measure(rgb: np.ndarray, geometry: Geometry, *, radius_fraction: float = 0.7
     labels = classify(rgb[y[inside], x[inside]])
     known = labels >= 0
     n = max(int(known.sum()), 1)
-    return {c: float(np.sum(labels == i)) / n for i, c in enumerate(COMPONENTS)}
+    return {c: float(np.sum(labels == i)) / n for i, c in enumerate(SLICES)}
