@@ -33,20 +33,20 @@ def test_slices_start_at_twelve_and_cover_the_circle():
 
 def test_measure_reads_the_slices_of_a_drawn_pie():
     # Draw a pie with numpy exactly as the viewer's convention says (counter-clockwise from 12).
-    shares = {"D": 0.55, "ID": 0.2, "IG": 0.15, "IS": 0.03, "H": 0.07}
+    shares = {"D": 0.5, "ID": 0.2, "IG": 0.15, "IS": 0.03, "H": 0.07, "cache": 0.05}
     h = w = 301
     yy, xx = np.mgrid[0:h, 0:w]
     cx = cy = 150.0
     angle = (np.degrees(np.arctan2(cy - (yy + 0.5), (xx + 0.5) - cx)) - 90.0) % 360.0
     rgb = np.zeros((h, w, 3), np.uint8)
     start = 0.0
-    for c in pie.COMPONENTS:
+    for c in pie.SLICES:
         end = start + 360.0 * shares[c]
         rgb[(angle >= start) & (angle < end)] = pie.COLOURS[c]
         start = end
     rgb[np.hypot(xx + 0.5 - cx, yy + 0.5 - cy) > 140] = 0
     got = pie.measure(rgb, pie.Geometry(cx, cy, 140.0))
-    for c in pie.COMPONENTS:
+    for c in pie.SLICES:
         assert got[c] == pytest.approx(shares[c], abs=2e-3), c
 
 
