@@ -1,12 +1,13 @@
 """A session's denoiser thread (``Settings.denoise``): the latest snapshot of a still camera
 denoised by component (``app.denoise``) beside the tracer, never in its way.
 
-**When.**  A snapshot is denoised once its view has been still for ``STILL_SECONDS`` (the
-view of a moving camera changes every frame: nothing waits for the denoiser then), and again
-whenever a newer snapshot of that view is published, at most once every ``MIN_INTERVAL``
-seconds and never more than a third of the time (after a denoise of c seconds the next starts
-no sooner than 2c later): on two cores the denoiser takes one core at most a third of the
-time, the tracer the rest.
+**When.**  A snapshot is denoised once a second snapshot of its view has come and the view
+has been still for ``STILL_SECONDS`` (the view of a moving camera changes at every snapshot:
+nothing waits for the denoiser then), and again whenever a newer snapshot of that view is
+published, at most once every ``MIN_INTERVAL`` seconds and never more than a third of the
+time (after a denoise of c seconds the next of that view starts no sooner than 2c later; a
+new view's first denoise does not wait for that): on two cores the denoiser takes one core
+at most a third of the time while refreshing, the tracer the rest.
 
 **What.**  The result (``DenoisedFrame``: each component and gold, the frame it came from,
 what it cost) is attached to the session's current snapshot if that still shows the same
@@ -51,7 +52,8 @@ class LiveDenoiser:
         self._latest = None  # (snapshot, scene)
         self._since = {}  # view id -> perf_counter when first offered
         self._done_frame = (None, -1)  # (view, frame) last denoised
-        self._next_ok = 0.0
+        self._next_ok = 0.0  # the next denoise of the same view, no sooner
+        self._offers = 0  # snapshots of the current view offered
         self._stop = False
         self._busy = False
         self.error: BaseException | None = None
@@ -64,6 +66,8 @@ class LiveDenoiser:
             key = id(snap.view)
             if key not in self._since:
                 self._since = {key: time.perf_counter()}  # only the current view's clock matters
+                self._offers = 0
+            self._offers += 1
             self._latest = (snap, scene)
             self._cv.notify_all()
 
@@ -90,8 +94,11 @@ class LiveDenoiser:
         snap, scene = self._latest
         if self._done_frame[0] is snap.view and self._done_frame[1] >= snap.frame:
             return None, 0.5
+        if self._offers < 2:  # one snapshot of a view: the camera may be moving on
+            return None, 0.5
         still = now - self._since.get(id(snap.view), now)
-        wait = max(STILL_SECONDS - still, self._next_ok - now)
+        again = self._done_frame[0] is snap.view  # the rate limit is for refreshing a view's denoise
+        wait = max(STILL_SECONDS - still, (self._next_ok - now) if again else 0.0)
         if wait > 0:
             return None, wait
         return (snap, scene), 0.0
