@@ -1,9 +1,8 @@
 """A session's denoiser thread (``Settings.denoise``): the latest snapshot of a still camera
 denoised by component (``app.denoise``) beside the tracer, never in its way.
 
-**When.**  A snapshot is denoised once a second snapshot of its view has come and the view
-has been still for ``STILL_SECONDS`` (the view of a moving camera changes at every snapshot:
-nothing waits for the denoiser then), and again whenever a newer snapshot of that view is
+**When.**  A snapshot is denoised once its view has been still for ``STILL_SECONDS`` (the
+view of a moving camera changes at every window redraw: nothing waits for the denoiser then), and again whenever a newer snapshot of that view is
 published, at most once every ``MIN_INTERVAL`` seconds and never more than a third of the
 time (after a denoise of c seconds the next of that view starts no sooner than 2c later; a
 new view's first denoise does not wait for that): on two cores the denoiser takes one core
@@ -20,7 +19,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-STILL_SECONDS = 0.05
+# A moving camera's views last a window redraw (tens of ms): a view this old is a stop.
+STILL_SECONDS = 0.15
 MIN_INTERVAL = 0.25
 DENOISE_THREADS = 1  # OIDN's threads beside the tracer's
 
@@ -53,7 +53,6 @@ class LiveDenoiser:
         self._since = {}  # view id -> perf_counter when first offered
         self._done_frame = (None, -1)  # (view, frame) last denoised
         self._next_ok = 0.0  # the next denoise of the same view, no sooner
-        self._offers = 0  # snapshots of the current view offered
         self._stop = False
         self._busy = False
         self.error: BaseException | None = None
@@ -66,8 +65,7 @@ class LiveDenoiser:
             key = id(snap.view)
             if key not in self._since:
                 self._since = {key: time.perf_counter()}  # only the current view's clock matters
-                self._offers = 0
-            self._offers += 1
+
             self._latest = (snap, scene)
             self._cv.notify_all()
 
@@ -93,8 +91,6 @@ class LiveDenoiser:
             return None, 0.5
         snap, scene = self._latest
         if self._done_frame[0] is snap.view and self._done_frame[1] >= snap.frame:
-            return None, 0.5
-        if self._offers < 2:  # one snapshot of a view: the camera may be moving on
             return None, 0.5
         still = now - self._since.get(id(snap.view), now)
         again = self._done_frame[0] is snap.view  # the rate limit is for refreshing a view's denoise
