@@ -2,11 +2,12 @@
 denoised by component (``app.denoise``) beside the tracer, never in its way.
 
 **When.**  A snapshot is denoised once its view has been still for ``STILL_SECONDS`` (the
-view of a moving camera changes at every window redraw: nothing waits for the denoiser then), and again whenever a newer snapshot of that view is
-published, at most once every ``MIN_INTERVAL`` seconds and never more than a third of the
-time (after a denoise of c seconds the next of that view starts no sooner than 2c later; a
-new view's first denoise does not wait for that): on two cores the denoiser takes one core
-at most a third of the time while refreshing, the tracer the rest.
+view of a moving camera changes at every window redraw: nothing waits for the denoiser
+then), and again whenever a newer snapshot of that view is published, at most once every
+``MIN_INTERVAL`` seconds and never more than a third of the time (after a denoise of c
+seconds the next of that view starts no sooner than 2c later; a new view's first denoise
+does not wait for that): on two cores the denoiser takes one core at most a third of the
+time while refreshing, the tracer the rest.
 
 **What.**  The result (``DenoisedFrame``: each component and gold, the frame it came from,
 what it cost) is attached to the session's current snapshot if that still shows the same
