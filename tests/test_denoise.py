@@ -199,3 +199,21 @@ def test_a_bad_denoise_setting_is_a_usage_error():
 
     with pytest.raises(UsageError, match="denoise"):
         Settings(denoise="best").validate()
+
+
+def test_the_denoise_curve_measures_raw_and_denoised_error_per_component():
+    from app.measure.denoise_curve import denoise_curves, slope
+    from tracer import load_scene
+
+    scene = load_scene("cornell-glossy", resolution=(24, 18))
+    res = denoise_curves(scene, scene.view(None), [1, 4], reference_spp=16)
+    assert res["spp"] == [1, 4] and set(res["components"]) == set(scene_components_of(scene))
+    for d in res["components"].values():
+        assert len(d["raw"]) == len(d["denoised"]) == 2 and all(np.isfinite(d["raw"] + d["denoised"]))
+    assert slope([1, 2, 4], [1.0, 0.5, 0.25]) == pytest.approx(-1.0)
+
+
+def scene_components_of(scene):
+    from tracer.estimators import scene_components
+
+    return scene_components(scene.lobes_present(), "pure")
