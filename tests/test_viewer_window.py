@@ -238,6 +238,8 @@ def test_controller_settings_reach_the_session(viewer, tmp_path):
     assert v.state.denoise == "fast"
     assert v.wait_for(lambda: v.shown.denoised is not None and v.shown.denoised.view is v.shown.view, timeout=30)
     assert "ms" in ui.denoise_status(v.shown)
+    v.apply(ui.Action("settings", {"denoise": "high"}))  # the quality combo beside it
+    assert v.wait_for(lambda: v.shown.denoised is not None and v.shown.denoised.quality == "high", timeout=30)
     v.apply(ui.Action("settings", {"denoise": None}))
     assert v.wait_for(lambda: v.shown.denoised is None and v.shown.settings.denoise is None, timeout=10)
 

@@ -518,6 +518,13 @@ def _display_section(state: UIState, snap, actions: list) -> None:
     if state.denoise is not None:
         imgui.same_line()
         imgui.text_disabled(denoise_status(snap))
+        from ..interactive.session import DENOISE_QUALITIES
+
+        qualities = list(DENOISE_QUALITIES)
+        index = qualities.index(state.denoise) if state.denoise in qualities else 0
+        changed, new = imgui.combo("denoise quality", index, qualities)
+        if changed and 0 <= new < len(qualities) and qualities[new] != state.denoise:
+            actions.append(Action("settings", {"denoise": qualities[new]}))
     if imgui.button("screenshot (P)"):
         actions.append(Action("screenshot"))
 

@@ -146,11 +146,15 @@ def run(args) -> int:
                         progress=not args.quiet, estimators=args.sampling, sampler=args.sampler)
         seconds = time.perf_counter() - t0 - result.warmup_seconds
         written = write_outputs(out, scene, view, result, comps, args, seconds)
+        denoise_seconds = 0.0
         if args.denoise:
+            t_dn = time.perf_counter()
             written.append(write_denoised(out, scene, view, result, comps, args.denoise))
+            denoise_seconds = time.perf_counter() - t_dn
         out.commit()
     if not args.quiet:
-        print(f"wrote {args.out}/ ({', '.join(written)}; {seconds:.1f} s, {result.discarded} discarded samples)")
+        dn = f", denoised in {denoise_seconds:.2f} s" if args.denoise else ""
+        print(f"wrote {args.out}/ ({', '.join(written)}; {seconds:.1f} s{dn}, {result.discarded} discarded samples)")
     return 0
 
 
