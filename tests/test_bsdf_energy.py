@@ -412,3 +412,19 @@ def test_extreme_parameters_stay_finite(alpha, exponent):
     u = np.random.default_rng(7).random((2000, 2))
     u[:4] = ((0.0, 0.0), (0.0, 0.999999), (1.0 - 2**-53, 0.5), (0.5, 1.0 - 2**-53))
     assert extreme_sweep(dirs, dirs, u, alpha, exponent) == 0
+
+
+@pytest.mark.parametrize("alpha", [1e300, 1e155, 1e100])
+def test_a_ward_lobe_of_overflowing_roughness_samples_nothing_and_no_nan(alpha):
+    # alpha^2 overflows (or nearly): the sampling density's denominator is 0; a sample must fail
+    # cleanly (weight 0), never divide by zero or give NaN (seen once as a ZeroDivisionError
+    # inside the megakernel on the hostile corpus's ward-alpha-1e300 scene)
+    import math
+
+    from tracer.bsdfs import ward
+
+    wo = (0.3, 0.1, math.sqrt(0.9))
+    for u1, u2 in ((0.0, 0.3), (0.5, 0.5), (0.999, 0.9)):
+        wi, weight, density = ward.sample(alpha, alpha, wo, u1, u2)
+        assert all(math.isfinite(x) for x in (*wi, weight, density))
+        assert weight >= 0.0 and density >= 0.0

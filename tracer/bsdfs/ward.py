@@ -86,7 +86,10 @@ def sample(alpha_x, alpha_y, wo, u1, u2):
     phi = math.atan2(ay * math.sin(angle), ax * math.cos(angle))
     c = math.cos(phi)
     s = math.sin(phi)
-    tan2 = -math.log1p(-u1) / (c * c / (ax * ax) + s * s / (ay * ay))
+    denom = c * c / (ax * ax) + s * s / (ay * ay)
+    if not (denom > 0.0 and denom < math.inf):  # alpha so large its squares overflow: no lobe to sample
+        return FAILED
+    tan2 = -math.log1p(-u1) / denom
     cos_h = 1.0 / math.sqrt(1.0 + tan2)
     sin_h = math.sqrt(tan2) * cos_h
     wi, o_dot_h = reflect(wo, (sin_h * c, sin_h * s, cos_h))
