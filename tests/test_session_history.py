@@ -217,7 +217,7 @@ def test_the_irradiance_cache_fills_the_pixels_a_turn_left_without_history(offic
     assert np.all(m[i].reshape(-1, 3)[no_map & has] >= 0)
     # the pie's cache slice: the move's cache work against the frame's, shares summing to 1
     assert s._controller.carried.cache_seconds > 0.0
-    first = s.step(0.05)
+    first = s.frame()  # exactly one traced frame: the first snapshot traced after the move
     assert 0.0 < first.shares["cache"] < 1.0 and sum(first.shares.values()) == pytest.approx(1.0)
     later = s.step(0.2)
     assert "cache" not in later.shares
